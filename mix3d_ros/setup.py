@@ -1,0 +1,33 @@
+"""mix3d_ros: installs with `pip install -e mix3d_ros` and with colcon (ament_python)."""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = "mix3d_ros"
+
+# Node executables: `ros2 run mix3d_ros <name>` on ROS installs, plain commands on pip installs.
+NODES = {
+    "plumbing_check": "mix3d_ros.plumbing:main",
+}
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "tests"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
+        ("share/" + package_name + "/config", glob("config/*.yaml")),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=False,
+    description="ROS 2 nodes of mix3d (thin adapters over mix3d_core).",
+    license="Apache-2.0",
+    python_requires=">=3.10",
+    entry_points={
+        "console_scripts": [f"{name} = {target}" for name, target in NODES.items()],
+        # verbs of the `mix3d` command that need ROS live here, so mix3d_core never imports rclpy
+        "mix3d.verbs": ["plumbing-check = mix3d_ros.cli_verbs:register_plumbing_check"],
+    },
+)

@@ -1,0 +1,20 @@
+cmake_minimum_required(VERSION 3.16)
+project(mix3d_msgs)
+
+find_package(ament_cmake REQUIRED)
+find_package(rosidl_default_generators REQUIRED)
+find_package(std_msgs REQUIRED)
+find_package(sensor_msgs REQUIRED)
+
+rosidl_generate_interfaces(${PROJECT_NAME}
+  "msg/Tensor.msg"
+  "msg/TensorBundle.msg"
+  "msg/Observation.msg"
+  "msg/EpisodeEvent.msg"
+  "srv/ResetEpisode.srv"
+  "srv/GetEpisodeStatus.srv"
+  DEPENDENCIES std_msgs sensor_msgs
+)
+
+ament_export_dependencies(rosidl_default_runtime)
+ament_package()

@@ -1,0 +1,16 @@
+# Source this file (bash) to use a bootstrapped mix3d checkout: venv + colcon overlay.
+_MIX3D_ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+export VIRTUAL_ENV="$_MIX3D_ROOT/.venv"
+export PATH="$VIRTUAL_ENV/bin:$PATH"
+export AMENT_PREFIX_PATH="$VIRTUAL_ENV${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}"
+export CMAKE_PREFIX_PATH="$VIRTUAL_ENV${CMAKE_PREFIX_PATH:+:$CMAKE_PREFIX_PATH}"
+# colcon's overlay: mix3d_msgs Python module, its typesupport libraries, the package index
+if [ -f "$_MIX3D_ROOT/ros2_ws/install/setup.bash" ]; then
+  # shellcheck disable=SC1091
+  COLCON_CURRENT_PREFIX="$_MIX3D_ROOT/ros2_ws/install" source "$_MIX3D_ROOT/ros2_ws/install/setup.bash"
+fi
+# DDS traffic stays on this machine; offscreen rendering for MuJoCo.
+export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
+export MUJOCO_GL="${MUJOCO_GL:-egl}"
+export RMW_IMPLEMENTATION="${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}"
+unset _MIX3D_ROOT

@@ -1,0 +1,16 @@
+"""Session-wide test environment: loopback-only DDS, a private ROS domain, offscreen GL."""
+from __future__ import annotations
+
+import os
+import random
+
+# Before anything imports rclpy or mujoco.
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
+if "MIX3D_TEST_DOMAIN_ID" not in os.environ:
+    # unique per test session so parallel sessions on one machine never see each other
+    os.environ["MIX3D_TEST_DOMAIN_ID"] = str(random.Random(os.getpid()).randint(1, 100))
+os.environ["ROS_DOMAIN_ID"] = os.environ["MIX3D_TEST_DOMAIN_ID"]
