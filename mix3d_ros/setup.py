@@ -8,6 +8,11 @@ package_name = "mix3d_ros"
 # Node executables: `ros2 run mix3d_ros <name>` on ROS installs, plain commands on pip installs.
 NODES = {
     "plumbing_check": "mix3d_ros.plumbing:main",
+    "camera_node": "mix3d_ros.camera_node:main",
+    "geometry_node": "mix3d_ros.geometry_node:main",
+    "encoder_node": "mix3d_ros.encoder_node:main",
+    "action_node": "mix3d_ros.action_node:main",
+    "policy_node": "mix3d_ros.policy_node:main",
 }
 
 setup(
@@ -28,6 +33,7 @@ setup(
     entry_points={
         "console_scripts": [f"{name} = {target}" for name, target in NODES.items()],
         # verbs of the `mix3d` command that need ROS live here, so mix3d_core never imports rclpy
-        "mix3d.verbs": ["plumbing-check = mix3d_ros.cli_verbs:register_plumbing_check"],
+        "mix3d.verbs": ["plumbing-check = mix3d_ros.cli_verbs:register_plumbing_check",
+                        "up = mix3d_ros.cli_up:register"],
     },
 )

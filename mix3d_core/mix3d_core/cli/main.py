@@ -16,6 +16,11 @@ from importlib.metadata import entry_points
 # verb -> "module:function"; each later feature adds its line.
 CORE_VERBS: dict[str, str] = {
     "info": "mix3d_core.cli.info:register",
+    "bag-info": "mix3d_core.cli.bag_info:register",
+    "export-lerobot": "mix3d_core.cli.export_lerobot:register",
+    "import-lerobot": "mix3d_core.cli.import_lerobot:register",
+    "train": "mix3d_core.cli.train:register",
+    "eval": "mix3d_core.cli.eval:register",
 }
 
 

@@ -1,0 +1,28 @@
+"""`mix3d bag-info BAG`: topics, message counts and episode metadata of a bag directory."""
+from __future__ import annotations
+
+
+def register(sub) -> None:
+    p = sub.add_parser("bag-info", help="print topics, counts and episode metadata of a bag")
+    p.add_argument("bag", help="bag directory (rosbag2, MCAP storage) or .mcap file")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from mix3d_core.data import BagError, BagReader
+
+    try:
+        with BagReader(args.bag) as r:
+            print(f"bag:      {r.path}{'' if r.complete else '  (incomplete: writer killed?)'}")
+            ep = r.episode()
+            print(f"episode:  {ep.episode_id}  task={ep.task!r}  seed={ep.seed}  "
+                  f"success={ep.success}  steps={ep.steps}")
+            print(f"instruction: {ep.instruction!r}")
+            topics = r.topics
+            print(f"messages: {sum(c for _, c in topics.values())}")
+            for name, (msgtype, count) in sorted(topics.items()):
+                print(f"  {name:40s} {msgtype:40s} {count:8d}")
+    except BagError as exc:
+        print(f"mix3d bag-info: {exc}")
+        return 1
+    return 0

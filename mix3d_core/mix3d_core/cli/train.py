@@ -1,0 +1,56 @@
+"""`mix3d train`: train a policy on episode bags (also under `torchrun` for DDP)."""
+from __future__ import annotations
+
+import sys
+
+
+def register(sub) -> None:
+    p = sub.add_parser("train", help="train a VLA policy on episode bags (resumable; torchrun = DDP)",
+                       description="Config precedence: preset file < --config files < --set < flags. "
+                                   "Under torchrun the same command trains with DDP.")
+    p.add_argument("--preset", default="tiny", help="policy + training preset (tiny, full)")
+    p.add_argument("--fusion", help="fusion scheme name (default: the preset's, gated)")
+    p.add_argument("--data", help="directory of episode bags")
+    p.add_argument("--out", help="checkpoint directory (written and overwritten during training)")
+    p.add_argument("--config", action="append", default=[], metavar="FILE",
+                   help="YAML/JSON file of train-config keys (repeatable; later files win)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
+                   help="override one config key, e.g. --set lr_expert=3e-4 --set policy.style=pi")
+    p.add_argument("--max-steps", type=int, help="stop after this many optimizer steps")
+    p.add_argument("--time-budget", type=float, metavar="MINUTES",
+                   help="stop (and checkpoint) after this much wall time")
+    p.add_argument("--vggt", dest="vggt_checkpoint", help="frozen VGGT checkpoint directory")
+    p.add_argument("--resume", action="store_true", help="continue the checkpoint in --out")
+    p.add_argument("--print-config", action="store_true", help="print the merged config and exit")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import yaml
+
+    from mix3d_core.train.config import ConfigError, load_config, parse_set
+
+    try:
+        overrides = parse_set(args.overrides)
+        for flag, key in (("fusion", "fusion"), ("data", "data"), ("out", "out"),
+                          ("max_steps", "max_steps"), ("time_budget", "time_budget_min"),
+                          ("vggt_checkpoint", "vggt_checkpoint")):
+            if getattr(args, flag) is not None:
+                overrides[key] = getattr(args, flag)
+        cfg = load_config(args.preset, files=args.config, overrides=overrides,
+                          overrides_source="command line")
+    except ConfigError as exc:
+        print(f"mix3d train: {exc}", file=sys.stderr)
+        return 2
+    if args.print_config:
+        print(yaml.safe_dump(cfg.to_dict(), sort_keys=False))
+        return 0
+    from mix3d_core.train.run import run_training
+
+    try:
+        result = run_training(cfg, resume=args.resume)
+    except (ConfigError, FileNotFoundError, FileExistsError) as exc:
+        print(f"mix3d train: {exc}", file=sys.stderr)
+        return 2
+    print(f"trained to step {result.step} ({result.stopped_by}); checkpoint: {result.checkpoint}")
+    return 0

@@ -1,0 +1,240 @@
+"""Write one episode as a rosbag2 directory with MCAP storage (``metadata.yaml`` + ``*_0.mcap``).
+
+Layering: rosbags' ``Writer`` owns the rosbag2 side (connections, message definitions, type
+hashes, QoS, ``metadata.yaml`` with ``custom_data``); the MCAP encoding is done by the ``mcap``
+library's ``Writer`` with the ``ros2`` profile, plugged in as rosbags' storage.  This swap exists
+for the flush policy: messages collect in an in-memory MCAP chunk which is written out and flushed
+to the OS when it exceeds ``chunk_size`` bytes or when ``flush_interval_s`` of wall time has
+passed since the last chunk.  A writer killed by SIGKILL therefore loses at most the chunk in
+progress; everything before it is complete chunks that ``bag_reader`` recovers (the summary
+section and ``metadata.yaml`` are written only by ``close()``).
+"""
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from mcap.writer import CompressionType
+from mcap.writer import Writer as McapWriter
+from rosbags.interfaces import Connection, Qos
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2.errors import WriterError
+
+from mix3d_core.data import messages as M
+from mix3d_core.data.qos import default_qos
+from mix3d_core.data.typestore import EPISODE_EVENT, mix3d_typestore
+
+logger = logging.getLogger(__name__)
+
+_COMPRESSION = {"none": CompressionType.NONE, "zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4}
+
+
+@dataclass(frozen=True)
+class BagWriterConfig:
+    chunk_size: int = 1 << 20          # bytes of messages per MCAP chunk
+    flush_interval_s: float = 1.0      # close the chunk at least this often (wall clock)
+    compression: str = "none"          # raw images: compression costs more CPU than disk here
+
+    def __post_init__(self) -> None:
+        if self.chunk_size < 1024:
+            raise ValueError(f"chunk_size must be >= 1024 bytes, got {self.chunk_size}")
+        if self.flush_interval_s <= 0:
+            raise ValueError(f"flush_interval_s must be > 0, got {self.flush_interval_s}")
+        if self.compression not in _COMPRESSION:
+            raise ValueError(f"compression must be one of {sorted(_COMPRESSION)}, got {self.compression!r}")
+
+    @classmethod
+    def tiny(cls) -> "BagWriterConfig":
+        return cls(chunk_size=16 * 1024, flush_interval_s=0.2)
+
+    @classmethod
+    def full(cls) -> "BagWriterConfig":
+        return cls()
+
+
+class _WriteThrough:
+    """File stream whose every write reaches the OS at once (mcap writes once per chunk)."""
+
+    def __init__(self, path: Path) -> None:
+        self._f = path.open("xb")
+
+    def write(self, data) -> int:
+        n = self._f.write(data)
+        self._f.flush()
+        return n
+
+    def tell(self) -> int:
+        return self._f.tell()
+
+    def flush(self) -> None:
+        self._f.flush()
+
+    def close(self) -> None:
+        self._f.close()
+
+
+class _McapStorage:
+    """rosbags ``StorageWriter`` protocol implemented on the ``mcap`` library writer."""
+
+    def __init__(self, bag_dir: Path, cfg: BagWriterConfig) -> None:
+        self.path = bag_dir / f"{bag_dir.name}_0.mcap"
+        self.cfg = cfg
+        self._stream = _WriteThrough(self.path)
+        self._mcap = McapWriter(self._stream, chunk_size=cfg.chunk_size,
+                                compression=_COMPRESSION[cfg.compression])
+        self._mcap.start(profile="ros2", library="mix3d (mcap python)")
+        self._schema_ids: dict[str, int] = {}
+        self._channel_ids: dict[int, int] = {}
+        self._last_flush = time.monotonic()
+
+    def add_msgtype(self, connection: Connection) -> None:
+        encoding = "ros2idl" if connection.msgdef.format.name == "IDL" else "ros2msg"
+        self._schema_ids[connection.msgtype] = self._mcap.register_schema(
+            connection.msgtype, encoding, connection.msgdef.data.encode())
+
+    def add_connection(self, connection: Connection, offered_qos_profiles: str) -> None:
+        self._channel_ids[connection.id] = self._mcap.register_channel(
+            connection.topic, "cdr", self._schema_ids[connection.msgtype],
+            {"offered_qos_profiles": offered_qos_profiles, "topic_type_hash": connection.digest})
+
+    def write(self, connection: Connection, timestamp: int, data) -> None:
+        self._mcap.add_message(self._channel_ids[connection.id], timestamp, bytes(data), timestamp)
+        if time.monotonic() - self._last_flush >= self.cfg.flush_interval_s:
+            self.flush()
+
+    def flush(self) -> None:
+        self._mcap.flush()
+        self._last_flush = time.monotonic()
+
+    def close(self, version: int, metadata: str) -> None:
+        del version
+        self._mcap.add_metadata("rosbag2", {"serialized_metadata": metadata})
+        self._mcap.finish()
+        self._stream.close()
+
+    def abort(self) -> None:
+        self._mcap.flush()
+        self._stream.close()
+
+
+class _Rosbag2Writer(Writer):
+    def __init__(self, path: Path, cfg: BagWriterConfig) -> None:
+        super().__init__(path, version=Writer.VERSION_LATEST, storage_plugin=StoragePlugin.MCAP)
+        self._cfg = cfg
+
+    def open(self) -> None:
+        try:
+            self.path.mkdir(mode=0o755, parents=True)
+        except FileExistsError:
+            raise WriterError(f"{self.path} exists already, not overwriting.") from None
+        self.storage = _McapStorage(self.path, self._cfg)
+
+
+class EpisodeBagWriter:
+    """One episode -> one bag directory ``out_dir/episode_id``.  Thread-safe.
+
+    ``write(topic, msgtype, msg, t_ns)`` takes a rosbags message object or CDR bytes (the recorder
+    passes serialized messages straight through); ``t_ns`` is the bag (receive/log) time.
+    """
+
+    def __init__(self, out_dir: str | Path, episode_id: str, cfg: BagWriterConfig | None = None) -> None:
+        self.episode_id = str(episode_id)
+        if not self.episode_id or "/" in self.episode_id:
+            raise ValueError(f"episode_id must be a non-empty name without '/', got {episode_id!r}")
+        self.path = Path(out_dir) / self.episode_id
+        self.cfg = cfg or BagWriterConfig()
+        self.typestore = mix3d_typestore()
+        self._writer = _Rosbag2Writer(self.path, self.cfg)
+        self._writer.open()
+        self._conns: dict[tuple[str, str], Connection] = {}
+        self._lock = threading.Lock()
+        self.meta: dict[str, str] = {"episode_id": self.episode_id}
+        self.bytes_written = 0
+        self.closed = False
+
+    def add_topic(self, topic: str, msgtype: str, qos: list[Qos] | None = None) -> Connection:
+        with self._lock:
+            return self._connection(topic, msgtype, qos)
+
+    def _connection(self, topic: str, msgtype: str, qos: list[Qos] | None = None) -> Connection:
+        conn = self._conns.get((topic, msgtype))
+        if conn is None:
+            if msgtype not in self.typestore.types:
+                raise KeyError(f"message type {msgtype!r} (topic {topic}) is not in the typestore")
+            conn = self._writer.add_connection(
+                topic, msgtype, typestore=self.typestore,
+                offered_qos_profiles=list(qos) if qos else [default_qos(topic)])
+            self._conns[(topic, msgtype)] = conn
+        return conn
+
+    def write(self, topic: str, msgtype: str, msg: Any, t_ns: int) -> None:
+        data = msg if isinstance(msg, (bytes, bytearray, memoryview)) else \
+            self.typestore.serialize_cdr(msg, msgtype)
+        with self._lock:
+            if self.closed:
+                raise WriterError(f"bag {self.path} is closed")
+            self._writer.write(self._connection(topic, msgtype), int(t_ns), data)
+            self.bytes_written += len(data)
+
+    def flush(self) -> None:
+        """Write out the chunk in progress now (e.g. at episode end, before a risky step)."""
+        with self._lock:
+            self._writer.storage.flush()
+
+    # -- episode-level helpers (what the collector uses) --------------------------------------
+    def start_episode(self, t_ns: int, *, task: str = "", instruction: str = "", seed: int = 0) -> None:
+        self.meta.update(task=task, instruction=instruction, seed=str(int(seed)))
+        self.write(M.EPISODE_TOPIC, EPISODE_EVENT, M.episode_event_msg(
+            M.EVENT_START, t_ns, episode_id=self.episode_id, task=task, instruction=instruction,
+            seed=seed), t_ns)
+        if instruction:
+            self.write_instruction(instruction, t_ns)
+
+    def end_episode(self, t_ns: int, *, success: bool, steps: int) -> None:
+        self.meta.update(success=str(bool(success)).lower(), steps=str(int(steps)))
+        self.write(M.EPISODE_TOPIC, EPISODE_EVENT, M.episode_event_msg(
+            M.EVENT_END, t_ns, episode_id=self.episode_id, task=self.meta.get("task", ""),
+            instruction=self.meta.get("instruction", ""), seed=int(self.meta.get("seed", 0)),
+            success=success, steps=steps), t_ns)
+
+    def write_instruction(self, text: str, t_ns: int) -> None:
+        self.write(M.INSTRUCTION_TOPIC, M.STRING, M.string_msg(text), t_ns)
+
+    def write_observation(self, obs: Any, t_ns: int | None = None, with_camera_info: bool = True) -> int:
+        """All boundary topics of one env observation; returns the stamp used (ns)."""
+        t = int(round(obs.time * 1e9)) if t_ns is None else int(t_ns)
+        for topic, msgtype, msg in M.observation_messages(obs, t, with_camera_info):
+            self.write(topic, msgtype, msg, t)
+        return t
+
+    def write_action_chunk(self, actions, t_obs_ns: int, t_ns: int | None = None) -> None:
+        """Action chunk [T, 7] (or one action [7]) computed from the observation stamped t_obs_ns."""
+        self.write(M.ACTION_TOPIC, M.TRAJECTORY, M.action_chunk_msg(actions, t_obs_ns),
+                   t_obs_ns if t_ns is None else t_ns)
+
+    def write_clock(self, t_ns: int) -> None:
+        self.write(M.CLOCK_TOPIC, M.CLOCK, M.clock_msg(t_ns), t_ns)
+
+    # -- lifecycle ------------------------------------------------------------------------------
+    def close(self) -> Path:
+        """Write the summary and metadata.yaml (episode metadata as ``custom_data``)."""
+        with self._lock:
+            if self.closed:
+                return self.path
+            for key, value in self.meta.items():
+                self._writer.set_custom_data(f"mix3d.{key}", str(value))
+            self._writer.close()
+            self.closed = True
+        logger.info("wrote bag %s (%d bytes of messages)", self.path, self.bytes_written)
+        return self.path
+
+    def __enter__(self) -> "EpisodeBagWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        # close even on error: what was recorded so far is still a valid bag
+        self.close()

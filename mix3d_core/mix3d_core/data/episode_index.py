@@ -1,0 +1,192 @@
+"""Per-bag index for the training dataset: step stamps, state, actions and image locations.
+
+Alignment rule (what a training sample at control step t is):
+
+* The control steps of an episode are its ``/mix3d/action_chunk`` messages, ordered by
+  ``header.stamp``; that stamp is the stamp of the observation the chunk was computed from
+  (DESIGN.md section 3).  A duplicated stamp keeps the last chunk received.
+* The action of step t, a[t], is the *first point* of step t's chunk.  The scripted expert writes
+  chunks of length 1 each step, so a[t] is exactly the executed action; a policy's chunks
+  contribute the action executed at their own step.
+* The views at step t are, per camera, the image whose ``header.stamp`` equals the step stamp, or
+  else the latest image stamped at most ``tolerance_ns`` before it; the joint state is chosen the
+  same way from ``/joint_states``.  A step with a missing view or state is dropped (and logged).
+* The instruction is the last ``/mix3d/instruction`` message, else the EpisodeEvent instruction.
+
+Only small messages are kept in memory; for images the index stores where the message lies in
+the MCAP file (file, chunk offset, channel, log time) so a view is read and decoded on access.
+Indexes are cached next to the bag (``mix3d_index.npz``, no pickle) and rebuilt when the bag
+files or the index parameters change.
+"""
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mix3d_core.data import messages as M
+from mix3d_core.data.bag_reader import BagError, bag_files
+from mix3d_core.data.mcap_scan import McapFileError, ScanResult, scan_chunks
+from mix3d_core.data.typestore import mix3d_typestore
+
+logger = logging.getLogger(__name__)
+
+INDEX_VERSION = 2
+CACHE_NAME = "mix3d_index.npz"
+
+
+@dataclass
+class EpisodeIndex:
+    bag: Path
+    files: list[Path]
+    stamps: np.ndarray        # [N] int64 step stamps (ns)
+    state: np.ndarray         # [N, d_s] float32
+    actions: np.ndarray       # [N, d_a] float32
+    img_file: np.ndarray      # [V, N] int32 index into files
+    img_offset: np.ndarray    # [V, N] int64 chunk record offset
+    img_channel: np.ndarray   # [V, N] int32 MCAP channel id
+    img_time: np.ndarray      # [V, N] int64 log time
+    instruction: str
+    task: str
+    episode_id: str
+    success: bool | None
+    truncated: bool
+    state_names: list[str]
+
+    def __len__(self) -> int:
+        return len(self.stamps)
+
+
+def _cache_key(files: list[Path], cameras: tuple[str, ...], tolerance_ns: int) -> str:
+    stats = [(f.name, f.stat().st_size, f.stat().st_mtime_ns) for f in files]
+    return json.dumps([INDEX_VERSION, stats, list(cameras), tolerance_ns])
+
+
+def _pick(stamps: np.ndarray, s: int, tolerance_ns: int) -> int:
+    """Index of the latest stamp <= s within tolerance, or -1."""
+    j = int(np.searchsorted(stamps, s, side="right")) - 1
+    return j if j >= 0 and s - stamps[j] <= tolerance_ns else -1
+
+
+def build_index(bag: str | Path, cameras: tuple[str, ...], tolerance_ns: int,
+                cache: bool = True) -> EpisodeIndex:
+    bag_dir, files = bag_files(bag)
+    key = _cache_key(files, cameras, tolerance_ns)
+    cache_path = bag_dir / CACHE_NAME
+    if cache and cache_path.is_file():
+        idx = _load_cache(cache_path, key, bag_dir, files)
+        if idx is not None:
+            return idx
+    idx = _scan(bag_dir, files, cameras, tolerance_ns)
+    if cache and not idx.truncated:
+        _save_cache(cache_path, key, idx)
+    return idx
+
+
+def _scan(bag_dir: Path, files: list[Path], cameras, tolerance_ns: int) -> EpisodeIndex:
+    ts = mix3d_typestore()
+    cam_topic = {M.image_topic(c): v for v, c in enumerate(cameras)}
+    imgs: list[list[tuple[int, int, int, int, int]]] = [[] for _ in cameras]  # stamp, file, off, ch, t
+    joints: list[tuple[int, np.ndarray]] = []
+    chunks: dict[int, np.ndarray] = {}
+    instruction, event, state_names = "", None, []
+    truncated = False
+    for fi, file in enumerate(files):
+        scan = ScanResult()
+        try:
+            for chunk in scan_chunks(file, scan):
+                for m in chunk.messages:
+                    topic = scan.channels[m.channel_id].topic
+                    if topic in cam_topic:
+                        hdr = ts.deserialize_cdr(m.data, M.IMAGE).header
+                        imgs[cam_topic[topic]].append((M.stamp_ns(hdr.stamp), fi, chunk.offset,
+                                                       m.channel_id, m.log_time))
+                    elif topic == M.JOINT_STATES_TOPIC:
+                        js = ts.deserialize_cdr(m.data, M.JOINT_STATE)
+                        joints.append((M.stamp_ns(js.header.stamp), np.asarray(js.position)))
+                        state_names = state_names or list(js.name)
+                    elif topic == M.ACTION_TOPIC:
+                        tr = ts.deserialize_cdr(m.data, M.TRAJECTORY)
+                        if tr.points:
+                            chunks[M.stamp_ns(tr.header.stamp)] = np.asarray(tr.points[0].positions)
+                    elif topic == M.INSTRUCTION_TOPIC:
+                        instruction = ts.deserialize_cdr(m.data, M.STRING).data
+                    elif topic == M.EPISODE_TOPIC:
+                        ev = ts.deserialize_cdr(m.data, scan.msgtype(m.channel_id))
+                        if event is None or ev.event == M.EVENT_END or event.event != M.EVENT_END:
+                            event = ev
+        except McapFileError as exc:
+            raise BagError(str(exc)) from exc
+        if scan.truncated:
+            truncated = True
+            logger.warning("%s: incomplete bag (writer killed?); indexed up to the last complete "
+                           "chunk (%s)", file, scan.reason)
+    if not chunks:
+        raise BagError(f"{bag_dir}: no {M.ACTION_TOPIC} messages, nothing to train on")
+    for v in imgs:
+        v.sort()
+    joints.sort(key=lambda x: x[0])
+    img_stamps = [np.array([x[0] for x in v], dtype=np.int64) for v in imgs]
+    js_stamps = np.array([x[0] for x in joints], dtype=np.int64)
+
+    rows, dropped = [], 0
+    for s in sorted(chunks):
+        js = _pick(js_stamps, s, tolerance_ns)
+        views = [_pick(st, s, tolerance_ns) for st in img_stamps]
+        if js < 0 or min(views, default=0) < 0:
+            dropped += 1
+            continue
+        rows.append((s, js, views))
+    if dropped:
+        logger.warning("%s: dropped %d of %d steps without a matching view or joint state",
+                       bag_dir, dropped, len(chunks))
+    if not rows:
+        raise BagError(f"{bag_dir}: no step has all views {list(cameras)} and a joint state")
+    V, N = len(cameras), len(rows)
+    loc = np.zeros((4, V, N), dtype=np.int64)
+    for n, (_, _, views) in enumerate(rows):
+        for v, j in enumerate(views):
+            loc[:, v, n] = imgs[v][j][1:]
+    if event is not None and not instruction:
+        instruction = event.instruction
+    return EpisodeIndex(
+        bag=bag_dir, files=files,
+        stamps=np.array([r[0] for r in rows], dtype=np.int64),
+        state=np.stack([joints[r[1]][1] for r in rows]).astype(np.float32),
+        actions=np.stack([chunks[r[0]] for r in rows]).astype(np.float32),
+        img_file=loc[0].astype(np.int32), img_offset=loc[1], img_channel=loc[2].astype(np.int32),
+        img_time=loc[3], instruction=instruction or (event.task if event else ""),
+        task=event.task if event else "", episode_id=event.episode_id if event else bag_dir.name,
+        success=bool(event.success) if event is not None and event.event == M.EVENT_END else None,
+        truncated=truncated, state_names=state_names,
+    )
+
+
+_ARRAYS = ("stamps", "state", "actions", "img_file", "img_offset", "img_channel", "img_time")
+
+
+def _save_cache(path: Path, key: str, idx: EpisodeIndex) -> None:
+    meta = dict(key=key, instruction=idx.instruction, task=idx.task, episode_id=idx.episode_id,
+                success=idx.success, state_names=idx.state_names)
+    try:
+        tmp = path.with_name(path.name + ".tmp.npz")
+        np.savez(tmp, meta=np.array(json.dumps(meta)), **{k: getattr(idx, k) for k in _ARRAYS})
+        tmp.replace(path)
+    except OSError as exc:  # read-only corpus: the index stays in memory
+        logger.debug("cannot cache index at %s: %s", path, exc)
+
+
+def _load_cache(path: Path, key: str, bag_dir: Path, files: list[Path]) -> EpisodeIndex | None:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            if meta.pop("key") != key:
+                return None
+            arrays = {k: z[k] for k in _ARRAYS}
+    except (OSError, KeyError, ValueError) as exc:
+        logger.warning("%s: ignoring unreadable index cache (%s)", path, exc)
+        return None
+    return EpisodeIndex(bag=bag_dir, files=files, truncated=False, **arrays, **meta)

@@ -1,0 +1,1 @@
+"""Closed-loop evaluation: rollouts of a policy in the sim, success statistics, reports."""

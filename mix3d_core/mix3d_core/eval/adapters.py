@@ -1,0 +1,80 @@
+"""Policies as the evaluator sees them: something that turns an observation into an action chunk.
+
+`VLAPolicyAdapter` wraps a trained `VLAPolicy`; test and baseline adapters (e.g. one wrapping the
+sim's scripted expert) implement the same two methods.
+"""
+from __future__ import annotations
+
+import time
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+
+@runtime_checkable
+class ChunkPolicy(Protocol):
+    horizon: int  # T, actions per chunk
+
+    def reset(self, task: str, instruction: str, seed: int) -> None: ...
+
+    def plan(self, obs) -> np.ndarray: ...  # [T, d_a] raw actions
+
+
+class VLAPolicyAdapter:
+    """A `VLAPolicy` in closed loop: observation -> preprocessed batch of one -> `sample_actions`.
+
+    Noise for the flow-matching sampler comes from a generator seeded per episode, so an
+    evaluation is reproducible for a given (checkpoint, seed) pair in any execution path.
+    """
+
+    def __init__(self, policy, *, num_steps: int | None = None, device: str = "cpu") -> None:
+        import torch
+
+        self.policy = policy.to(device).eval()
+        self.device = device
+        self.num_steps = num_steps
+        cfg = policy.config
+        self.horizon = int(cfg.action_horizon)
+        self.camera_names = tuple(cfg.camera_names)
+        self.image_size = cfg.image_size
+        self.action_dim = int(cfg.action_dim)
+        self._gen = torch.Generator(device="cpu")
+        self._instruction = ""
+        self.latencies_s: list[float] = []
+
+    def reset(self, task: str, instruction: str, seed: int) -> None:
+        self._gen.manual_seed(int(seed))
+        self._instruction = instruction
+
+    def plan(self, obs) -> np.ndarray:
+        import torch
+
+        from mix3d_core.obs import policy_inputs
+
+        batch = policy_inputs(obs.images, obs.joint_positions, self._instruction,
+                              self.camera_names, self.image_size)
+        batch = {k: v.to(self.device) if torch.is_tensor(v) else v for k, v in batch.items()}
+        noise = torch.randn((1, self.horizon, self.action_dim), generator=self._gen).to(self.device)
+        t0 = time.perf_counter()
+        with torch.inference_mode():
+            chunk = self.policy.sample_actions(batch, num_steps=self.num_steps, noise=noise)
+        self.latencies_s.append(time.perf_counter() - t0)
+        return chunk[0].float().cpu().numpy()                                  # [T, d_a]
+
+
+class ExpertChunkPolicy:
+    """The sim's scripted expert (privileged object poses) as a one-action-per-chunk policy:
+    the ceiling a learned policy is compared against."""
+
+    horizon = 1
+
+    def __init__(self, env) -> None:
+        from sim_bridge.expert import ScriptedExpert
+
+        self._expert = ScriptedExpert(env)
+
+    def reset(self, task: str, instruction: str, seed: int) -> None:
+        self._expert.reset()
+
+    def plan(self, obs) -> np.ndarray:
+        return np.asarray(self._expert.act(obs), dtype=np.float64)[None]     # [1, d_a]

@@ -1,0 +1,238 @@
+"""Training configuration: one frozen dataclass, YAML/JSON files, and ``key=value`` overrides.
+
+Precedence (lowest first): the dataclass defaults, the preset file ``configs/train_<preset>.yaml``,
+a user file (``--config``), then ``--set key=value`` overrides and the dedicated CLI flags. Every
+layer goes through :func:`apply_overrides`, so an unknown key or a value of the wrong type is an
+error that names the key (and the file it came from) instead of being silently dropped.
+"""
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import json
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+PRECISIONS = ("auto", "bf16", "fp32")
+DISTRIBUTED = ("auto", "none", "ddp", "deepspeed")
+
+
+class ConfigError(ValueError):
+    """A bad training-config key or value; the message names it."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    # what to train
+    preset: str = "tiny"                  # policy preset (mix3d_core.policy)
+    fusion: str = "gated"                 # fusion scheme name (mix3d_core.fusion registry)
+    data: str = ""                        # directory of episode bags
+    out: str = ""                         # checkpoint directory
+    vggt_checkpoint: str = ""             # frozen VGGT weights (e.g. from `mix3d pretrain-geometry`)
+    policy: dict = field(default_factory=dict)  # extra keyword overrides for the policy preset
+    # optimisation (paper section 5: AdamW, MLLM 1e-5, expert + fusion 1e-4, warm-up + cosine)
+    batch_size: int = 8                   # per process; global batch = batch_size x world size
+    max_steps: int = 200
+    schedule_steps: int = 0               # LR-schedule horizon; 0 = max_steps (set it to stop early
+                                          # with --max-steps and resume later on the same schedule)
+    time_budget_min: float = 0.0          # 0 = no wall-clock limit
+    lr_mllm: float = 1e-5
+    lr_expert: float = 1e-4               # action expert + fusion + any other trainable part
+    weight_decay: float = 0.01
+    betas: tuple = (0.9, 0.95)
+    eps: float = 1e-8
+    warmup_steps: int = 20
+    min_lr_ratio: float = 0.1             # cosine decays to this fraction of the peak LR
+    grad_clip: float = 1.0                # max global grad norm; 0 = off
+    precision: str = "auto"               # auto = bf16 autocast on CUDA with bf16, else fp32
+    # bookkeeping
+    seed: int = 0
+    val_fraction: float = 0.2             # fraction of episodes held out (split by episode)
+    val_every: int = 25                   # steps between validation passes
+    val_batches: int = 4                  # batches per validation pass (0 = whole split)
+    log_every: int = 5
+    save_every: int = 100                 # steps between checkpoints (always at the end too)
+    # input pipeline
+    num_workers: int = 2
+    prefetch_factor: int = 4
+    # multi-process
+    distributed: str = "auto"             # auto = DDP iff launched by torchrun with WORLD_SIZE > 1
+    deepspeed_config: str = ""            # ZeRO-2 JSON (docs/deepspeed_zero2.json)
+    ddp_find_unused: bool = True          # some fusion schemes leave parameters unused per step
+
+    def __post_init__(self) -> None:
+        positive = ("batch_size", "max_steps", "val_every", "log_every", "save_every")
+        for name in positive:
+            if getattr(self, name) < 1:
+                raise ConfigError(f"train config: {name} must be >= 1, got {getattr(self, name)}")
+        for name in ("lr_mllm", "lr_expert", "eps"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"train config: {name} must be > 0, got {getattr(self, name)}")
+        for name in ("weight_decay", "grad_clip", "time_budget_min", "warmup_steps", "schedule_steps",
+                     "val_batches", "num_workers", "seed"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"train config: {name} must be >= 0, got {getattr(self, name)}")
+        if self.prefetch_factor < 1:
+            raise ConfigError(f"train config: prefetch_factor must be >= 1, got {self.prefetch_factor}")
+        if not 0.0 <= self.min_lr_ratio <= 1.0:
+            raise ConfigError(f"train config: min_lr_ratio must be in [0, 1], got {self.min_lr_ratio}")
+        if not 0.0 <= self.val_fraction < 1.0:
+            raise ConfigError(f"train config: val_fraction must be in [0, 1), got {self.val_fraction}")
+        if len(self.betas) != 2 or not all(0.0 <= b < 1.0 for b in self.betas):
+            raise ConfigError(f"train config: betas must be two numbers in [0, 1), got {self.betas}")
+        if self.precision not in PRECISIONS:
+            raise ConfigError(f"train config: precision must be one of {PRECISIONS}, got {self.precision!r}")
+        if self.distributed not in DISTRIBUTED:
+            raise ConfigError(
+                f"train config: distributed must be one of {DISTRIBUTED}, got {self.distributed!r}")
+        if self.distributed == "deepspeed" and not self.deepspeed_config:
+            raise ConfigError("train config: distributed=deepspeed needs deepspeed_config (a JSON path)")
+
+    @classmethod
+    def tiny(cls, **overrides: Any) -> "TrainConfig":
+        return load_config("tiny", overrides=overrides)
+
+    @classmethod
+    def full(cls, **overrides: Any) -> "TrainConfig":
+        return load_config("full", overrides=overrides)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["betas"] = list(self.betas)
+        return d
+
+
+def _type_hints() -> dict[str, Any]:
+    return typing.get_type_hints(TrainConfig)
+
+
+def _coerce(key: str, value: Any, hint: Any, source: str) -> Any:
+    """`value` as the field's type, or a ConfigError naming key, value and source."""
+    def bad(expect: str) -> ConfigError:
+        return ConfigError(f"{source}: {key}={value!r} is not a valid {expect}")
+
+    if hint is bool:
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.lower() in ("true", "false", "1", "0", "yes", "no"):
+            return value.lower() in ("true", "1", "yes")
+        raise bad("bool")
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, (int, float, str)):
+            raise bad("int")
+        try:
+            f = float(value)
+        except ValueError:
+            raise bad("int") from None
+        if f != int(f):
+            raise bad("int")
+        return int(f)
+    if hint is float:
+        if isinstance(value, bool):
+            raise bad("float")
+        try:
+            return float(value)
+        except (TypeError, ValueError):
+            raise bad("float") from None
+    if hint is str:
+        if value is None:
+            return ""
+        if isinstance(value, (dict, list)):
+            raise bad("string")
+        return str(value)
+    if hint is tuple or typing.get_origin(hint) is tuple:
+        if isinstance(value, str):
+            value = yaml.safe_load(value)
+        if not isinstance(value, (list, tuple)) or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+            raise bad("list of numbers")
+        return tuple(float(v) for v in value)
+    if hint is dict or typing.get_origin(hint) is dict:
+        if not isinstance(value, dict):
+            raise bad("mapping")
+        return dict(value)
+    raise ConfigError(f"{source}: {key} has an unsupported type {hint}")  # pragma: no cover
+
+
+def apply_overrides(base: dict[str, Any], overrides: dict[str, Any], source: str) -> dict[str, Any]:
+    """Merge `overrides` into `base` (both plain dicts of TrainConfig fields) with checking.
+
+    ``policy.some_field`` keys go into the free-form ``policy`` mapping (checked by the policy).
+    """
+    hints = _type_hints()
+    out = dict(base)
+    for key, value in overrides.items():
+        if key.startswith("policy.") and len(key) > len("policy."):
+            out["policy"] = {**out.get("policy", {}), key[len("policy."):]: value}
+            continue
+        if key not in hints:
+            close = difflib.get_close_matches(key, list(hints), n=3)
+            hint = f" (did you mean {', '.join(close)}?)" if close else ""
+            raise ConfigError(f"{source}: unknown train config key {key!r}{hint}")
+        out[key] = _coerce(key, value, hints[key], source)
+    return out
+
+
+def parse_set(items: list[str] | None) -> dict[str, Any]:
+    """``["lr_mllm=3e-4", "betas=[0.9,0.99]"]`` -> dict; values are parsed as YAML scalars."""
+    result: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, raw = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"--set {item!r}: expected key=value")
+        try:
+            result[key.strip()] = yaml.safe_load(raw) if raw.strip() else ""
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"--set {item!r}: value is not valid YAML ({exc})") from None
+    return result
+
+
+def read_config_file(path: str | Path) -> dict[str, Any]:
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config file {path} does not exist")
+    text = path.read_text()
+    try:
+        data = json.loads(text) if path.suffix == ".json" else yaml.safe_load(text)
+    except (json.JSONDecodeError, yaml.YAMLError) as exc:
+        raise ConfigError(f"config file {path}: cannot parse ({exc})") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"config file {path}: top level must be a mapping, got {type(data).__name__}")
+    return data
+
+
+def preset_path(preset: str) -> Path:
+    return CONFIG_DIR / f"train_{preset}.yaml"
+
+
+def load_config(preset: str = "tiny", *, files: list[str | Path] = (),
+                overrides: dict[str, Any] | None = None,
+                overrides_source: str = "override") -> TrainConfig:
+    """Defaults <- preset file <- user files <- overrides, each layer validated by key."""
+    ppath = preset_path(preset)
+    if not ppath.is_file():
+        known = sorted(p.stem.removeprefix("train_") for p in CONFIG_DIR.glob("train_*.yaml"))
+        raise ConfigError(f"unknown training preset {preset!r} (known: {', '.join(known)})")
+    fields = {f.name: getattr(TrainConfig, f.name) for f in dataclasses.fields(TrainConfig)
+              if f.default is not dataclasses.MISSING}
+    fields["policy"] = {}
+    merged = apply_overrides(fields, {"preset": preset, **read_config_file(ppath)}, str(ppath))
+    for f in files:
+        merged = apply_overrides(merged, read_config_file(f), str(f))
+    merged = apply_overrides(merged, dict(overrides or {}), overrides_source)
+    return TrainConfig(**merged)
+
+
+def save_config(cfg: TrainConfig, path: str | Path) -> None:
+    Path(path).write_text(yaml.safe_dump(cfg.to_dict(), sort_keys=False))
+
+
+__all__ = ["TrainConfig", "ConfigError", "load_config", "parse_set", "apply_overrides",
+           "read_config_file", "save_config", "CONFIG_DIR"]

@@ -1,0 +1,113 @@
+"""From a TrainConfig to a trained checkpoint: policy, bag datasets, normalisation, resume, DDP."""
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from mix3d_core.train import distributed as D
+from mix3d_core.train import state as S
+from mix3d_core.train.config import ConfigError, TrainConfig
+from mix3d_core.train.trainer import Trainer, TrainResult
+
+logger = logging.getLogger(__name__)
+
+
+def build_policy(cfg: TrainConfig):
+    from mix3d_core.policy import VLAPolicy, preset
+
+    kw: dict[str, Any] = dict(cfg.policy)
+    kw["fusion"] = cfg.fusion
+    if cfg.vggt_checkpoint:
+        if not Path(cfg.vggt_checkpoint).exists():
+            raise FileNotFoundError(f"vggt_checkpoint {cfg.vggt_checkpoint} does not exist")
+        kw["vggt_path"] = cfg.vggt_checkpoint
+    try:
+        pcfg = preset(cfg.preset, **kw)
+    except TypeError as exc:  # an unknown policy.<key> override
+        raise ConfigError(f"policy overrides {sorted(cfg.policy)}: {exc}") from None
+    return VLAPolicy(pcfg)
+
+
+def build_datasets(cfg: TrainConfig, policy_cfg):
+    """(train, val) bag datasets shaped for the policy, split by whole episodes."""
+    from mix3d_core.data import BagDataset, DatasetConfig
+
+    if not cfg.data:
+        raise ConfigError("train config: data (a directory of episode bags) is required")
+    if not Path(cfg.data).exists():
+        raise FileNotFoundError(f"training data directory {cfg.data} does not exist")
+    dcfg = DatasetConfig(camera_names=tuple(policy_cfg.camera_names),
+                         image_size=(policy_cfg.image_size, policy_cfg.image_size),
+                         chunk_len=policy_cfg.expert.horizon)
+    ds = BagDataset(cfg.data, dcfg)
+    for bag, why in ds.skipped:
+        logger.warning("skipped bag %s: %s", bag, why)
+    if not ds.episodes:
+        raise ValueError(f"no readable episode bags in {cfg.data}")
+    train, val = ds.split(cfg.val_fraction, seed=cfg.seed)
+    logger.info("data: %d episodes (%d samples) for training, %d episodes (%d samples) held out",
+                len(train.episodes), len(train), len(val.episodes), len(val))
+    return train, val
+
+
+def fit_normalizers(policy, train_ds) -> None:
+    """Stats from the training split only (per control step, so every step counts once)."""
+    actions = torch.from_numpy(np.concatenate([e.actions for e in train_ds.episodes])).float()  # [N, d_a]
+    states = torch.from_numpy(np.concatenate([e.state for e in train_ds.episodes])).float()     # [N, d_s]
+    policy.fit_normalizers(actions[:, None], states)
+
+
+def _check_resume_compatible(cfg: TrainConfig, info: dict[str, Any], ckpt: Path) -> None:
+    old = info.get("config", {})
+    for key in ("preset", "fusion", "batch_size", "lr_mllm", "lr_expert", "warmup_steps"):
+        if key in old and old[key] != getattr(cfg, key):
+            logger.warning("resuming %s with %s=%r (checkpoint was trained with %r)",
+                           ckpt, key, getattr(cfg, key), old[key])
+    for key in ("preset", "fusion"):
+        if key in old and old[key] != getattr(cfg, key):
+            raise ConfigError(f"cannot resume {ckpt}: it was trained with {key}={old[key]!r}, "
+                              f"not {getattr(cfg, key)!r}")
+
+
+def run_training(cfg: TrainConfig, *, resume: bool = False) -> TrainResult:
+    if not cfg.out:
+        raise ConfigError("train config: out (the checkpoint directory) is required")
+    out = Path(cfg.out)
+    info = D.setup(cfg.distributed)
+    try:
+        resume_state = None
+        if S.has_state(out):
+            if not resume:
+                raise FileExistsError(f"{out} already holds a training checkpoint; pass --resume to "
+                                      "continue it or choose another --out")
+            meta = S.load_state(out, optimizer=None, scheduler=None, restore_rng=False)
+            _check_resume_compatible(cfg, meta, out)
+            resume_state = {"dir": str(out)}
+        elif resume:
+            logger.warning("--resume given but %s holds no trainer state: starting fresh", out)
+        torch.manual_seed(cfg.seed)  # identical initial weights on every rank
+        if resume_state is not None:
+            from mix3d_core.policy import VLAPolicy
+
+            policy = VLAPolicy.from_pretrained(str(out))
+        else:
+            policy = build_policy(cfg)
+        train_ds, val_ds = build_datasets(cfg, policy.config)
+        if resume_state is None:
+            fit_normalizers(policy, train_ds)
+        from mix3d_core.data import collate
+
+        trainer = Trainer(cfg, policy, train_ds, val_ds, collate_fn=collate, dist_info=info,
+                          resume_state=resume_state)
+        result = trainer.fit()
+        if info.is_main:
+            logger.info("trained to step %d (%s): %.1f samples/s, data wait %.1f%% -> %s",
+                        result.step, result.stopped_by, result.samples_per_s,
+                        100 * result.data_wait_fraction, result.checkpoint)
+        return result
+    finally:
+        D.teardown(info)

@@ -1,0 +1,183 @@
+"""camera_node: synchronised, preprocessed multi-view observations for the policy.
+
+Sources (parameter `source`):
+- `topics`: the robot's `sensor_msgs/Image` topics (one per camera name, default
+  `/camera/<name>/image_raw`); views are paired by stamp within `sync_tolerance` and the
+  observation is stamped with the reference (first) view's stamp.
+- `opencv`: `cv2.VideoCapture` per view (`devices`: a device index like "0" or a video file);
+  frames are read at `rate` Hz; a live camera is stamped with the grab time, a video file with
+  `start time + the frame's position in the file`, so stamps follow the file's timeline.
+
+Every view is converted to RGB and resized to `image_size` x `image_size`; the latest
+`/joint_states` is attached. Output: mix3d_msgs/Observation on `observation_topic`.
+"""
+from __future__ import annotations
+
+import sys
+from collections import deque
+
+import numpy as np
+
+from mix3d_ros import transport as tr
+from mix3d_ros.params import Param, ParamError
+from mix3d_ros.stage import Stage, run_stage
+
+
+class CameraNode(Stage):
+    NAME = "camera_node"
+    PARAMS = (
+        Param("source", str, "topics", "where views come from", choices=("topics", "opencv")),
+        Param("camera_names", "str[]", ["primary", "wrist"], "view names, in the policy's camera order"),
+        Param("image_topics", "str[]", ["auto"], "image topic per view; 'auto' = /camera/<name>/image_raw"),
+        Param("devices", "str[]", ["0"], "opencv source per view: device index or video file path"),
+        Param("image_size", int, 112, "square side the views are resized to (0 = keep size)", min=0),
+        Param("sync_tolerance", float, 0.01, "max stamp difference (s) between views of one observation",
+              min=0.0),
+        Param("rate", float, 5.0, "opencv read rate (Hz); <= 0 = the video's own frame rate"),
+        Param("loop_video", bool, False, "restart video files at their end"),
+        Param("joint_states_topic", str, "/joint_states", "robot joint states attached to observations"),
+    )
+
+    def monitored_inputs(self):
+        if self.p["source"] != "topics":
+            return {}
+        return {t: self.p["missing_input_timeout"] for t in self._topics()}
+
+    def _topics(self) -> list[str]:
+        names, topics = self.p["camera_names"], self.p["image_topics"]
+        if topics == ["auto"]:
+            return [f"/camera/{n}/image_raw" for n in names]
+        return topics
+
+    def setup(self) -> None:
+        names = self.p["camera_names"]
+        if not names or len(set(names)) != len(names):
+            raise ParamError(f"parameter 'camera_names' must be non-empty and unique, got {names}")
+        self.pub = tr.RawPublisher(self.node, tr.OBSERVATION, self.p["observation_topic"], tr.qos_sensor())
+        self.joint: tuple[list[str], np.ndarray, int] | None = None
+        self.subscribe(tr.JOINT_STATE, self.p["joint_states_topic"], self._on_joint, tr.qos_sensor(),
+                       monitored=False)
+        self.last_published_ns = -1
+        if self.p["source"] == "topics":
+            self._setup_topics(names)
+        else:
+            self._setup_opencv(names)
+
+    # ----------------------------------------------------------------------------- shared
+    def _on_joint(self, msg) -> None:
+        self.joint = (list(msg.name), np.array(msg.position, dtype=np.float64), tr.stamp_ns(msg.header.stamp))
+
+    def _prepare(self, rgb: np.ndarray) -> np.ndarray:
+        import cv2
+
+        size = self.p["image_size"]
+        if size and rgb.shape[:2] != (size, size):
+            rgb = cv2.resize(np.ascontiguousarray(rgb), (size, size), interpolation=cv2.INTER_AREA)
+        return np.ascontiguousarray(rgb)
+
+    def _publish(self, views: dict[str, np.ndarray], stamp_ns: int, t_start: float) -> None:
+        import time
+
+        names, pos, jstamp = self.joint if self.joint else ([], np.zeros(0), None)
+        msg = tr.observation_msg({n: self._prepare(v) for n, v in views.items()}, stamp_ns,
+                                 joint_names=names, joint_positions=pos, joint_stamp_ns=jstamp)
+        self.pub.publish(msg)
+        self.last_published_ns = stamp_ns
+        self.monitor.published(self.p["observation_topic"], time.monotonic() - t_start)
+
+    # ----------------------------------------------------------------------------- topics
+    def _setup_topics(self, names: list[str]) -> None:
+        topics = self._topics()
+        if len(topics) != len(names):
+            raise ParamError(f"parameter 'image_topics' has {len(topics)} entries for {len(names)} cameras")
+        self.frames: dict[str, deque] = {n: deque(maxlen=10) for n in names}
+        self.tol_ns = int(round(self.p["sync_tolerance"] * 1e9))
+        for name, topic in zip(names, topics):
+            self.subscribe(tr.IMAGE, topic, lambda msg, n=name: self._on_image(n, msg), tr.qos_sensor())
+
+    def _on_image(self, name: str, msg) -> None:
+        import time
+
+        t0 = time.monotonic()
+        self.frames[name].append((tr.stamp_ns(msg.header.stamp), msg))
+        ref_name = self.p["camera_names"][0]
+        for ref_stamp, ref_msg in reversed(self.frames[ref_name]):
+            if ref_stamp <= self.last_published_ns:
+                break
+            chosen = {ref_name: ref_msg}
+            for other in self.p["camera_names"][1:]:
+                best = min(self.frames[other], key=lambda f: abs(f[0] - ref_stamp), default=None)
+                if best is None or abs(best[0] - ref_stamp) > self.tol_ns:
+                    break
+                chosen[other] = best[1]
+            if len(chosen) == len(self.frames):
+                try:
+                    views = {n: tr.image_array(m) for n, m in chosen.items()}
+                except ValueError as exc:
+                    self.monitor.dropped("bad_message", str(exc))
+                    self.log.error(f"dropping observation {ref_stamp}: {exc}", throttle_duration_sec=2.0)
+                    self.last_published_ns = ref_stamp
+                    return
+                self._publish(views, ref_stamp, t0)
+                return
+
+    # ----------------------------------------------------------------------------- opencv
+    def _setup_opencv(self, names: list[str]) -> None:
+        import cv2
+
+        devices = self.p["devices"]
+        if len(devices) != len(names):
+            raise ParamError(f"parameter 'devices' has {len(devices)} entries for {len(names)} cameras")
+        self.caps, self.is_file = [], []
+        for dev in devices:
+            cap = cv2.VideoCapture(int(dev)) if dev.isdigit() else cv2.VideoCapture(dev)
+            if not cap.isOpened():
+                raise ParamError(f"parameter 'devices': cannot open '{dev}' with OpenCV")
+            self.caps.append(cap)
+            self.is_file.append(not dev.isdigit())
+        rate = self.p["rate"]
+        if rate <= 0:
+            fps = self.caps[0].get(cv2.CAP_PROP_FPS)
+            rate = fps if fps and fps > 0 else 5.0
+        self.t0_ns = self.now_ns()
+        self.ended = False
+        self.node.create_timer(1.0 / rate, self.safe(self._grab))
+
+    def _grab(self) -> None:
+        import time
+
+        import cv2
+
+        if self.ended:
+            return
+        t_start = time.monotonic()
+        grab_ns = self.now_ns()
+        views, file_ms = {}, None
+        for name, cap, is_file in zip(self.p["camera_names"], self.caps, self.is_file):
+            ok, frame = cap.read()
+            if not ok and is_file and self.p["loop_video"]:
+                cap.set(cv2.CAP_PROP_POS_FRAMES, 0)
+                self.t0_ns = grab_ns
+                ok, frame = cap.read()
+            if not ok:
+                self.ended = True
+                self.log.info(f"camera '{name}' has no more frames; stopped publishing")
+                return
+            if is_file and file_ms is None:
+                file_ms = cap.get(cv2.CAP_PROP_POS_MSEC)  # after read(): the frame's own timestamp
+            views[name] = cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
+        stamp = self.t0_ns + int(round(file_ms * 1e6)) if file_ms is not None else grab_ns
+        self._publish(views, stamp, t_start)
+
+    def destroy(self) -> None:
+        for cap in getattr(self, "caps", []):
+            cap.release()
+        super().destroy()
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_stage(CameraNode, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,154 @@
+"""Per-node health figures (rates, latencies, drop counts, missing inputs) -> diagnostic_msgs.
+
+`StageMonitor` is pure Python (a clock is injected, so it is unit-testable without ROS); a node
+calls `received` / `published` / `dropped` and periodically publishes `to_msg()` on /diagnostics.
+"""
+from __future__ import annotations
+
+import time
+from collections import Counter, deque
+from collections.abc import Callable
+
+import numpy as np
+
+OK, WARN, ERROR, STALE = 0, 1, 2, 3
+DIAGNOSTICS_TOPIC = "/diagnostics"
+
+# Why an input was dropped (counted separately; "stale" and "mismatch" come from the stamp gate).
+DROP_REASONS = ("stale", "mismatch", "bad_message", "error")
+
+
+class _Window:
+    """Event times (and optional values) over the last `window_s` seconds."""
+
+    def __init__(self, window_s: float):
+        self.window_s = window_s
+        self.events: deque[tuple[float, float]] = deque()
+        self.total = 0
+
+    def add(self, t: float, value: float = 0.0) -> None:
+        self.events.append((t, value))
+        self.total += 1
+
+    def _trim(self, now: float) -> None:
+        while self.events and now - self.events[0][0] > self.window_s:
+            self.events.popleft()
+
+    def rate(self, now: float) -> float:
+        self._trim(now)
+        return len(self.events) / self.window_s
+
+    def values(self, now: float) -> np.ndarray:
+        self._trim(now)
+        return np.asarray([v for _, v in self.events], dtype=np.float64)
+
+
+class StageMonitor:
+    """Rates of received / published messages, processing latency, drops and missing inputs.
+
+    inputs: topic -> seconds without a message after which the input counts as missing (the
+    node keeps running and reports it as WARN).
+    """
+
+    def __init__(self, name: str, inputs: dict[str, float] | None = None, window_s: float = 5.0,
+                 clock: Callable[[], float] = time.monotonic):
+        if window_s <= 0:
+            raise ValueError(f"StageMonitor window_s must be > 0, got {window_s}")
+        self.name = name
+        self.clock = clock
+        self.window_s = window_s
+        self.started = clock()
+        self.inputs = dict(inputs or {})
+        self._last_input: dict[str, float] = {}
+        self._in = {t: _Window(window_s) for t in self.inputs}
+        self._out: dict[str, _Window] = {}
+        self._latency = _Window(window_s)
+        self.drops: Counter[str] = Counter()
+        self.last_error = ""
+
+    def expect(self, topic: str, timeout_s: float) -> None:
+        """Report ``topic`` as missing when silent for ``timeout_s`` seconds."""
+        self.inputs[topic] = float(timeout_s)
+        self._in.setdefault(topic, _Window(self.window_s))
+
+    def received(self, topic: str) -> None:
+        now = self.clock()
+        self._last_input[topic] = now
+        self._in.setdefault(topic, _Window(self.window_s)).add(now)
+
+    def published(self, topic: str, latency_s: float | None = None) -> None:
+        now = self.clock()
+        self._out.setdefault(topic, _Window(self.window_s)).add(now)
+        if latency_s is not None:
+            self._latency.add(now, latency_s)
+
+    def dropped(self, reason: str, detail: str = "") -> None:
+        if reason not in DROP_REASONS:
+            raise ValueError(f"unknown drop reason {reason!r}; one of {DROP_REASONS}")
+        self.drops[reason] += 1
+        if detail:
+            self.last_error = f"{reason}: {detail}"
+
+    def missing_inputs(self) -> dict[str, float]:
+        """topic -> seconds since its last message (inf = never), for inputs past their timeout."""
+        now = self.clock()
+        out = {}
+        for topic, timeout in self.inputs.items():
+            last = self._last_input.get(topic)
+            age = float("inf") if last is None else now - last
+            if age > timeout:
+                out[topic] = age
+        return out
+
+    def published_total(self, topic: str) -> int:
+        w = self._out.get(topic)
+        return w.total if w else 0
+
+    def status(self) -> tuple[int, str, dict[str, str]]:
+        """(level, message, key/values) summarising the node now."""
+        now = self.clock()
+        values: dict[str, str] = {"uptime_s": f"{now - self.started:.1f}"}
+        for topic, w in sorted(self._in.items()):
+            values[f"rate_in {topic} (Hz)"] = f"{w.rate(now):.2f}"
+            values[f"received {topic}"] = str(w.total)
+        for topic, w in sorted(self._out.items()):
+            values[f"rate_out {topic} (Hz)"] = f"{w.rate(now):.2f}"
+            values[f"published {topic}"] = str(w.total)
+        lat = self._latency.values(now)
+        if lat.size:
+            values["latency_mean_ms"] = f"{lat.mean() * 1e3:.2f}"
+            values["latency_p90_ms"] = f"{np.percentile(lat, 90) * 1e3:.2f}"
+            values["latency_max_ms"] = f"{lat.max() * 1e3:.2f}"
+        for reason in DROP_REASONS:
+            values[f"drops_{reason}"] = str(self.drops[reason])
+        missing = self.missing_inputs()
+        values["missing_inputs"] = ",".join(sorted(missing))
+        if self.last_error:
+            values["last_error"] = self.last_error
+        if missing:
+            parts = [f"{t} ({'never received' if a == float('inf') else f'{a:.1f} s ago'})"
+                     for t, a in sorted(missing.items())]
+            return WARN, "missing input: " + ", ".join(parts), values
+        if self.drops["error"] or self.drops["bad_message"]:
+            return WARN, f"running; {self.drops['error'] + self.drops['bad_message']} inputs failed", values
+        return OK, "running", values
+
+    def to_msg(self, t_ns: int, hardware_id: str = "mix3d"):
+        """The status as a rosbags diagnostic_msgs/DiagnosticArray."""
+        from mix3d_ros.transport import DIAGNOSTIC_ARRAY, T, header_msg
+
+        level, message, values = self.status()
+        kv = T("diagnostic_msgs/msg/KeyValue")
+        st = T("diagnostic_msgs/msg/DiagnosticStatus")(
+            level=level, name=f"mix3d/{self.name}", message=message, hardware_id=hardware_id,
+            values=[kv(key=k, value=v) for k, v in values.items()])
+        return T(DIAGNOSTIC_ARRAY)(header=header_msg(t_ns), status=[st])
+
+
+def status_values(msg, name: str) -> tuple[int, str, dict[str, str]] | None:
+    """(level, message, values) of the status called ``mix3d/<name>`` in a DiagnosticArray."""
+    for st in msg.status:
+        if st.name == f"mix3d/{name}":
+            level = st.level if isinstance(st.level, int) else int.from_bytes(bytes(st.level), "little")
+            return level, st.message, {kv.key: kv.value for kv in st.values}
+    return None

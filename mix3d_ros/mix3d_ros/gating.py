@@ -1,0 +1,100 @@
+"""Stamp gating: every stage works only on inputs of one recent observation.
+
+All internal messages carry the stamp of the observation they were computed from. A stage
+tracks the newest observation stamp it has seen (`StampGate`) and drops inputs older than
+`max_age` relative to it ("stale"); a stage with two inputs (e.g. views + geometry tokens) pairs
+them by identical stamp (`StampMatcher`) and drops an input whose partner can no longer arrive
+("mismatch"). Pure Python, no ROS.
+"""
+from __future__ import annotations
+
+from collections import OrderedDict
+from typing import Any
+
+
+class StampGate:
+    """Reject stamps older than ``max_age_s`` relative to the newest observation seen."""
+
+    def __init__(self, max_age_s: float):
+        if not max_age_s > 0:
+            raise ValueError(f"max_age_s must be > 0, got {max_age_s}")
+        self.max_age_ns = int(round(max_age_s * 1e9))
+        self.newest_ns: int | None = None
+
+    def observe(self, stamp_ns: int) -> None:
+        if self.newest_ns is None or stamp_ns > self.newest_ns:
+            self.newest_ns = int(stamp_ns)
+
+    def age_ns(self, stamp_ns: int) -> int:
+        return 0 if self.newest_ns is None else self.newest_ns - int(stamp_ns)
+
+    def is_stale(self, stamp_ns: int) -> bool:
+        return self.age_ns(stamp_ns) > self.max_age_ns
+
+
+class StampMatcher:
+    """Pair items of several named streams that carry the same stamp.
+
+    ``add(stream, stamp, item)`` returns ``(matched, drops)``: ``matched`` is ``{stream: item}``
+    when every stream now has an item with that stamp (those items leave the buffer), else None;
+    ``drops`` lists ``(stream, stamp, reason)`` for items given up on: "stale" (older than the
+    gate allows) or "mismatch" (every other stream has moved past its stamp without it).
+    ``keep_unmatched``: streams whose items are context, not work (e.g. observations buffered so
+    a later geometry message can find its views) -- evicting them is not reported as a drop.
+    """
+
+    def __init__(self, streams: tuple[str, ...], gate: StampGate, capacity: int = 8,
+                 keep_unmatched: tuple[str, ...] = ()):
+        if len(streams) < 2 or len(set(streams)) != len(streams):
+            raise ValueError(f"StampMatcher needs >= 2 distinct streams, got {streams}")
+        if capacity < 1:
+            raise ValueError(f"capacity must be >= 1, got {capacity}")
+        unknown = set(keep_unmatched) - set(streams)
+        if unknown:
+            raise ValueError(f"keep_unmatched names unknown streams {sorted(unknown)}")
+        self.streams = streams
+        self.gate = gate
+        self.capacity = capacity
+        self.quiet = set(keep_unmatched)
+        self.buf: dict[str, OrderedDict[int, Any]] = {s: OrderedDict() for s in streams}
+        self.newest: dict[str, int | None] = dict.fromkeys(streams)
+
+    def add(self, stream: str, stamp_ns: int, item: Any) -> tuple[dict[str, Any] | None, list[tuple[str, int, str]]]:
+        if stream not in self.buf:
+            raise KeyError(f"unknown stream {stream!r}; streams are {self.streams}")
+        stamp_ns = int(stamp_ns)
+        drops: list[tuple[str, int, str]] = []
+        if self.gate.is_stale(stamp_ns):
+            if stream not in self.quiet:
+                drops.append((stream, stamp_ns, "stale"))
+            return None, drops + self._prune()
+        if self.newest[stream] is None or stamp_ns > self.newest[stream]:
+            self.newest[stream] = stamp_ns
+        self.buf[stream][stamp_ns] = item
+        matched = None
+        if all(stamp_ns in b for b in self.buf.values()):
+            matched = {s: b.pop(stamp_ns) for s, b in self.buf.items()}
+        return matched, drops + self._prune()
+
+    def _prune(self) -> list[tuple[str, int, str]]:
+        drops = []
+        for s, b in self.buf.items():
+            others = [self.newest[o] for o in self.streams if o != s]
+            for stamp in list(b):
+                if self.gate.is_stale(stamp):
+                    reason = "stale"
+                elif all(n is not None and n > stamp for n in others) and \
+                        not any(stamp in self.buf[o] for o in self.streams if o != s):
+                    # all partners are past this stamp and none holds it: it can never match
+                    reason = "mismatch"
+                elif len(b) > self.capacity:
+                    reason = "stale"
+                else:
+                    continue
+                del b[stamp]
+                if s not in self.quiet:
+                    drops.append((s, stamp, reason))
+        return drops
+
+    def pending(self, stream: str) -> int:
+        return len(self.buf[stream])

@@ -1,0 +1,165 @@
+"""SimEnv: the plain-Python simulated robot (reset(task, seed) -> Observation; step(action) -> StepResult)."""
+from __future__ import annotations
+
+import logging
+
+import mujoco
+import numpy as np
+
+from .cameras import CameraRig
+from .config import SimConfig
+from .controller import ArmController
+from .model import build_model
+from .objects import OBJECTS
+from .rotations import mat_to_quat, top_down
+from .tasks import TaskSpec, apply_placement, get_task, placed_now, sample_placement
+from .types import JOINT_NAMES, Observation, StepResult
+
+log = logging.getLogger(__name__)
+
+
+class SimEnv:
+    """A WidowX-like arm on a table with Bridge-style tasks. All state lives on the instance.
+
+    `step` takes the 7-D BridgeV2 action (or, with control_mode="joint_pos", 6 arm joint positions
+    + gripper), runs `cfg.substeps` physics steps while ramping the joint targets, and reports
+    success once the task's placement check has held for `success_hold_steps` control steps.
+    """
+
+    def __init__(self, config: SimConfig | None = None) -> None:
+        self.cfg = config or SimConfig()
+        self.model, self.index = build_model(self.cfg)
+        self.data = mujoco.MjData(self.model)
+        self.controller = ArmController(self.model, self.index, self.cfg)
+        self._cams = (CameraRig(self.model, self.index.camera_ids, self.cfg.cameras, self.cfg.image_width,
+                                self.cfg.image_height, depth=self.cfg.render_depth, shadows=self.cfg.shadows)
+                      if self.cfg.render else None)
+        self._home_q = self._solve_home()
+        self.task: TaskSpec = get_task(self.cfg.default_task)
+        self.seed = 0
+        self.active_objects: tuple[str, ...] = ()
+        self.step_count = 0
+        self._hold = 0
+        self.success = False
+        self.done = False
+
+    # RobotInterface ---------------------------------------------------------------------------
+    @property
+    def joint_names(self) -> list[str]:
+        return list(JOINT_NAMES)
+
+    @property
+    def instruction(self) -> str:
+        return self.task.instruction
+
+    def reset(self, task: str | None = None, seed: int = 0) -> Observation:
+        if task is not None:
+            self.task = get_task(task)
+        self.seed = int(seed)
+        rng = np.random.default_rng(self.seed)
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        d.qpos[self.index.joint_qpos[:6]] = self._home_q
+        open_q = self.index.gripper_open
+        d.qpos[self.index.joint_qpos[6]] = open_q[0]
+        d.qpos[self.index.joint_qpos[7]] = -open_q[0] if len(open_q) == 1 else open_q[1]
+        placement = sample_placement(self.task, rng, self.cfg.num_distractors)
+        apply_placement(m, d, self.index, placement)
+        self.active_objects = placement.active
+        self.controller.q_cmd = self._home_q.copy()
+        self.controller.gripper_cmd = 1.0
+        self.controller.write_ctrl(d, self._home_q, 1.0)
+        mujoco.mj_forward(m, d)
+        for _ in range(self.cfg.settle_steps):
+            mujoco.mj_step(m, d)
+        d.time = 0.0
+        self.step_count, self._hold, self.success, self.done = 0, 0, False, False
+        return self.observe()
+
+    def step(self, action: np.ndarray) -> StepResult:
+        action = np.asarray(action, dtype=np.float64).reshape(-1)
+        if action.shape != (7,) or not np.all(np.isfinite(action)):
+            raise ValueError(f"SimEnv.step: action must be 7 finite numbers, got shape {action.shape}: {action}")
+        if self.cfg.control_mode == "ee_delta":
+            q_target, grip = self.controller.ee_delta_targets(self.data, action)
+        else:
+            q_target, grip = self.controller.joint_targets(action)
+        self._run(q_target, grip)
+        self.step_count += 1
+        self._hold = self._hold + 1 if placed_now(self.model, self.data, self.index, self.task) else 0
+        self.success = self._hold >= self.cfg.success_hold_steps
+        self.done = self.step_count >= self.cfg.max_steps or (self.success and self.cfg.terminate_on_success)
+        return StepResult(self.observe(), self.success, self.done)
+
+    def close(self) -> None:
+        if self._cams is not None:
+            self._cams.close()
+            self._cams = None
+
+    # internals --------------------------------------------------------------------------------
+    def _run(self, q_target: np.ndarray, grip: float) -> None:
+        """Ramp the joint targets over the first part of the control period, then hold and settle."""
+        q_start = self.controller.q_cmd.copy()
+        n = self.cfg.substeps
+        ramp = max(1, int(round(self.cfg.interp_fraction * n)))
+        for i in range(n):
+            a = min(1.0, (i + 1) / ramp)
+            self.controller.write_ctrl(self.data, q_start + a * (q_target - q_start), grip)
+            mujoco.mj_step(self.model, self.data)
+        self.controller.q_cmd = q_target.copy()
+        self.controller.gripper_cmd = grip
+
+    def _solve_home(self) -> np.ndarray:
+        """Home = a top-down pose above the table, by IK from the robot file's home keyframe or,
+        if that converges worse, from an elbow-up reaching pose (upper arm up, wrist pitched down)."""
+        mujoco.mj_kinematics(self.model, self.data)
+        R_base = self.controller.base_frame(self.data)
+        pos = self.data.xpos[self.index.base_body] + R_base @ np.asarray(self.cfg.home_ee_pos)
+        rot = R_base @ top_down(0.0)
+        best, best_err = None, np.inf
+        for seed in (self.index.home_qpos[:6], np.array([0.0, 0.0, 0.0, 0.0, np.pi / 2, 0.0])):
+            q = seed
+            for _ in range(4):  # a few restarts of the bounded-iteration solver
+                q = self.controller.ik(pos, rot, q)
+            p, R = self.controller.fk(q)
+            err = np.linalg.norm(p - pos) + 0.1 * np.linalg.norm(R - rot)
+            if err < best_err:
+                best, best_err = q, err
+        if best_err > 5e-3:
+            log.warning("home pose %s reached only to %.4f (position + 0.1 * rotation error)", pos, best_err)
+        return best
+
+    def render(self) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        if self._cams is None:
+            return {}, {}
+        return self._cams.render(self.data)
+
+    def observe(self) -> Observation:
+        d, idx = self.data, self.index
+        images, depth = self.render()
+        cameras = self._cams.camera_models(d) if self._cams is not None else {}
+        site_rot = d.site_xmat[idx.site].reshape(3, 3)
+        ee = np.concatenate([d.site_xpos[idx.site], mat_to_quat(site_rot)])
+        return Observation(
+            images=images, depth=depth, cameras=cameras, joint_names=list(JOINT_NAMES),
+            joint_positions=d.qpos[idx.joint_qpos].copy(), joint_velocities=d.qvel[idx.joint_dof].copy(),
+            ee_pose=ee, time=float(d.time), step=self.step_count,
+            extras={"task": self.task.task_id, "instruction": self.task.instruction, "seed": self.seed},
+        )
+
+    # privileged state for the scripted expert and tests -----------------------------------------
+    def object_position(self, name: str) -> np.ndarray:
+        return self.data.xpos[self.index.object_bodies[name]].copy()
+
+    def table_objects_ok(self) -> bool:
+        """True while every object on the table is above the table top and every parked one is parked."""
+        for name in OBJECTS:
+            z = self.object_position(name)[2]
+            if name in self.active_objects and z < -0.005:
+                return False
+            if name not in self.active_objects and z < -0.45:
+                return False
+        return True
+
+    def warnings(self) -> dict[str, int]:
+        return {mujoco.mjtWarning(i).name: int(w.number) for i, w in enumerate(self.data.warning) if w.number}

@@ -1,0 +1,116 @@
+"""DiT flow-matching action expert: shapes, styles, masking, flow-matching maths, determinism."""
+from __future__ import annotations
+
+import pytest
+import torch
+
+from mix3d_core.fusion import Conditioning
+from mix3d_core.models.action_expert import ActionExpert, ActionExpertConfig
+
+B, T, DA, DS, D = 2, 6, 7, 8, 32
+
+
+def cfg(**kw):
+    return ActionExpertConfig(action_dim=DA, state_dim=DS, horizon=T, hidden_dim=32, num_layers=3,
+                              num_heads=4, cond_dim=D, **kw)
+
+
+def cond(n=1, L=5):
+    return Conditioning([torch.randn(B, L, D) for _ in range(n)], [torch.ones(B, L, dtype=torch.bool)] * n)
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="hidden_dim"):
+        ActionExpertConfig(hidden_dim=30, num_heads=4)
+    with pytest.raises(ValueError, match="horizon"):
+        ActionExpertConfig(horizon=0)
+    assert ActionExpertConfig.full().num_layers == 16
+
+
+def test_groot_and_pi_style_shapes():
+    torch.manual_seed(0)
+    e = ActionExpert(cfg())
+    x, s, tau = torch.randn(B, T, DA), torch.randn(B, DS), torch.rand(B)
+    assert e(x, tau, s, cond(1)).shape == (B, T, DA)
+    assert e(x, tau, s, cond(3)).shape == (B, T, DA)
+    with pytest.raises(ValueError, match="pi-style conditioning has 2 layers"):
+        e(x, tau, s, cond(2))
+
+
+def test_pi_style_block_i_attends_layer_i():
+    torch.manual_seed(0)
+    e = ActionExpert(cfg()).eval()
+    x, s, tau = torch.randn(B, T, DA), torch.randn(B, DS), torch.rand(B)
+    c = cond(3)
+    base = e(x, tau, s, c)
+    seen = []
+    for blk in e.blocks:
+        blk.cross_attn.register_forward_hook(lambda m, a, o: seen.append(a[1]))
+    e(x, tau, s, c)
+    assert all(seen[i] is c.tokens[i] for i in range(3))
+    c.tokens[2] = c.tokens[2] + 1.0
+    assert not torch.allclose(e(x, tau, s, c), base)
+
+
+def test_cond_padding_is_ignored():
+    torch.manual_seed(0)
+    e = ActionExpert(cfg()).eval()
+    x, s, tau = torch.randn(B, T, DA), torch.randn(B, DS), torch.rand(B)
+    toks = torch.randn(B, 5, D)
+    mask = torch.tensor([[1, 1, 1, 0, 0], [1, 1, 1, 1, 1]], dtype=torch.bool)
+    a = e(x, tau, s, Conditioning([toks], [mask]))
+    toks2 = toks.clone()
+    toks2[0, 3:] = 50.0
+    torch.testing.assert_close(e(x, tau, s, Conditioning([toks2], [mask])), a)
+
+
+def test_extra_cross_attention_is_summed_and_required():
+    torch.manual_seed(0)
+    e = ActionExpert(cfg(extra_cross_attn=True)).eval()
+    x, s, tau = torch.randn(B, T, DA), torch.randn(B, DS), torch.rand(B)
+    c = cond(1)
+    with pytest.raises(ValueError, match="no extra"):
+        e(x, tau, s, c)
+    c1 = Conditioning(c.tokens, c.mask, extra=torch.randn(B, 4, D))
+    c2 = Conditioning(c.tokens, c.mask, extra=torch.randn(B, 4, D))
+    assert not torch.allclose(e(x, tau, s, c1), e(x, tau, s, c2))
+
+
+def test_loss_is_flow_matching_mse_with_mask():
+    torch.manual_seed(0)
+    e = ActionExpert(cfg())
+    a, s, c = torch.randn(B, T, DA), torch.randn(B, DS), cond()
+    eps, tau = torch.randn(B, T, DA), torch.tensor([0.3, 0.8])
+    mask = torch.ones(B, T, dtype=torch.bool)
+    mask[1, 4:] = False
+    x_tau = (1 - tau)[:, None, None] * eps + tau[:, None, None] * a
+    err = (e(x_tau, tau, s, c) - (a - eps)).pow(2)
+    expected = err[mask].mean()
+    torch.testing.assert_close(e.loss(a, s, c, mask, noise=eps, tau=tau), expected)
+    assert not torch.allclose(e.loss(a, s, c, None, noise=eps, tau=tau), expected)
+
+
+def test_tau_distribution_is_beta_1p5_1():
+    torch.manual_seed(0)
+    t = ActionExpert(cfg()).sample_tau(20000, torch.device("cpu"))
+    assert 0 <= t.min() and t.max() <= 1
+    assert abs(t.mean().item() - 0.6) < 0.01  # Beta(1.5, 1) mean = 1.5 / 2.5
+    assert abs(t.var().item() - 1.5 / 21.875) < 0.005  # ab / ((a+b)^2 (a+b+1)) = 1.5 / 21.875
+
+
+def test_euler_sampling_steps_and_determinism():
+    torch.manual_seed(0)
+    e = ActionExpert(cfg()).eval()
+    s, c, noise = torch.randn(B, DS), cond(), torch.randn(B, T, DA)
+    calls = []
+    h = e.register_forward_hook(lambda m, a, o: calls.append(a[1].clone()))
+    out = e.sample(s, c, noise)
+    h.remove()
+    assert len(calls) == 4 and torch.allclose(calls[-1], torch.full((B,), 0.75))
+    torch.testing.assert_close(e.sample(s, c, noise), out)
+    # manual Euler
+    x = noise
+    for k in range(4):
+        x = x + 0.25 * e(x, torch.full((B,), k / 4), s, c)
+    torch.testing.assert_close(out, x)
+    assert e.sample(s, c, noise, num_steps=2).shape == (B, T, DA)

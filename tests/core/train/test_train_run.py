@@ -1,0 +1,85 @@
+"""A short tiny training run on synthetic episode bags (real policy, dataset and CLI)."""
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from mix3d_core.cli.main import main as mix3d
+from mix3d_core.train import state as S
+
+pytestmark = pytest.mark.slow
+
+COMMON = ["--set", "batch_size=4", "--set", "num_workers=1", "--set", "warmup_steps=4",
+          "--set", "log_every=1", "--set", "val_every=10", "--set", "schedule_steps=20",
+          "--set", "val_batches=3", "--set", "save_every=1000"]
+
+
+@pytest.fixture(scope="module")
+def bags(tmp_path_factory):
+    from mix3d_core.data.synthetic import write_episode
+
+    root = tmp_path_factory.mktemp("bags")
+    for i in range(5):
+        write_episode(root, f"ep{i}", steps=8, hw=(32, 32), seed=i)
+    return root
+
+
+def _train(bags, out, steps, *extra):
+    rc = mix3d(["train", "--preset", "tiny", "--fusion", "gated", "--data", str(bags), "--out", str(out),
+                "--max-steps", str(steps), *COMMON, *extra])
+    assert rc == 0
+    return json.loads((out / S.STATE_JSON).read_text())
+
+
+def test_short_run_lowers_val_loss_and_resume_continues_schedule(bags, tmp_path):
+    full = _train(bags, tmp_path / "full", 20)
+    val = [r["val_total"] for r in full["val_history"]]
+    assert [r["step"] for r in full["val_history"]] == [0, 10, 20]
+    assert val[-1] < val[0], f"validation loss did not fall: {val}"
+    assert (tmp_path / "full" / "loss_curve.png").stat().st_size > 1000
+    assert {"action", "total"} <= set(full["history"][0])  # action loss logged on its own
+
+    # interrupted at step 10, then resumed to 20: same step count and the same LR at every step
+    part = _train(bags, tmp_path / "part", 10)
+    assert part["step"] == 10
+    resumed = _train(bags, tmp_path / "part", 20, "--resume")
+    assert resumed["step"] == 20
+    assert [r["step"] for r in resumed["history"]] == list(range(1, 21))
+    for key in ("lr_mllm", "lr_expert"):
+        assert [r[key] for r in resumed["history"]] == pytest.approx([r[key] for r in full["history"]])
+    assert resumed["history"][9]["lr_expert"] > resumed["history"][19]["lr_expert"]  # cosine decays
+    # same data order and noise after the restart: the resumed losses track the uninterrupted run
+    assert [r["total"] for r in resumed["history"][10:]] == pytest.approx(
+        [r["total"] for r in full["history"][10:]], rel=1e-3)
+
+    # writing into a finished checkpoint without --resume is refused
+    assert mix3d(["train", "--data", str(bags), "--out", str(tmp_path / "full"), "--max-steps", "2"]) == 2
+
+
+def test_checkpoint_loads_and_reproduces_actions(bags, tmp_path):
+    from mix3d_core.data import collate
+    from mix3d_core.policy import VLAPolicy
+    from mix3d_core.train.config import load_config
+    from mix3d_core.train.run import build_datasets, build_policy, fit_normalizers
+    from mix3d_core.train.trainer import Trainer
+
+    cfg = load_config("tiny", overrides={"data": str(bags), "out": str(tmp_path / "ck"), "max_steps": 3,
+                                         "batch_size": 4, "num_workers": 0, "val_batches": 1})
+    policy = build_policy(cfg)
+    train_ds, val_ds = build_datasets(cfg, policy.config)
+    assert set(e.instruction for e in val_ds.episodes) and not (
+        {id(e) for e in val_ds.episodes} & {id(e) for e in train_ds.episodes})
+    fit_normalizers(policy, train_ds)
+    result = Trainer(cfg, policy, train_ds, val_ds, collate_fn=collate).fit()
+    assert result.step == 3 and result.samples_per_s > 0
+    loaded = VLAPolicy.from_pretrained(str(tmp_path / "ck"))
+    batch = collate([val_ds[0], val_ds[1]])
+    obs = {k: batch[k] for k in ("images", "instruction", "state")}
+    noise = torch.randn(2, policy.config.expert.horizon, policy.config.expert.action_dim)
+    policy.eval()
+    with torch.no_grad():
+        a = policy.sample_actions(obs, noise=noise)
+        b = loaded.sample_actions(obs, noise=noise)
+    assert torch.allclose(a, b, atol=1e-5)
