@@ -13,6 +13,7 @@ NODES = {
     "encoder_node": "mix3d_ros.encoder_node:main",
     "action_node": "mix3d_ros.action_node:main",
     "policy_node": "mix3d_ros.policy_node:main",
+    "recorder_node": "mix3d_ros.recorder_node:main",
 }
 
 setup(
@@ -34,6 +35,8 @@ setup(
         "console_scripts": [f"{name} = {target}" for name, target in NODES.items()],
         # verbs of the `mix3d` command that need ROS live here, so mix3d_core never imports rclpy
         "mix3d.verbs": ["plumbing-check = mix3d_ros.cli_verbs:register_plumbing_check",
-                        "up = mix3d_ros.cli_up:register"],
+                        "up = mix3d_ros.cli_up:register",
+                        "record = mix3d_ros.cli_record:register_record",
+                        "replay = mix3d_ros.cli_record:register_replay"],
     },
 )

@@ -26,6 +26,7 @@ NOISE_PARAMS = (
     Param("noise_seed", int, -1, "flow noise seed; >= 0 makes noise a function of (seed, observation "
           "stamp), so equal observations give equal chunks; -1 = random", min=-1),
     Param("num_steps", int, 0, "Euler denoising steps (0 = the checkpoint's default)", min=0),
+    Param("action_topic", str, ACTION_TOPIC, "output action chunks (trajectory_msgs/JointTrajectory)"),
 )
 
 
@@ -72,13 +73,13 @@ class PolicyStage(Stage):
 
     # --- outputs ------------------------------------------------------------------------------
     def chunk_publisher(self):
-        return tr.RawPublisher(self.node, tr.TRAJECTORY, ACTION_TOPIC, tr.qos_reliable(depth=1))
+        return tr.RawPublisher(self.node, tr.TRAJECTORY, self.p["action_topic"], tr.qos_reliable(depth=1))
 
     def denoise_and_publish(self, pub, cond, state, stamp: int, t0: float) -> None:
         noise = policy_io.noise_for(self.policy, stamp, self.p["noise_seed"])
         actions = self.policy.denoise(cond, state, noise, self.p["num_steps"] or None)  # [1, T, d_a]
         pub.publish(policy_io.chunk_msg(self.policy, actions, stamp))
-        self.monitor.published(ACTION_TOPIC, time.monotonic() - t0)
+        self.monitor.published(self.p["action_topic"], time.monotonic() - t0)
 
     def state_tensor(self, q: np.ndarray) -> Any:
         import torch

@@ -34,7 +34,7 @@ class SimConfig:
     # control
     control_mode: str = "ee_delta"
     control_hz: float = 5.0
-    physics_dt: float = 0.002
+    physics_dt: float = 0.004  # 50 physics steps per 5 Hz control step; grasps stay stable
     interp_fraction: float = 0.6  # share of a control period spent ramping joint targets
     max_delta_pos: float = 0.05  # m per control step, per axis
     max_delta_rot: float = 0.3  # rad per control step, per axis

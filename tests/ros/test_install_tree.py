@@ -21,6 +21,11 @@ PACKAGES = ("mix3d_ros", "sim_bridge")
 START_ARGS: dict[str, list[str]] = {
     "plumbing_check": ["--timeout", "20"],
 }
+# Executables that must refuse to start without a parameter the test cannot give (a policy
+# checkpoint): exit code and a word their message must contain.
+EXPECTED_EXIT: dict[str, tuple[int, str]] = {
+    exe: (2, "checkpoint") for exe in ("geometry_node", "encoder_node", "action_node", "policy_node")
+}
 
 
 def _console_scripts(pkg: str) -> list[str]:
@@ -52,6 +57,10 @@ def test_executable_where_ros2_run_looks_and_starts(pkg, exe):
             os.killpg(proc.pid, signal.SIGINT)
             proc.wait(timeout=10)
             assert proc.returncode in (0, -signal.SIGINT, 130), proc.stdout.read()
+        elif exe in EXPECTED_EXIT:
+            code, word = EXPECTED_EXIT[exe]
+            out = proc.stdout.read()
+            assert proc.returncode == code and word in out, out
         else:
             assert proc.returncode == 0, proc.stdout.read()
     finally:

@@ -1,10 +1,32 @@
 """Episodes as rosbag2 (MCAP) bags: writing, reading, training samples, LeRobot export/import.
 
 Never imports rclpy: everything here works without a ROS graph (rosbags + mcap).
+The names below are loaded on first use (PEP 562), so importing a light submodule such as
+``mix3d_core.data.messages`` (the recorder, the replay) does not pull in torch via the dataset.
 """
-from mix3d_core.data.bag_reader import BagError, BagReader, EpisodeInfo, RawMessage, open_bag
-from mix3d_core.data.bag_writer import BagWriterConfig, EpisodeBagWriter
-from mix3d_core.data.dataset import BagDataset, DatasetConfig, Stats, collate, find_bags
+from __future__ import annotations
 
-__all__ = ["BagDataset", "BagError", "BagReader", "BagWriterConfig", "DatasetConfig", "EpisodeBagWriter",
-           "EpisodeInfo", "RawMessage", "Stats", "collate", "find_bags", "open_bag"]
+import importlib
+
+_EXPORTS = {
+    "BagError": "bag_reader", "BagReader": "bag_reader", "EpisodeInfo": "bag_reader",
+    "RawMessage": "bag_reader", "open_bag": "bag_reader",
+    "BagWriterConfig": "bag_writer", "EpisodeBagWriter": "bag_writer",
+    "BagDataset": "dataset", "DatasetConfig": "dataset", "Stats": "dataset", "collate": "dataset",
+    "find_bags": "dataset",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))

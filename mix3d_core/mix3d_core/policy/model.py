@@ -163,9 +163,11 @@ class VLAPolicy(nn.Module):
         return self.denoise(self.encode(obs), obs["state"], noise, num_steps)
 
     # ---- training ---------------------------------------------------------------------------
-    def compute_loss(self, batch: dict[str, Any]) -> Tensor:
+    def compute_loss(self, batch: dict[str, Any], *, noise: Tensor | None = None,
+                     tau: Tensor | None = None) -> Tensor:
         """Flow-matching action loss + the scheme's weighted aux losses (scalar). The parts are
-        in `self.last_losses` ({"action", <aux names>, "total"})."""
+        in `self.last_losses` ({"action", <aux names>, "total"}). `noise` [B, T, d_a] / `tau` [B]
+        fix the flow sample (default: fresh N(0, I) noise and tau ~ Beta)."""
         self._check_obs(batch)
         for key in ("actions",):
             if key not in batch:
@@ -173,7 +175,7 @@ class VLAPolicy(nn.Module):
         cond = self._condition(batch, self.geometry(batch["images"]))
         actions = self.action_norm.normalize(batch["actions"].float())
         state = self.state_norm.normalize(batch["state"].float())
-        action_loss = self.expert.loss(actions, state, cond, batch.get("action_mask"))
+        action_loss = self.expert.loss(actions, state, cond, batch.get("action_mask"), noise=noise, tau=tau)
         total = action_loss
         parts = {"action": float(action_loss.detach())}
         weights = self.fusion.aux_weights()

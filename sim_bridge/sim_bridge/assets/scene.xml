@@ -7,7 +7,7 @@
 -->
 <mujoco model="mix3d_tabletop">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.002" integrator="implicitfast" cone="elliptic" impratio="10"
+  <option timestep="0.004" integrator="implicitfast" cone="elliptic" impratio="10"
           solver="Newton" iterations="50" ls_iterations="20"/>
   <size memory="20M"/>
 

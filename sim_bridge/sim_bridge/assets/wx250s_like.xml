@@ -71,7 +71,7 @@
   </worldbody>
 
   <equality>
-    <joint joint1="left_finger" joint2="right_finger" polycoef="0 -1 0 0 0" solref="0.005 1"/>
+    <joint joint1="left_finger" joint2="right_finger" polycoef="0 -1 0 0 0" solref="0.01 1"/>
   </equality>
 
   <actuator>

@@ -1,0 +1,136 @@
+"""End-to-end latency observation -> action chunk: four-node graph vs policy_node vs direct call.
+
+One tiny random checkpoint, one run: (1) `policy.sample_actions` called directly in this process
+on the same observations (the floor), (2) geometry_node -> encoder_node -> action_node as three
+processes, (3) policy_node. For (2) and (3) the latency is from publishing a mix3d_msgs/Observation
+here to receiving its /mix3d/action_chunk here (matched by stamp); observations are spaced so
+nothing queues. The graphs run one after the other so they do not compete for the CPU.
+Prints one JSON object. Usage: python benchmarks/bench_graph_latency.py [--iters 15]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+
+from mix3d_ros import transport as tr  # noqa: E402
+from mix3d_ros.graph_tools import Probe, fake_observation, node_command, save_tiny_checkpoint  # noqa: E402
+
+S = 1_000_000_000
+CHUNKS = "/bench/action_chunk"
+
+
+def _stats(ms: list[float]) -> dict:
+    a = np.asarray(ms)
+    return {"median_ms": round(float(np.median(a)), 3), "p90_ms": round(float(np.percentile(a, 90)), 3),
+            "n": int(a.size)}
+
+
+def direct(ckpt: str, iters: int, threads: int) -> dict:
+    import torch
+
+    from mix3d_core.policy import VLAPolicy
+    from mix3d_ros import policy_io
+
+    torch.set_num_threads(threads)
+    policy = VLAPolicy.from_pretrained(ckpt).eval()
+    call, with_io = [], []
+    for k in range(iters + 3):
+        msg = fake_observation(k * S, seed=k)
+        t0 = time.perf_counter()
+        images, names, q = tr.observation_arrays(msg)
+        obs = policy_io.policy_obs(policy, images, names, "pick up the cube", q)
+        t1 = time.perf_counter()
+        policy.sample_actions(obs, noise=policy_io.noise_for(policy, k * S, 0))
+        t2 = time.perf_counter()
+        if k >= 3:
+            call.append((t2 - t1) * 1e3)
+            with_io.append((t2 - t0) * 1e3)
+    return {"sample_actions": _stats(call), "with_preprocessing": _stats(with_io)}
+
+
+def graph(exes: list[str], ckpt: str, iters: int, threads: int, log_dir: str, period: float) -> dict:
+    params = {"checkpoint": ckpt, "threads": threads, "instruction": "pick up the cube", "noise_seed": 0,
+              "action_topic": CHUNKS}
+    procs = []
+    for exe in exes:
+        p = dict(params)
+        if exe in ("geometry_node",):
+            p = {k: v for k, v in p.items() if k not in ("instruction", "noise_seed", "action_topic")}
+        elif exe == "encoder_node":
+            p = {k: v for k, v in p.items() if k not in ("noise_seed", "action_topic")}
+        elif exe == "action_node":
+            p = {k: v for k, v in p.items() if k != "instruction"}
+        log = open(os.path.join(log_dir, f"{exe}.log"), "w")
+        procs.append(subprocess.Popen(node_command(exe, None, p, log_dir), stdout=log, stderr=subprocess.STDOUT,
+                                      start_new_session=True, env=os.environ | {"OMP_NUM_THREADS": str(threads)}))
+    arrivals: dict[int, float] = {}
+    try:
+        with Probe("bench_graph_probe") as probe:
+            probe.listen(tr.TRAJECTORY, CHUNKS, tr.qos_reliable(10),
+                         on_msg=lambda m: arrivals.setdefault(tr.stamp_ns(m.header.stamp), time.perf_counter()))
+            pub = probe.publisher(tr.OBSERVATION, "/mix3d/observation", tr.qos_sensor())
+            k, deadline = 0, time.monotonic() + 120
+            while not arrivals and time.monotonic() < deadline:  # start-up: model loads
+                pub.publish(fake_observation(k * S, seed=k))
+                k += 1
+                time.sleep(0.5)
+            if not arrivals:
+                raise RuntimeError(f"{exes}: no chunk within 120 s; logs in {log_dir}")
+            time.sleep(1.0)
+            sent: dict[int, float] = {}
+            for i in range(iters + 2):
+                stamp = (10_000 + i) * S
+                msg = fake_observation(stamp, seed=i)
+                sent[stamp] = time.perf_counter()
+                pub.publish(msg)
+                time.sleep(period)
+            time.sleep(1.0)
+        lat = [(arrivals[s] - t) * 1e3 for s, t in sent.items() if s in arrivals][2:]
+        return {"latency": _stats(lat), "received": len(lat), "sent": iters}
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGINT)
+        for p in procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--iters", type=int, default=15)
+    parser.add_argument("--threads", type=int, default=1, help="torch threads per process")
+    parser.add_argument("--period", type=float, default=0.5, help="seconds between observations")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        ckpt = save_tiny_checkpoint(os.path.join(tmp, "ckpt"), seed=0)
+        out = {"preset": "tiny", "threads_per_process": args.threads}
+        out["direct"] = direct(ckpt, args.iters, args.threads)
+        out["four_node"] = graph(["geometry_node", "encoder_node", "action_node"], ckpt, args.iters,
+                                 args.threads, tmp, args.period)
+        out["policy_node"] = graph(["policy_node"], ckpt, args.iters, args.threads, tmp, args.period)
+    d = out["direct"]["sample_actions"]["median_ms"]
+    dio = out["direct"]["with_preprocessing"]["median_ms"]
+    four, fused = out["four_node"]["latency"]["median_ms"], out["policy_node"]["latency"]["median_ms"]
+    out["overhead_four_node_vs_direct_pct"] = round((four / d - 1) * 100, 1)
+    out["overhead_policy_node_vs_direct_pct"] = round((fused / d - 1) * 100, 1)
+    out["overhead_four_node_vs_direct_with_preprocessing_pct"] = round((four / dio - 1) * 100, 1)
+    out["goal_four_node_overhead_le_10pct"] = bool(four <= 1.10 * d)
+    print(json.dumps(out, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,46 @@
+"""`mix3d collect`: scripted-expert episodes from the sim, written as bags."""
+from __future__ import annotations
+
+import sys
+
+
+def register(sub) -> None:
+    p = sub.add_parser("collect", help="record scripted-expert episodes from the sim as bags")
+    p.add_argument("--tasks", default="all", help="'all' or a comma list of task ids")
+    p.add_argument("--episodes", type=int, required=True, help="episodes per task")
+    p.add_argument("--out", required=True, help="directory for the episode bags")
+    p.add_argument("--seed", type=int, default=0, help="first seed (episode i of a task uses seed + i)")
+    p.add_argument("--image-size", type=int, default=224, help="camera width = height (pixels)")
+    p.add_argument("--max-steps", type=int, default=None, help="episode step limit (default: the sim's)")
+    p.add_argument("--live", action="store_true",
+                   help="run sim_node + expert + recorder on a real ROS graph (needs mix3d_ros)")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from mix3d_core.train.collect import collect, parse_tasks
+
+    try:
+        tasks = parse_tasks(args.tasks)
+    except ValueError as exc:
+        print(f"mix3d collect: {exc}", file=sys.stderr)
+        return 2
+    if args.live:
+        # The ROS side runs in a child process: the mix3d process itself never imports rclpy.
+        import subprocess
+
+        cmd = [sys.executable, "-m", "mix3d_ros.collect_live", "--tasks", ",".join(tasks),
+               "--episodes", str(args.episodes), "--out", args.out, "--seed", str(args.seed),
+               "--image-size", str(args.image_size)]
+        if args.max_steps:
+            cmd += ["--max-steps", str(args.max_steps)]
+        return subprocess.call(cmd)
+    try:
+        records = collect(tasks, args.episodes, args.out, seed=args.seed,
+                          image_size=args.image_size, max_steps=args.max_steps)
+    except (ValueError, FileExistsError) as exc:
+        print(f"mix3d collect: {exc}", file=sys.stderr)
+        return 2
+    ok = sum(r.success for r in records)
+    print(f"collected {len(records)} episodes ({ok} successful) into {args.out}")
+    return 0

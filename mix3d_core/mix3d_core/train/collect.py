@@ -1,0 +1,141 @@
+"""Expert demonstrations -> episode bags, in-process (no ROS graph).
+
+The scripted expert drives `sim_bridge.SimEnv`; every control step writes /clock, the
+observation (cameras, camera_info, joint states) and the expert's action as a one-step chunk
+stamped with that observation, between START/END episode events carrying task, seed and
+success; the final observation (after the last action) is written too, as the robot publishes it. Failed
+expert episodes are kept (success = false in the END event and in ``metadata.yaml``) so a user
+can filter them. The live mode (`mix3d_ros.collect_live`) records the same topics from a real
+graph; both take their episode plan from :func:`plan_episodes`.
+
+sim_bridge is imported lazily: mix3d_core does not depend on it for anything else.
+"""
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from tqdm import tqdm
+
+logger = logging.getLogger(__name__)
+EPISODE_T0_NS = 1_000_000_000  # bag time of an episode's first observation (sim time 0)
+SUMMARY = "collect_summary.json"
+
+
+@dataclass(frozen=True)
+class EpisodePlan:
+    episode_id: str
+    task: str
+    seed: int
+
+
+@dataclass(frozen=True)
+class EpisodeRecord:
+    episode_id: str
+    task: str
+    seed: int
+    success: bool
+    steps: int
+    path: str
+
+
+def all_tasks() -> list[str]:
+    from sim_bridge.tasks import TASKS
+
+    return sorted(TASKS)
+
+
+def parse_tasks(spec: str) -> list[str]:
+    """``all`` or a comma list of task ids; an unknown id is an error naming it."""
+    known = all_tasks()
+    if spec.strip() == "all":
+        return known
+    tasks = [t.strip() for t in spec.split(",") if t.strip()]
+    if not tasks:
+        raise ValueError("--tasks names no task (use 'all' or a comma list)")
+    bad = [t for t in tasks if t not in known]
+    if bad:
+        raise ValueError(f"unknown task(s) {bad}; choose from {known} or 'all'")
+    return tasks
+
+
+def plan_episodes(tasks: list[str], episodes: int, seed: int = 0) -> list[EpisodePlan]:
+    """`episodes` per task; seeds seed, seed+1, ... per task, so a task's seed list is stable
+    whatever other tasks are collected alongside."""
+    if episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, got {episodes}")
+    return [EpisodePlan(f"{task}_s{seed + i:05d}", task, seed + i)
+            for task in tasks for i in range(episodes)]
+
+
+def make_env(image_size: int, max_steps: int | None = None):
+    from sim_bridge.config import SimConfig
+    from sim_bridge.env import SimEnv
+
+    kw = {"image_width": image_size, "image_height": image_size, "render_depth": False}
+    if max_steps:
+        kw["max_steps"] = max_steps
+    return SimEnv(SimConfig(**kw))
+
+
+def record_episode(env, plan: EpisodePlan, out_dir: Path, writer_cfg=None) -> EpisodeRecord:
+    """One expert rollout written as the bag ``out_dir/<episode_id>``."""
+    from sim_bridge.expert import ScriptedExpert
+
+    from mix3d_core.data import EpisodeBagWriter
+
+    obs = env.reset(plan.task, plan.seed)
+    expert = ScriptedExpert(env)
+    expert.reset()
+    success, done = False, False
+    with EpisodeBagWriter(out_dir, plan.episode_id, writer_cfg) as w:
+        w.meta.update(source="scripted_expert")
+        w.start_episode(EPISODE_T0_NS - 1, task=plan.task, instruction=env.instruction, seed=plan.seed)
+        while True:
+            # what the robot side publishes per control step: /clock, cameras, joint states
+            t = EPISODE_T0_NS + int(round(obs.time * 1e9))
+            w.write_clock(t)
+            w.write_observation(obs, t)
+            if done:  # the final observation (the outcome) has no action
+                break
+            action = expert.act(obs)  # [7]
+            w.write_action_chunk(action, t)
+            obs, success, done = env.step(action)
+        w.end_episode(t + 1, success=bool(success), steps=env.step_count)
+    return EpisodeRecord(plan.episode_id, plan.task, plan.seed, bool(success), env.step_count, str(w.path))
+
+
+def write_summary(out_dir: Path, records: list[EpisodeRecord], mode: str) -> Path:
+    path = Path(out_dir) / SUMMARY
+    n_ok = sum(r.success for r in records)
+    path.write_text(json.dumps({"mode": mode, "episodes": len(records), "successes": n_ok,
+                                "records": [asdict(r) for r in records]}, indent=1))
+    return path
+
+
+def collect(tasks: list[str], episodes: int, out_dir: str | Path, *, seed: int = 0,
+            image_size: int = 224, max_steps: int | None = None) -> list[EpisodeRecord]:
+    """In-process collection: one env reused across episodes (reset re-seeds everything)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    plans = plan_episodes(tasks, episodes, seed)
+    clash = [p.episode_id for p in plans if (out / p.episode_id).exists()]
+    if clash:
+        raise FileExistsError(f"{out} already holds episode(s) {clash[:3]}; choose another --out or --seed")
+    env = make_env(image_size, max_steps)
+    records: list[EpisodeRecord] = []
+    try:
+        bar = tqdm(plans, desc="collect", unit="episode")
+        for plan in bar:
+            rec = record_episode(env, plan, out)
+            records.append(rec)
+            if not rec.success:
+                logger.warning("expert failed %s (seed %d) after %d steps; kept, marked success=false",
+                               plan.task, plan.seed, rec.steps)
+            bar.set_postfix(success=f"{sum(r.success for r in records)}/{len(records)}")
+    finally:
+        env.close()
+        write_summary(out, records, "in_process")
+    return records

@@ -1,0 +1,224 @@
+"""Multi-view sim renders with VGGT ground truth, for geometry pretraining.
+
+One sample = one scene instant seen by the sim's cameras (the S frames VGGT takes together), in
+the order of `cameras`; the first camera is VGGT's reference frame. Scenes vary by task, seed
+(object layout, distractors) and robot pose: the scripted expert is stepped with action noise and
+a snapshot is taken every few steps, so the wrist camera moves relative to the static primary one.
+
+Ground truth follows VGGT's training convention:
+- extrinsics are camera-from-world (OpenCV), made relative to the first camera (E_0 = I);
+- the scene scale is the mean distance of the valid points of all frames to the first camera's
+  centre, and depth, point maps and camera translations are divided by it;
+- pose encoding "absT_quaR_FoV": [t (3), quaternion xyzw with w >= 0 (4), fov_h, fov_w].
+
+Renders are cached as `.npz` (plain arrays, loaded with allow_pickle=False); a cache whose stored
+generation settings differ from the requested ones is re-rendered.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+from tqdm import tqdm
+
+logger = logging.getLogger(__name__)
+
+CACHE_VERSION = 1
+# Arrays of a render set (one .npz), N samples x S cameras: images uint8 [N, S, H, W, 3], depth
+# float32 [N, S, H, W] metres, K [N, S, 3, 3], T_first_cam [N, S, 4, 4] (camera -> first camera,
+# metres), pose_enc [N, S, 9] (normalised), scale [N] metres, seeds / steps / task_ids [N].
+ARRAY_KEYS = ("images", "depth", "K", "T_first_cam", "pose_enc", "scale", "seeds", "steps", "task_ids")
+
+
+@dataclass(frozen=True)
+class RenderSpec:
+    """How a render set is generated; two sets with equal specs hold identical arrays."""
+
+    num: int
+    seed_base: int
+    img_size: int = 112
+    cameras: tuple[str, ...] = ("primary", "wrist")
+    tasks: tuple[str, ...] = ()  # empty = every task in sim_bridge.tasks.TASKS (task_ids index sorted names)
+    snapshots_per_episode: int = 4
+    snapshot_every: int = 4  # expert steps between snapshots of one episode
+    action_noise: float = 0.3  # Gaussian noise on the expert's motion, as a fraction of the step limits
+    max_depth: float = 10.0  # metres; farther pixels (the background) are invalid
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "cameras", tuple(self.cameras))
+        object.__setattr__(self, "tasks", tuple(self.tasks))
+        for name in ("num", "img_size", "snapshots_per_episode", "snapshot_every"):
+            if int(getattr(self, name)) <= 0:
+                raise ValueError(f"RenderSpec.{name} must be > 0, got {getattr(self, name)}")
+        if self.seed_base < 0:
+            raise ValueError(f"RenderSpec.seed_base must be >= 0, got {self.seed_base}")
+        if not self.cameras:
+            raise ValueError("RenderSpec.cameras must name at least one camera")
+        if self.action_noise < 0 or self.max_depth <= 0:
+            raise ValueError("RenderSpec.action_noise must be >= 0 and max_depth > 0")
+
+    @property
+    def episodes(self) -> int:
+        return math.ceil(self.num / self.snapshots_per_episode)
+
+    def to_json(self) -> str:
+        return json.dumps({"v": CACHE_VERSION, **asdict(self)}, sort_keys=True)
+
+    def key(self) -> str:
+        return hashlib.sha1(self.to_json().encode()).hexdigest()[:12]
+
+
+def _quat_xyzw(R: np.ndarray) -> np.ndarray:
+    import mujoco
+
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R, dtype=np.float64).reshape(9))  # wxyz
+    if q[0] < 0:  # q and -q are one rotation; the targets keep the real part non-negative
+        q = -q
+    return np.array([q[1], q[2], q[3], q[0]])
+
+
+def valid_mask(depth: Tensor, max_depth: float) -> Tensor:
+    return torch.isfinite(depth) & (depth > 0) & (depth < max_depth)
+
+
+def unproject(depth: Tensor, K: Tensor, T: Tensor) -> Tensor:
+    """depth [B, S, H, W], K [B, S, 3, 3], T [B, S, 4, 4] (camera -> target frame) ->
+    points [B, S, H, W, 3] in the target frame (OpenCV pixels: centres on integer coordinates)."""
+    h, w = depth.shape[-2:]
+    v, u = torch.meshgrid(torch.arange(h, dtype=depth.dtype, device=depth.device),
+                          torch.arange(w, dtype=depth.dtype, device=depth.device), indexing="ij")
+    pix = torch.stack([u, v, torch.ones_like(u)], dim=-1)  # [H, W, 3]
+    rays = torch.einsum("bsij,hwj->bshwi", torch.linalg.inv(K.to(depth.dtype)), pix)  # [B, S, H, W, 3]
+    cam = rays * depth[..., None]  # [B, S, H, W, 3], z = depth
+    T = T.to(depth.dtype)
+    return torch.einsum("bsij,bshwj->bshwi", T[..., :3, :3], cam) + T[:, :, None, None, :3, 3]
+
+
+def camera_targets(depth: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray,
+                   max_depth: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """One sample's [S, H, W] depth, [S, 3, 3] K, [S, 4, 4] poses ->
+    (T_first_cam [S, 4, 4] metric, pose_enc [S, 9] scale-normalised, scale in metres)."""
+    s, h, w = depth.shape
+    T_first_cam = np.linalg.inv(T_world_cam[0])[None] @ T_world_cam  # [S, 4, 4] cam_i -> cam_0
+    d = torch.from_numpy(depth[None]).double()
+    pts = unproject(d, torch.from_numpy(K[None]), torch.from_numpy(T_first_cam[None]))[0]  # [S, H, W, 3]
+    valid = valid_mask(d[0], max_depth)
+    if not bool(valid.any()):
+        raise ValueError(f"render has no valid depth pixel (all at or beyond max_depth={max_depth} m)")
+    scale = float(pts[valid].norm(dim=-1).mean())
+    pose = np.zeros((s, 9))
+    for i in range(s):
+        E = np.linalg.inv(T_first_cam[i])  # cam_i from cam_0: VGGT's relative extrinsics
+        pose[i, :3] = E[:3, 3] / scale
+        pose[i, 3:7] = _quat_xyzw(E[:3, :3])
+        pose[i, 7] = 2.0 * math.atan((h / 2.0) / K[i, 1, 1])
+        pose[i, 8] = 2.0 * math.atan((w / 2.0) / K[i, 0, 0])
+    return T_first_cam.astype(np.float32), pose.astype(np.float32), scale
+
+
+def render_set(spec: RenderSpec, progress: bool = True) -> dict[str, np.ndarray]:
+    """Render `spec.num` multi-view samples in the sim (episode e uses sim seed spec.seed_base + e)."""
+    from sim_bridge.config import SimConfig
+    from sim_bridge.env import SimEnv
+    from sim_bridge.expert import ScriptedExpert
+    from sim_bridge.tasks import TASKS
+
+    tasks = spec.tasks or tuple(sorted(TASKS))
+    unknown = [t for t in tasks if t not in TASKS]
+    if unknown:
+        raise ValueError(f"RenderSpec.tasks: unknown tasks {unknown}; choose from {sorted(TASKS)}")
+    n_steps = spec.snapshot_every * spec.snapshots_per_episode
+    cfg = SimConfig(image_width=spec.img_size, image_height=spec.img_size, cameras=spec.cameras,
+                    render_depth=True, terminate_on_success=False, max_steps=n_steps + spec.snapshot_every)
+    env = SimEnv(cfg)
+    out: dict[str, list] = {k: [] for k in ARRAY_KEYS}
+    noise_scale = np.array([cfg.max_delta_pos] * 3 + [cfg.max_delta_rot] * 3) * spec.action_noise
+    bar = tqdm(total=spec.num, desc=f"renders (seeds {spec.seed_base}+)", disable=not progress, unit="scene")
+    try:
+        for e in range(spec.episodes):
+            seed = spec.seed_base + e
+            rng = np.random.default_rng(seed)
+            obs = env.reset(tasks[e % len(tasks)], seed)
+            expert = ScriptedExpert(env)
+            expert.reset()
+            first = int(rng.integers(0, spec.snapshot_every))  # snapshot 0 is not always the home pose
+            for step in range(first + n_steps):
+                if step >= first and (step - first) % spec.snapshot_every == 0:
+                    _append(out, obs, spec, seed, step, e % len(tasks))
+                    bar.update(1)
+                    if len(out["seeds"]) == spec.num:
+                        break
+                action = expert.act(obs)
+                action[:6] += rng.normal(0.0, 1.0, 6) * noise_scale
+                obs = env.step(action).observation
+            if len(out["seeds"]) == spec.num:
+                break
+    finally:
+        bar.close()
+        env.close()
+    return {k: np.stack(v) for k, v in out.items()}
+
+
+def _append(out: dict[str, list], obs, spec: RenderSpec, seed: int, step: int, task_id: int) -> None:
+    names = spec.cameras
+    depth = np.stack([obs.depth[n] for n in names]).astype(np.float32)  # [S, H, W]
+    K = np.stack([obs.cameras[n].K for n in names])  # [S, 3, 3]
+    T = np.stack([obs.cameras[n].T_world_cam for n in names])  # [S, 4, 4]
+    T_first, pose, scale = camera_targets(depth, K, T, spec.max_depth)
+    out["images"].append(np.stack([obs.images[n] for n in names]))  # [S, H, W, 3] uint8
+    out["depth"].append(depth)
+    out["K"].append(K.astype(np.float32))
+    out["T_first_cam"].append(T_first)
+    out["pose_enc"].append(pose)
+    out["scale"].append(np.float32(scale))
+    out["seeds"].append(np.int64(seed))
+    out["steps"].append(np.int64(step))
+    out["task_ids"].append(np.int64(task_id))
+
+
+def load_or_render(spec: RenderSpec, cache_dir: str | Path, name: str, progress: bool = True) -> dict[str, np.ndarray]:
+    """The render set of `spec`, from `cache_dir/renders-{name}-{key}.npz` or rendered and cached there."""
+    path = Path(cache_dir) / f"renders-{name}-{spec.key()}.npz"
+    if path.is_file():
+        with np.load(path, allow_pickle=False) as z:
+            if "spec_json" in z and str(z["spec_json"]) == spec.to_json() and all(k in z for k in ARRAY_KEYS):
+                logger.info("loaded %d cached renders from %s", spec.num, path)
+                return {k: z[k] for k in ARRAY_KEYS}
+        logger.warning("render cache %s does not match the requested settings; re-rendering", path)
+    data = render_set(spec, progress=progress)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".partial.npz")
+    np.savez_compressed(tmp, spec_json=np.array(spec.to_json()), **data)
+    tmp.replace(path)
+    logger.info("cached %d renders in %s", spec.num, path)
+    return data
+
+
+def make_batch(data: dict[str, np.ndarray], idx: np.ndarray | list[int], max_depth: float) -> dict[str, Tensor]:
+    """Samples `idx` as VGGT inputs and scale-normalised targets (pixels at `max_depth` metres or
+    beyond are invalid): images [B, S, 3, H, W] in [0, 1], depth [B, S, H, W], points
+    [B, S, H, W, 3] in the first camera's frame, mask [B, S, H, W] bool, pose_enc [B, S, 9],
+    scale [B] (metres per unit)."""
+    idx = np.asarray(idx)
+    images = torch.from_numpy(data["images"][idx]).permute(0, 1, 4, 2, 3).float() / 255.0  # [B, S, 3, H, W]
+    depth_m = torch.from_numpy(data["depth"][idx])  # [B, S, H, W]
+    scale = torch.from_numpy(data["scale"][idx]).float()  # [B]
+    points_m = unproject(depth_m, torch.from_numpy(data["K"][idx]), torch.from_numpy(data["T_first_cam"][idx]))
+    mask = valid_mask(depth_m, max_depth)  # [B, S, H, W]
+    s = scale[:, None, None, None]
+    return {
+        "images": images,
+        "depth": torch.where(mask, depth_m / s, torch.zeros_like(depth_m)),  # [B, S, H, W]
+        "points": torch.where(mask[..., None], points_m / s[..., None], torch.zeros_like(points_m)),
+        "mask": mask,
+        "pose_enc": torch.from_numpy(data["pose_enc"][idx]).float(),  # [B, S, 9]
+        "scale": scale,
+    }

@@ -1,0 +1,238 @@
+"""`mix3d pretrain-geometry`: train a (tiny) VGGT from scratch on multi-view sim renders.
+
+VGGT-1B weights cannot be downloaded here, so the policy's frozen geometry encoder is this
+checkpoint instead: VGGT trained with its own supervision (camera pose encoding, depth and point
+maps with aleatoric confidence; `geometry_losses`) on renders of the sim's two cameras
+(`geometry_data`). With real weights this step is skipped and `load_vggt` is used directly.
+
+Outputs in `out`: `model.safetensors` + `config.json` (`save_vggt`, loadable by `load_vggt(out)`),
+`metrics.json` (loss curve, held-out errors against trivial baselines), `pretrain_config.json`,
+`depth_predictions.png`, and the render caches `renders-*.npz`.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from mix3d_core.models.vggt import VGGT, VGGTConfig, save_vggt
+
+from .geometry_data import RenderSpec, load_or_render, make_batch
+from .geometry_eval import evaluate, write_depth_png
+from .geometry_losses import LossWeights, vggt_loss
+
+logger = logging.getLogger(__name__)
+
+# Train and held-out scenes never share a sim seed: seed s trains on episodes s*1e6 + [0, 5e5)
+# and is evaluated on s*1e6 + 5e5 + [0, 5e5).
+_SEED_STRIDE, _HELDOUT_OFFSET = 1_000_000, 500_000
+
+
+@dataclass(frozen=True)
+class GeometryPretrainConfig:
+    """Everything one pretraining run needs; `tiny()` is the CPU default."""
+
+    vggt: dict[str, Any] = field(default_factory=lambda: VGGTConfig.tiny().to_dict())
+    renders: int = 256  # training samples (one sample = the S cameras of one scene instant)
+    heldout: int = 32  # held-out samples, from other sim seeds
+    steps: int = 2000
+    batch_size: int = 4
+    lr: float = 1e-3
+    weight_decay: float = 0.05
+    warmup_frac: float = 0.05
+    grad_clip: float = 1.0
+    time_budget_min: float | None = None  # caps the training loop (renders and eval not counted)
+    seed: int = 0
+    cameras: tuple[str, ...] = ("primary", "wrist")  # frame order; the first is VGGT's reference
+    tasks: tuple[str, ...] = ()  # empty = all sim tasks
+    snapshots_per_episode: int = 4
+    snapshot_every: int = 4
+    action_noise: float = 0.3
+    max_depth: float = 10.0
+    loss: LossWeights = field(default_factory=LossWeights)
+    log_every: int = 10
+    eval_batch_size: int = 4
+    png_samples: int = 3  # held-out samples drawn in depth_predictions.png; 0 = no PNG
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "cameras", tuple(self.cameras))
+        object.__setattr__(self, "tasks", tuple(self.tasks))
+        if isinstance(self.loss, dict):
+            object.__setattr__(self, "loss", LossWeights(**self.loss))
+        try:
+            vcfg = VGGTConfig.from_dict(self.vggt)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"GeometryPretrainConfig.vggt: {err}") from err
+        object.__setattr__(self, "vggt", vcfg.to_dict())
+        for name in ("renders", "heldout", "steps", "batch_size", "log_every", "eval_batch_size"):
+            if not isinstance(getattr(self, name), int) or getattr(self, name) <= 0:
+                raise ValueError(f"GeometryPretrainConfig.{name} must be a positive integer, got {getattr(self, name)!r}")
+        if self.lr <= 0 or self.weight_decay < 0 or self.grad_clip <= 0:
+            raise ValueError("GeometryPretrainConfig: lr and grad_clip must be > 0, weight_decay >= 0")
+        if not 0 <= self.warmup_frac < 1:
+            raise ValueError(f"GeometryPretrainConfig.warmup_frac must be in [0, 1), got {self.warmup_frac}")
+        if self.time_budget_min is not None and self.time_budget_min <= 0:
+            raise ValueError(f"GeometryPretrainConfig.time_budget_min must be > 0 minutes, got {self.time_budget_min}")
+        if self.seed < 0:
+            raise ValueError(f"GeometryPretrainConfig.seed must be >= 0, got {self.seed}")
+        if self.png_samples < 0:
+            raise ValueError(f"GeometryPretrainConfig.png_samples must be >= 0, got {self.png_samples}")
+        for name in ("renders", "heldout"):
+            if math.ceil(getattr(self, name) / self.snapshots_per_episode) > _HELDOUT_OFFSET:
+                raise ValueError(f"GeometryPretrainConfig.{name}: at most {_HELDOUT_OFFSET} episodes per split")
+        self.render_spec("train")  # validates the render fields
+
+    @classmethod
+    def tiny(cls, **overrides) -> "GeometryPretrainConfig":
+        """Tiny VGGT at 112x112 on 2 CPU cores (see docs: ~10 min gives the shipped checkpoint)."""
+        return cls(**overrides)
+
+    @classmethod
+    def full(cls, **overrides) -> "GeometryPretrainConfig":
+        """VGGT-1B architecture at 518x518 (GPU; normally skipped in favour of the real weights)."""
+        base = dict(vggt=VGGTConfig.full().to_dict(), renders=20000, heldout=500, steps=100000,
+                    batch_size=8, lr=2e-4)
+        return cls(**{**base, **overrides})
+
+    @property
+    def vggt_config(self) -> VGGTConfig:
+        return VGGTConfig.from_dict(self.vggt)
+
+    def render_spec(self, split: str) -> RenderSpec:
+        if split not in ("train", "heldout"):
+            raise ValueError(f"split must be 'train' or 'heldout', got {split!r}")
+        base = self.seed * _SEED_STRIDE + (_HELDOUT_OFFSET if split == "heldout" else 0)
+        return RenderSpec(num=self.renders if split == "train" else self.heldout, seed_base=base,
+                          img_size=int(self.vggt["img_size"]), cameras=self.cameras, tasks=self.tasks,
+                          snapshots_per_episode=self.snapshots_per_episode,
+                          snapshot_every=self.snapshot_every, action_noise=self.action_noise,
+                          max_depth=self.max_depth)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+
+
+def lr_factor(progress: float, warmup_frac: float) -> float:
+    """Linear warm-up over the first `warmup_frac` of the run, then cosine to 0 at progress 1."""
+    p = min(max(progress, 0.0), 1.0)
+    if warmup_frac > 0 and p < warmup_frac:
+        return max(p / warmup_frac, 1e-3)
+    return 0.5 * (1.0 + math.cos(math.pi * (p - warmup_frac) / (1.0 - warmup_frac)))
+
+
+def _optimizer(model: torch.nn.Module, cfg: GeometryPretrainConfig) -> torch.optim.AdamW:
+    # No decay on norms, biases, tokens and embeddings-as-vectors: the usual ViT recipe.
+    decay = [p for p in model.parameters() if p.requires_grad and p.ndim >= 2]
+    rest = [p for p in model.parameters() if p.requires_grad and p.ndim < 2]
+    return torch.optim.AdamW([{"params": decay, "weight_decay": cfg.weight_decay},
+                              {"params": rest, "weight_decay": 0.0}], lr=cfg.lr)
+
+
+def train_geometry(model: VGGT, train: dict[str, np.ndarray], cfg: GeometryPretrainConfig,
+                   progress: bool = True) -> dict[str, Any]:
+    """Optimise `model` in place on render set `train`; returns the loss curve and run facts."""
+    n = len(train["seeds"])
+    rng = np.random.default_rng(cfg.seed)
+    opt = _optimizer(model, cfg)
+    budget_s = cfg.time_budget_min * 60.0 if cfg.time_budget_min else None
+    curve: list[dict[str, float]] = []
+    acc: dict[str, float] = {}
+    acc_n = 0
+    model.train()
+    start = time.perf_counter()
+    stopped_by, step, lr = "steps", 0, cfg.lr
+    bar = tqdm(total=cfg.steps, desc="pretrain-geometry", disable=not progress, unit="step")
+    try:
+        for step in range(1, cfg.steps + 1):
+            elapsed = time.perf_counter() - start
+            if budget_s is not None and elapsed >= budget_s:
+                stopped_by, step = "time_budget", step - 1
+                break
+            prog = max((step - 1) / cfg.steps, elapsed / budget_s if budget_s else 0.0)
+            lr = cfg.lr * lr_factor(prog, cfg.warmup_frac)
+            for g in opt.param_groups:
+                g["lr"] = lr
+            idx = rng.choice(n, size=cfg.batch_size, replace=n < cfg.batch_size)
+            batch = make_batch(train, idx, cfg.max_depth)
+            losses = vggt_loss(model(batch["images"]), batch, cfg.loss)
+            if not torch.isfinite(losses["total"]):
+                raise FloatingPointError(f"pretrain-geometry: non-finite loss at step {step}: "
+                                         f"{ {k: float(v) for k, v in losses.items()} }")
+            opt.zero_grad(set_to_none=True)
+            losses["total"].backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+            opt.step()
+            for k, v in losses.items():
+                acc[k] = acc.get(k, 0.0) + float(v.detach())
+            acc_n += 1
+            if step % cfg.log_every == 0 or step == cfg.steps:
+                row = {"step": step, "lr": lr, "seconds": round(time.perf_counter() - start, 3)}
+                row.update({k: v / acc_n for k, v in acc.items()})
+                curve.append(row)
+                bar.set_postfix(loss=f"{row['total']:.3f}")
+                acc, acc_n = {}, 0
+            bar.update(1)
+    finally:
+        bar.close()
+    seconds = time.perf_counter() - start
+    if acc_n:  # the partial interval before a time-budget stop
+        curve.append({"step": step, "lr": lr, "seconds": round(seconds, 3), **{k: v / acc_n for k, v in acc.items()}})
+    model.eval()
+    return {"steps": step, "stopped_by": stopped_by, "seconds": seconds,
+            "steps_per_s": step / seconds if seconds > 0 else 0.0, "loss_curve": curve}
+
+
+def pretrain_geometry(cfg: GeometryPretrainConfig, out: str | Path, progress: bool = True) -> dict[str, Any]:
+    """Render (or load cached) scenes, train, evaluate on held-out seeds, write the checkpoint
+    and metrics into `out`; returns the metrics dict (also in `out/metrics.json`)."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise NotADirectoryError(f"pretrain-geometry --out {out} exists and is not a directory")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "pretrain_config.json").write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
+    t0 = time.perf_counter()
+    train = load_or_render(cfg.render_spec("train"), out, "train", progress)
+    heldout = load_or_render(cfg.render_spec("heldout"), out, "heldout", progress)
+    render_s = time.perf_counter() - t0
+
+    torch.manual_seed(cfg.seed)
+    model = VGGT(cfg.vggt_config)
+    run = train_geometry(model, train, cfg, progress)
+    weights = save_vggt(model, out)
+    results = evaluate(model, train, heldout, cfg.max_depth, cfg.eval_batch_size)
+    depth = results["depth"]
+    metrics = {
+        "checkpoint": str(out),
+        "weights": str(weights),
+        "parameters": sum(p.numel() for p in model.parameters()),
+        "renders": {
+            "train": len(train["seeds"]), "heldout": len(heldout["seeds"]),
+            "train_seeds": [int(train["seeds"].min()), int(train["seeds"].max())],
+            "heldout_seeds": [int(heldout["seeds"].min()), int(heldout["seeds"].max())],
+            "cameras": list(cfg.cameras), "img_size": int(cfg.vggt["img_size"]), "seconds": render_s,
+        },
+        "train": run,
+        "heldout": results,
+        "ratios": {
+            "abs_rel_model_over_per_image_mean": depth["model"]["abs_rel"] / depth["per_image_mean"]["abs_rel"],
+            "abs_rel_model_over_train_mean": depth["model"]["abs_rel"] / depth["train_mean"]["abs_rel"],
+            "rmse_model_over_per_image_mean": depth["model"]["rmse_m"] / depth["per_image_mean"]["rmse_m"],
+        },
+    }
+    if cfg.png_samples:
+        metrics["png"] = str(write_depth_png(model, heldout, out / "depth_predictions.png",
+                                             cfg.png_samples, cfg.max_depth))
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    logger.info("held-out depth abs-rel %.4f (per-image mean baseline %.4f, train mean %.4f); checkpoint %s",
+                depth["model"]["abs_rel"], depth["per_image_mean"]["abs_rel"], depth["train_mean"]["abs_rel"], out)
+    return metrics

@@ -1,0 +1,24 @@
+# Profile "sim_policy": the MuJoCo sim robot + camera_node + policy_node (all stages, one process).
+#   pip installs:  mix3d up sim_policy --checkpoint DIR
+#   ROS installs:  ros2 launch mix3d_ros sim_policy.launch.py checkpoint:=DIR
+description: sim_node + camera_node + policy_node
+processes:
+  - {package: sim_bridge, executable: sim_node}
+  - {package: mix3d_ros, executable: camera_node}
+  - {package: mix3d_ros, executable: policy_node}
+parameters:
+  sim_node:
+    task: carrot_on_plate
+    seed: 0
+    image_size: 224
+    real_time_factor: 1.0
+    max_steps: 60
+  camera_node:
+    source: topics
+    camera_names: [primary, wrist]
+    image_size: 112
+    sync_tolerance: 0.01
+  policy_node:
+    checkpoint: ""
+    max_age: 1.0
+    noise_seed: -1

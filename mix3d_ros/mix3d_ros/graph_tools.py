@@ -1,0 +1,161 @@
+"""Starting node processes and listening to topics from Python (tests, benchmarks, the launcher).
+
+`node_command(exe, params)` builds the command line of a node executable with its parameters
+written to a ROS parameter file; `Probe` is a small in-process rclpy node that records messages
+of chosen topics (raw, parsed with the rosbags typestore) while being spun in a thread.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from importlib.metadata import entry_points
+from typing import Any
+
+import yaml
+
+from mix3d_ros import transport as tr
+
+
+def _entry_module(exe: str) -> str | None:
+    for ep in entry_points(group="console_scripts"):
+        if ep.name == exe:
+            return ep.value.partition(":")[0]
+    return None
+
+
+def node_command(exe: str, node_name: str | None = None, params: dict[str, Any] | None = None,
+                 params_dir: str | None = None) -> list[str]:
+    """Command line running executable ``exe`` with ``params`` (via a --params-file)."""
+    module = _entry_module(exe)
+    if module is not None:
+        cmd = [sys.executable, "-m", module]
+    elif shutil.which(exe):
+        cmd = [shutil.which(exe)]
+    else:
+        raise FileNotFoundError(f"no executable or console script named '{exe}' is installed")
+    ros_args = ["--ros-args"]
+    if node_name:
+        ros_args += ["-r", f"__node:={node_name}"]
+    if params:
+        fd, path = tempfile.mkstemp(prefix=f"{node_name or exe}_", suffix=".yaml", dir=params_dir)
+        with os.fdopen(fd, "w") as f:
+            yaml.safe_dump({"/**": {"ros__parameters": dict(params)}}, f)
+        ros_args += ["--params-file", path]
+    return cmd + (ros_args if len(ros_args) > 1 else [])
+
+
+class Probe:
+    """Records messages on topics; spun in a background thread. Use as a context manager."""
+
+    def __init__(self, name: str = "mix3d_probe"):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        self._own_context = not rclpy.ok()
+        if self._own_context:
+            rclpy.init()
+        self.node = rclpy.create_node(name)
+        self.lock = threading.Lock()
+        self.msgs: dict[str, list[tuple[float, Any]]] = {}
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        self._stop = False
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while not self._stop:
+            try:
+                self.executor.spin_once(timeout_sec=0.05)
+            except Exception:  # noqa: BLE001 - shutting down
+                if self._stop:
+                    return
+                raise
+
+    def listen(self, typename: str, topic: str, qos=None, on_msg: Callable[[Any], None] | None = None) -> None:
+        self.msgs.setdefault(topic, [])
+
+        def cb(msg):
+            with self.lock:
+                self.msgs[topic].append((time.monotonic(), msg))
+            if on_msg:
+                on_msg(msg)
+
+        tr.raw_subscription(self.node, typename, topic, cb, qos if qos is not None else tr.qos_reliable(10))
+
+    def publisher(self, typename: str, topic: str, qos=None) -> tr.RawPublisher:
+        return tr.RawPublisher(self.node, typename, topic, qos if qos is not None else tr.qos_reliable(10))
+
+    def get(self, topic: str) -> list[Any]:
+        with self.lock:
+            return [m for _, m in self.msgs.get(topic, [])]
+
+    def timed(self, topic: str) -> list[tuple[float, Any]]:
+        with self.lock:
+            return list(self.msgs.get(topic, []))
+
+    def clear(self, topic: str | None = None) -> None:
+        with self.lock:
+            for t in [topic] if topic else list(self.msgs):
+                self.msgs[t] = []
+
+    def wait_for(self, pred: Callable[[], bool], timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if pred():
+                return True
+            time.sleep(0.05)
+        return pred()
+
+    def close(self) -> None:
+        import rclpy
+
+        self._stop = True
+        self._thread.join(timeout=5)
+        self.executor.shutdown()
+        self.node.destroy_node()
+        if self._own_context:
+            rclpy.try_shutdown()
+
+    def __enter__(self) -> "Probe":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def save_tiny_checkpoint(path: str, seed: int = 0, action_scale: float = 0.01, **config_kw: Any) -> str:
+    """A randomly initialised tiny-preset policy checkpoint (tests and benchmarks only).
+
+    Its action normaliser is fitted to deltas of std ``action_scale`` (gripper around 0.5), so
+    the random policy moves the arm gently, like a trained one, instead of slamming it into limits.
+    """
+    import torch
+
+    from mix3d_core.policy import PolicyConfig, VLAPolicy
+
+    torch.manual_seed(seed)
+    policy = VLAPolicy(PolicyConfig.tiny(**config_kw)).eval()
+    c = policy.config.expert
+    actions = torch.randn(64, c.horizon, c.action_dim) * action_scale  # [N, T, d_a]
+    actions[..., -1] = torch.rand(64, c.horizon)
+    policy.fit_normalizers(actions, torch.randn(64, c.state_dim) * 0.5)
+    policy.save_pretrained(path)
+    return path
+
+
+def fake_observation(stamp_ns: int, seed: int, size: int = 112, views=("primary", "wrist"), dof: int = 8):
+    """A deterministic random Observation message (rosbags) for feeding the graph directly."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    imgs = {v: rng.integers(0, 256, (size, size, 3), dtype=np.uint8) for v in views}
+    names = ["waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate",
+             "left_finger", "right_finger"][:dof]
+    return tr.observation_msg(imgs, stamp_ns, joint_names=names,
+                              joint_positions=rng.uniform(-0.5, 0.5, dof))

@@ -1,0 +1,110 @@
+"""ROS-free action-chunk execution for the robot side: replace, drop stale, watchdog, hold.
+
+Times are seconds on one clock (the sim clock in sim_node). A chunk holds T points at spacing dt,
+meant to start right after it is accepted. Each control tick of length `period` executes the points
+that fall inside that tick's window: end-effector deltas inside a window add up (so a chunk's motion
+is kept whatever its dt), the gripper (absolute) takes the window's last value; for absolute
+joint-position chunks every dimension takes the window's last value.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class ActionChunk:
+    stamp: float  # time of the observation the chunk was computed from
+    dt: float
+    actions: np.ndarray  # [T, 7]
+
+    def __post_init__(self) -> None:
+        if self.actions.ndim != 2 or self.actions.shape[0] == 0 or self.actions.shape[1] != 7:
+            raise ValueError(f"ActionChunk.actions must be [T>0, 7], got {self.actions.shape}")
+        if not np.all(np.isfinite(self.actions)):
+            raise ValueError("ActionChunk.actions contains NaN or inf")
+        if not self.dt > 0:
+            raise ValueError(f"ActionChunk.dt must be positive, got {self.dt}")
+
+
+@dataclass
+class ExecutorStats:
+    accepted: int = 0
+    replaced: int = 0  # chunks cut short by a newer one
+    dropped_stale: int = 0
+    rejected: int = 0  # malformed chunks
+    watchdog_trips: int = 0
+    ticks_executed: int = 0
+    ticks_held: int = 0
+
+
+class ChunkExecutor:
+    def __init__(self, period: float, *, stale_threshold: float, watchdog_timeout: float,
+                 delta_dims: int = 6) -> None:
+        if period <= 0 or stale_threshold < 0 or watchdog_timeout <= 0:
+            raise ValueError("ChunkExecutor: period and watchdog_timeout must be > 0, stale_threshold >= 0")
+        self.period, self.stale_threshold, self.watchdog_timeout = period, stale_threshold, watchdog_timeout
+        self.delta_dims = delta_dims  # leading dims that are per-step deltas (6 for EE, 0 for joints)
+        self.stats = ExecutorStats()
+        self._chunk: ActionChunk | None = None
+        self._ticks = 0  # ticks of the current chunk already executed
+        self._received_at = -np.inf
+        self._tripped = False
+
+    def clear(self) -> None:
+        """Forget the current chunk (episode reset)."""
+        self._chunk, self._ticks, self._received_at, self._tripped = None, 0, -np.inf, False
+
+    def submit(self, chunk: ActionChunk, now: float, newest_obs_stamp: float) -> bool:
+        """Accept a chunk (replacing the rest of the current one) unless it is stale; returns accepted."""
+        if chunk.stamp < newest_obs_stamp - self.stale_threshold:
+            self.stats.dropped_stale += 1
+            log.warning("dropped stale action chunk: stamp %.3f is %.3f s older than the newest observation %.3f",
+                        chunk.stamp, newest_obs_stamp - chunk.stamp, newest_obs_stamp)
+            return False
+        if self._chunk is not None and self._remaining() > 0:
+            self.stats.replaced += 1
+        self._chunk, self._ticks, self._received_at, self._tripped = chunk, 0, now, False
+        self.stats.accepted += 1
+        return True
+
+    def _remaining(self) -> int:
+        if self._chunk is None:
+            return 0
+        n_ticks = int(np.ceil(len(self._chunk.actions) * self._chunk.dt / self.period - 1e-9))
+        return max(0, n_ticks - self._ticks)
+
+    @property
+    def active(self) -> bool:
+        return self._remaining() > 0 and not self._tripped
+
+    def next_action(self, now: float) -> np.ndarray | None:
+        """The action for the tick starting at `now`, or None: hold (no chunk, finished, or watchdog)."""
+        if self._chunk is None or self._remaining() == 0:
+            self.stats.ticks_held += 1
+            return None
+        if now - self._received_at > self.watchdog_timeout:
+            if not self._tripped:
+                self._tripped = True
+                self.stats.watchdog_trips += 1
+                log.warning("watchdog: no action chunk for %.2f s, holding position", now - self._received_at)
+            self.stats.ticks_held += 1
+            return None
+        c = self._chunk
+        t0, t1 = self._ticks * self.period, (self._ticks + 1) * self.period
+        times = np.arange(len(c.actions)) * c.dt
+        sel = np.nonzero((times >= t0 - 1e-9) & (times < t1 - 1e-9))[0]
+        self._ticks += 1
+        if sel.size == 0:  # chunk sparser than ticks: nothing new this tick, keep the last absolute values
+            prev = np.nonzero(times < t0 - 1e-9)[0]
+            out = c.actions[prev[-1]].copy()
+            out[:self.delta_dims] = 0.0
+        else:
+            out = c.actions[sel[-1]].copy()
+            out[:self.delta_dims] = c.actions[sel, :self.delta_dims].sum(axis=0)
+        self.stats.ticks_executed += 1
+        return out

@@ -1,0 +1,275 @@
+"""sim_node: SimEnv behind the robot boundary of DESIGN.md section 3.
+
+Publishes /camera/<name>/image_raw + camera_info, /joint_states, /clock (sim time), /mix3d/episode
+and /mix3d/instruction; executes /mix3d/action_chunk through a ChunkExecutor (replace, drop stale,
+watchdog -> hold). Services ~/reset and ~/status. All stamps are on the sim clock, which is
+monotonic across episodes. Started with no arguments it resets the default task and publishes.
+"""
+from __future__ import annotations
+
+import json
+import queue
+import threading
+import time
+import uuid
+
+import numpy as np
+import rclpy
+from mix3d_msgs.msg import EpisodeEvent
+from mix3d_msgs.srv import GetEpisodeStatus, ResetEpisode
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import CameraInfo, Image, JointState
+from std_msgs.msg import String
+from trajectory_msgs.msg import JointTrajectory
+
+from .chunk_executor import ChunkExecutor
+from .config import SimConfig
+from .env import SimEnv
+from .ros_convert import camera_info_msg, chunk_from_msg, image_msg, joint_state_msg, to_time
+from .types import ARM_JOINT_NAMES, EE_ACTION_NAMES
+
+_CHUNK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+_LATCHED_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+_CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+
+_PARAMS = {  # name: (default, description)
+    "task": ("carrot_on_plate", "task id loaded at start"),
+    "seed": (0, "placement seed of the first episode"),
+    "real_time_factor": (1.0, "sim seconds per wall second; <= 0 runs as fast as possible"),
+    "image_size": (224, "camera image width and height in pixels"),
+    "control_mode": ("ee_delta", "ee_delta (7-D BridgeV2 deltas) or joint_pos (6 joints + gripper)"),
+    "stale_threshold": (1.0, "drop chunks stamped this many seconds before the newest observation"),
+    "watchdog_timeout": (2.0, "stop the current chunk and hold position when no new chunk arrived for "
+                               "this many sim seconds"),
+    "max_steps": (60, "control steps per episode"),
+    "robot_xml": ("", "MJCF of another robot with wx250s joint names; empty = bundled wx250s_like"),
+}
+
+
+class SimNode(Node):
+    def __init__(self, *, context=None, **overrides) -> None:
+        """`overrides` replace parameter defaults (tests, benchmarks); --ros-args still win."""
+        unknown = set(overrides) - set(_PARAMS)
+        if unknown:
+            raise ValueError(f"SimNode: unknown parameters {sorted(unknown)}; known: {sorted(_PARAMS)}")
+        super().__init__("sim_node", context=context)
+        p = {}
+        for name, (default, desc) in _PARAMS.items():
+            self.declare_parameter(name, overrides.get(name, default), ParameterDescriptor(description=desc))
+            p[name] = self.get_parameter(name).value
+        size = int(p["image_size"])
+        extra = {"robot_xml": p["robot_xml"]} if p["robot_xml"] else {}
+        self.cfg = SimConfig(image_width=size, image_height=size, render_depth=False, control_mode=p["control_mode"],
+                             max_steps=int(p["max_steps"]), default_task=p["task"], **extra)
+        self.rtf = float(p["real_time_factor"])
+        self.executor_ = ChunkExecutor(self.cfg.control_dt, stale_threshold=float(p["stale_threshold"]),
+                                       watchdog_timeout=float(p["watchdog_timeout"]),
+                                       delta_dims=6 if self.cfg.control_mode == "ee_delta" else 0)
+        self.action_names = EE_ACTION_NAMES if self.cfg.control_mode == "ee_delta" else (*ARM_JOINT_NAMES, "gripper")
+        self._lock = threading.RLock()
+        self._time_offset = 0.0  # sim clock = offset + env time, so the clock never runs backwards
+        self.newest_obs_stamp = 0.0
+        self.episode_id, self.episode_done, self.episode_success = "", False, False
+        self._cam_pubs = {c: (self.create_publisher(Image, f"/camera/{c}/image_raw", qos_profile_sensor_data),
+                              self.create_publisher(CameraInfo, f"/camera/{c}/camera_info", qos_profile_sensor_data))
+                          for c in self.cfg.cameras}
+        self._js_pub = self.create_publisher(JointState, "/joint_states", qos_profile_sensor_data)
+        self._clock_pub = self.create_publisher(Clock, "/clock", _CLOCK_QOS)
+        self._event_pub = self.create_publisher(EpisodeEvent, "/mix3d/episode", _LATCHED_QOS)
+        self._instr_pub = self.create_publisher(String, "/mix3d/instruction", _LATCHED_QOS)
+        self._stats_pub = self.create_publisher(String, "~/stats", _LATCHED_QOS)
+        self.create_subscription(JointTrajectory, "/mix3d/action_chunk", self._on_chunk, _CHUNK_QOS)
+        self.create_service(ResetEpisode, "~/reset", self._on_reset)
+        self.create_service(GetEpisodeStatus, "~/status", self._on_status)
+        # The sim thread owns the env: its OpenGL context is current in the thread that made it.
+        self.env: SimEnv | None = None
+        self._resets: queue.Queue = queue.Queue()
+        self._running = False  # ticking (start/stop)
+        self._alive = True  # thread exists
+        self._ready = threading.Event()
+        self._init_error: BaseException | None = None
+        self._thread = threading.Thread(target=self._thread_main, args=(p["task"], int(p["seed"])),
+                                        name="sim_loop", daemon=True)
+        self._thread.start()
+        self._ready.wait()
+        if self._init_error is not None:
+            raise RuntimeError(f"sim_node could not start the simulation: {self._init_error}") from self._init_error
+
+    # episode control --------------------------------------------------------------------------
+    @property
+    def sim_time(self) -> float:
+        return self._time_offset + float(self.env.data.time)
+
+    def reset_episode(self, task: str | None, seed: int, timeout: float = 60.0) -> str:
+        """Reset to (task, seed) in the sim thread and wait for it; returns the new episode id."""
+        if threading.current_thread() is self._thread:
+            return self._do_reset(task, seed)
+        done = threading.Event()
+        box: dict = {}
+        self._resets.put((task, seed, done, box))
+        if not done.wait(timeout):
+            raise RuntimeError(f"reset to {task!r} seed {seed} did not complete within {timeout} s")
+        if "error" in box:
+            raise box["error"]
+        return box["episode_id"]
+
+    def _serve_resets(self) -> None:
+        while True:
+            try:
+                task, seed, done, box = self._resets.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                box["episode_id"] = self._do_reset(task, seed)
+            except (ValueError, RuntimeError) as err:
+                box["error"] = err
+            done.set()
+
+    def _do_reset(self, task: str | None, seed: int) -> str:
+        with self._lock:
+            self._time_offset = self.sim_time + self.cfg.control_dt
+            obs = self.env.reset(task or None, seed)
+            self.executor_.clear()
+            self._hold_gripper = 1.0
+            self.episode_id = uuid.uuid4().hex[:12]
+            self.episode_done, self.episode_success = False, False
+            self._publish_obs(obs)
+            self._event(EpisodeEvent.START)
+            self._instr_pub.publish(String(data=self.env.instruction))
+            self.get_logger().info(f"episode {self.episode_id}: {self.env.task.task_id} seed {seed}")
+            return self.episode_id
+
+    def _event(self, kind: int) -> None:
+        msg = EpisodeEvent(episode_id=self.episode_id, task=self.env.task.task_id, instruction=self.env.instruction,
+                           seed=self.env.seed, event=kind, success=self.episode_success,
+                           steps=self.env.step_count)
+        msg.header.stamp = to_time(self.newest_obs_stamp)
+        self._event_pub.publish(msg)
+
+    def _hold_action(self) -> np.ndarray:
+        if self.cfg.control_mode == "ee_delta":
+            return np.array([0, 0, 0, 0, 0, 0, self._hold_gripper])
+        return np.append(self.env.controller.q_cmd, self._hold_gripper)
+
+    def tick(self) -> None:
+        """One control period: pick the action (chunk or hold), step physics, publish."""
+        with self._lock:
+            action = None if self.episode_done else self.executor_.next_action(self.sim_time)
+            action = self._hold_action() if action is None else action
+            self._hold_gripper = float(action[6])
+            obs, success, done = self.env.step(action)
+            if not self.episode_done and done:
+                self.episode_done, self.episode_success = True, bool(success)
+                self._publish_obs(obs)
+                self._event(EpisodeEvent.END)
+                self._publish_stats()
+            else:
+                self._publish_obs(obs)
+
+    def _publish_obs(self, obs) -> None:
+        self.newest_obs_stamp = self.sim_time
+        stamp = to_time(self.newest_obs_stamp)
+        self._clock_pub.publish(Clock(clock=stamp))
+        for name, (img_pub, info_pub) in self._cam_pubs.items():
+            img_pub.publish(image_msg(obs.images[name], stamp, f"{name}_optical_frame"))
+            info_pub.publish(camera_info_msg(obs.cameras[name], stamp, f"{name}_optical_frame"))
+        self._js_pub.publish(joint_state_msg(obs.joint_names, obs.joint_positions, obs.joint_velocities, stamp))
+
+    def _publish_stats(self) -> None:
+        self._stats_pub.publish(String(data=json.dumps(vars(self.executor_.stats))))
+
+    # ROS callbacks ----------------------------------------------------------------------------
+    def _on_chunk(self, msg: JointTrajectory) -> None:
+        with self._lock:
+            try:
+                chunk = chunk_from_msg(msg, self.action_names, self.cfg.control_dt)
+            except ValueError as err:
+                self.executor_.stats.rejected += 1
+                self.get_logger().error(f"rejected action chunk: {err}")
+            else:
+                self.executor_.submit(chunk, self.sim_time, self.newest_obs_stamp)
+            self._publish_stats()
+
+    def _on_reset(self, req: ResetEpisode.Request, res: ResetEpisode.Response) -> ResetEpisode.Response:
+        try:
+            res.episode_id = self.reset_episode(req.task or None, int(req.seed))
+            res.success, res.message, res.instruction = True, "ok", self.env.instruction
+        except (ValueError, RuntimeError) as err:
+            res.success, res.message = False, str(err)
+        return res
+
+    def _on_status(self, _req, res: GetEpisodeStatus.Response) -> GetEpisodeStatus.Response:
+        with self._lock:
+            res.episode_id, res.task, res.instruction = self.episode_id, self.env.task.task_id, self.env.instruction
+            res.seed, res.steps = self.env.seed, self.env.step_count
+            res.done, res.success = self.episode_done, self.episode_success
+        return res
+
+    # sim loop ---------------------------------------------------------------------------------
+    def start(self) -> None:
+        """Begin stepping (a new node publishes its reset observation and waits until started)."""
+        self._running = True
+
+    def stop(self) -> None:
+        self._running = False
+
+    def _thread_main(self, task: str, seed: int) -> None:
+        try:
+            self.env = SimEnv(self.cfg)
+            self._do_reset(task, seed)
+        except BaseException as err:  # reported to the constructor, which raises it
+            self._init_error = err
+            self._ready.set()
+            return
+        self._ready.set()
+        wall0, sim0 = time.monotonic(), self.sim_time
+        try:
+            while self._alive and rclpy.ok(context=self.context):
+                self._serve_resets()
+                if not self._running:
+                    time.sleep(0.005)
+                    wall0, sim0 = time.monotonic(), self.sim_time
+                    continue
+                try:
+                    self.tick()
+                except Exception:
+                    if not rclpy.ok(context=self.context):  # shut down (e.g. SIGINT) mid-publish
+                        break
+                    raise
+                if self.rtf > 0:  # pace: sim time advanced / rtf must not outrun the wall clock
+                    ahead = (self.sim_time - sim0) / self.rtf - (time.monotonic() - wall0)
+                    if ahead > 0:
+                        time.sleep(ahead)
+                    elif ahead < -1.0:  # fell behind (slow machine): re-anchor instead of bursting
+                        wall0, sim0 = time.monotonic(), self.sim_time
+        finally:
+            self.env.close()
+
+    def destroy_node(self) -> None:
+        self._running, self._alive = False, False
+        self._thread.join(timeout=10.0)
+        super().destroy_node()
+
+
+def main(args=None) -> None:
+    rclpy.init(args=args)
+    node = SimNode()
+    executor = MultiThreadedExecutor(num_threads=2)
+    executor.add_node(node)
+    node.start()
+    try:
+        executor.spin()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+
+
+if __name__ == "__main__":
+    main()

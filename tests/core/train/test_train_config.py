@@ -1,0 +1,59 @@
+"""Training config files, presets and overrides: bad keys/values are errors that name them."""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from mix3d_core.cli.main import main as mix3d
+from mix3d_core.train.config import ConfigError, TrainConfig, load_config, parse_set
+
+
+def test_presets_follow_the_paper_ratio():
+    full, tiny = TrainConfig.full(), TrainConfig.tiny()
+    assert (full.lr_mllm, full.lr_expert, full.batch_size, full.max_steps) == (1e-5, 1e-4, 16, 60000)
+    assert tiny.lr_expert / tiny.lr_mllm > 1 and tiny.preset == "tiny"
+
+
+def test_layers_files_then_overrides(tmp_path):
+    y = tmp_path / "a.yaml"
+    y.write_text("batch_size: 3\nlr_expert: 2.0e-4\npolicy: {style: pi}\n")
+    j = tmp_path / "b.json"
+    j.write_text(json.dumps({"batch_size": 5}))
+    cfg = load_config("tiny", files=[y, j], overrides=parse_set(
+        ["max_steps=7", "betas=[0.8, 0.9]", "policy.sparse_k=1", "precision=fp32"]))
+    assert (cfg.batch_size, cfg.lr_expert, cfg.max_steps, cfg.betas) == (5, 2e-4, 7, (0.8, 0.9))
+    assert cfg.policy == {"style": "pi", "sparse_k": 1} and cfg.precision == "fp32"
+
+
+@pytest.mark.parametrize("item, needle", [
+    ("lr_mlm=1e-4", "lr_mllm"),                # unknown key -> names it and suggests the real one
+    ("max_steps=abc", "max_steps='abc'"),      # wrong type
+    ("max_steps=2.5", "max_steps=2.5"),
+    ("precision=fp8", "precision"),            # invalid choice
+    ("batch_size=0", "batch_size"),            # out of range
+    ("betas=[0.9]", "betas"),
+    ("nonsense", "key=value"),
+])
+def test_bad_override_names_the_key(item, needle):
+    with pytest.raises(ConfigError, match=needle.replace("[", r"\[").replace(".", r"\.")):
+        load_config("tiny", overrides=parse_set([item]))
+
+
+def test_bad_file_key_names_file_and_key(tmp_path):
+    y = tmp_path / "bad.yaml"
+    y.write_text("warmup: 3\n")
+    with pytest.raises(ConfigError, match=r"bad\.yaml.*'warmup'"):
+        load_config("tiny", files=[y])
+    with pytest.raises(ConfigError, match="unknown training preset 'huge'"):
+        load_config("huge")
+    with pytest.raises(ConfigError, match="does not exist"):
+        load_config("tiny", files=[tmp_path / "missing.yaml"])
+
+
+def test_cli_reports_bad_key_and_prints_config(capsys):
+    assert mix3d(["train", "--set", "batchsize=2"]) == 2
+    assert "batchsize" in capsys.readouterr().err
+    assert mix3d(["train", "--print-config", "--max-steps", "9", "--time-budget", "1.5"]) == 0
+    out = capsys.readouterr().out
+    assert "max_steps: 9" in out and "time_budget_min: 1.5" in out

@@ -1,0 +1,226 @@
+"""Live recording with `mix3d record`, read back with rosbags and mcap_ros2; replay -> re-record; SIGKILL.
+
+Every process runs on loopback in the session's private ROS domain (tests/conftest.py).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from mix3d_core.data import messages as M
+from mix3d_core.data.bag_reader import BagReader
+from mix3d_core.data.typestore import mix3d_typestore
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+PUBLISHER = Path(__file__).with_name("episode_publisher.py")
+CLI = [sys.executable, "-m", "mix3d_core.cli.main"]
+KEPT = (M.INSTRUCTION_TOPIC, "/camera/primary/camera_info", "/camera/wrist/camera_info")
+
+
+def _env() -> dict[str, str]:
+    env = os.environ.copy()
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST" and env["ROS_DOMAIN_ID"]
+    env["OMP_NUM_THREADS"] = "1"
+    return env
+
+
+def _sha(b) -> str:
+    return hashlib.sha256(bytes(b)).hexdigest()
+
+
+def _recorder(out: Path, *extra: str) -> subprocess.Popen:
+    return subprocess.Popen([*CLI, "record", "--out", str(out), "--flush-interval", "0.2", *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=_env())
+
+
+def _stop(proc: subprocess.Popen, sig=signal.SIGINT) -> str:
+    proc.send_signal(sig)
+    out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 0, out
+    return out
+
+
+def _publish(*args: str) -> dict:
+    proc = subprocess.run([sys.executable, str(PUBLISHER), *args], capture_output=True, text=True,
+                          timeout=90, env=_env())
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def _payload_sha(topic: str, raw: bytes, msgtype: str) -> str:
+    """What the publisher reports: the pixel bytes for images, the whole (rosbags) CDR otherwise.
+
+    The middleware pads a serialized message to a multiple of 4 bytes, so the recorded CDR can end
+    in up to 3 more zero bytes than what was handed to publish(); the message itself is the same.
+    """
+    ts = mix3d_typestore()
+    msg = ts.deserialize_cdr(raw, msgtype)
+    return _sha(msg.data) if topic.endswith("image_raw") else _sha(ts.serialize_cdr(msg, msgtype))
+
+
+def _expected(report: dict, eid: str) -> dict[str, list[str]]:
+    exp = {t: list(v) for t, v in report["published"][eid].items()}
+    for topic in KEPT:   # published once before the episodes; the recorder puts a copy in every bag
+        exp[topic] = report["outside"][topic][-1:] + exp.get(topic, [])
+    return exp
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    out = tmp_path_factory.mktemp("rec")
+    rec = _recorder(out)
+    report = _publish("--episodes", "2", "--steps", "6", "--seed", "0")
+    log = _stop(rec)
+    return out, report, log
+
+
+def test_record_live_episodes_read_back(recorded):
+    from mcap_ros2.reader import read_ros2_messages
+    from rosbags.highlevel import AnyReader
+
+    out, report, log = recorded
+    assert sorted(p.name for p in out.iterdir()) == ["ep_0_0", "ep_0_1"], log
+    for i, eid in enumerate(["ep_0_0", "ep_0_1"]):
+        bag, exp = out / eid, _expected(report, eid)
+        assert (bag / "metadata.yaml").is_file()
+        # rosbags' AnyReader
+        with AnyReader([bag], default_typestore=mix3d_typestore()) as r:
+            assert {t: info.msgcount for t, info in r.topics.items()} == {t: len(v) for t, v in exp.items()}
+            got: dict[str, list[str]] = {}
+            for conn, _, raw in r.messages():
+                got.setdefault(conn.topic, []).append(_payload_sha(conn.topic, raw, conn.msgtype))
+            assert got == exp
+        # mcap_ros2's reader decodes with the message definitions stored in the file
+        got2: dict[str, list[str]] = {}
+        for m in read_ros2_messages(str(bag / f"{eid}_0.mcap")):
+            if m.channel.topic.endswith("image_raw"):
+                assert (m.ros_msg.height, m.ros_msg.width, m.ros_msg.encoding) == (32, 40, "rgb8")
+                got2.setdefault(m.channel.topic, []).append(_sha(m.ros_msg.data))
+            else:
+                got2.setdefault(m.channel.topic, []).append(m.channel.topic)
+        assert {t: len(v) for t, v in got2.items()} == {t: len(v) for t, v in exp.items()}
+        for cam in ("primary", "wrist"):
+            assert got2[M.image_topic(cam)] == exp[M.image_topic(cam)]
+        # episode metadata from the events, and the QoS the publishers offered
+        with BagReader(bag) as r:
+            ep = r.episode()
+            assert (ep.episode_id, ep.task, ep.seed, ep.success, ep.steps) == (eid, "pick_red", 100 + i, i == 0, 6)
+            assert r.custom_data["mix3d.task"] == "pick_red" and r.custom_data["mix3d.seed"] == str(100 + i)
+            assert r.custom_data["mix3d.success"] == ("true" if i == 0 else "false")
+        from rosbags.interfaces import QosDurability, QosReliability
+
+        from mix3d_ros.replay import bag_qos
+        with BagReader(bag) as r:
+            qos = bag_qos(r)
+        # the test publisher offers reliable images (the boundary default would be best effort)
+        assert qos[M.image_topic("primary")][0].reliability == QosReliability.RELIABLE
+        assert qos[M.INSTRUCTION_TOPIC][0].durability == QosDurability.TRANSIENT_LOCAL
+
+
+def _sequence(bag: Path) -> list[tuple[str, bytes, int]]:
+    with BagReader(bag) as r:
+        return [(m.topic, m.data, m.log_time) for m in r.messages()]
+
+
+def test_replay_rerecord_same_messages_order_and_timing(recorded, tmp_path):
+    out, _, _ = recorded
+    src = out / "ep_0_0"
+    rec = _recorder(tmp_path)
+    play = subprocess.run([*CLI, "replay", str(src), "--wait-for-subscribers", "30"],
+                          capture_output=True, text=True, timeout=90, env=_env())
+    log = _stop(rec)
+    assert play.returncode == 0, play.stdout + play.stderr
+    assert [p.name for p in tmp_path.iterdir()] == ["ep_0_0"], log
+    orig, again = _sequence(src), _sequence(tmp_path / "ep_0_0")
+    by_topic = lambda seq: {t: [d for tt, d, _ in seq if tt == t] for t in {x[0] for x in seq}}  # noqa: E731
+    assert by_topic(again) == by_topic(orig)      # same bytes, same per-topic order
+    tol = 0.06e9
+    key = {(t, d): i for i, (t, d, _) in enumerate(orig)}
+    t0o, t0a = orig[0][2], again[0][2]
+    for (t, d, ta) in again:
+        assert abs((ta - t0a) - (orig[key[(t, d)]][2] - t0o)) < tol, (t, (ta - t0a) / 1e9)
+    # global order: only messages recorded within the tolerance of each other may swap
+    idx = [key[(t, d)] for t, d, _ in again]
+    for a, b in zip(idx, idx[1:]):
+        assert b > a or orig[a][2] - orig[b][2] < tol
+
+
+def test_replay_rate_offset_topics_remap_clock(recorded, tmp_path):
+    out, _, _ = recorded
+    src = out / "ep_0_1"
+    orig = [(d, t) for topic, d, t in _sequence(src) if topic == M.JOINT_STATES_TOPIC]
+    bag_start = _sequence(src)[0][2]
+    offset = (orig[2][1] - bag_start) / 1e9 - 0.01      # skip the first two joint states
+    rec = _recorder(tmp_path, "--no-split", "--topics", "/robot2/joint_states")
+    play = subprocess.run([*CLI, "replay", str(src), "--topics", M.JOINT_STATES_TOPIC, "--remap",
+                           "/joint_states:=/robot2/joint_states", "--rate", "2", "--start-offset", str(offset),
+                           "--clock-hz", "40", "--wait-for-subscribers", "30"],
+                          capture_output=True, text=True, timeout=90, env=_env())
+    log = _stop(rec)
+    assert play.returncode == 0, play.stdout + play.stderr
+    assert json.loads(play.stdout.strip().splitlines()[-1])["published"] == {M.JOINT_STATES_TOPIC: 4}
+    (bag,) = list(tmp_path.iterdir())
+    seq = _sequence(bag)
+    got = [(d, t) for topic, d, t in seq if topic == "/robot2/joint_states"]
+    assert [d for d, _ in got] == [d for d, _ in orig[2:]], log
+    for (_, ta), (_, tb), (_, oa), (_, ob) in zip(got, got[1:], orig[2:], orig[3:]):
+        assert abs((tb - ta) - (ob - oa) / 2) < 0.04e9           # --rate 2 halves the gaps
+    ts = mix3d_typestore()
+    clock = [M.stamp_ns(ts.deserialize_cdr(d, M.CLOCK).clock) for topic, d, _ in seq if topic == M.CLOCK_TOPIC]
+    assert len(clock) >= 3 and clock == sorted(clock)           # synthesized bag-time /clock
+    assert bag_start + offset * 1e9 - 1e6 <= clock[0] and clock[-1] <= orig[-1][1] + 0.1e9
+
+
+def test_replay_bad_input_names_the_problem(recorded, tmp_path):
+    out, _, _ = recorded
+    bad = subprocess.run([*CLI, "replay", str(tmp_path / "nope")], capture_output=True, text=True,
+                         timeout=60, env=_env())
+    assert bad.returncode == 2 and "nope" in bad.stderr
+    bad = subprocess.run([*CLI, "replay", str(out / "ep_0_0"), "--topics", "/not/there"],
+                         capture_output=True, text=True, timeout=60, env=_env())
+    assert bad.returncode == 2 and "/not/there" in bad.stderr
+
+
+def test_sigkill_mid_episode_leaves_readable_bag(tmp_path):
+    rec = _recorder(tmp_path, "--reorder-window", "0.1")
+    pub = subprocess.Popen([sys.executable, str(PUBLISHER), "--episodes", "1", "--steps", "60", "--no-end",
+                            "--seed", "5"], stdout=subprocess.PIPE, text=True, env=_env())
+    kill_step = None
+    try:
+        for line in pub.stdout:
+            msg = json.loads(line)
+            if msg.get("step") == 30:
+                rec.send_signal(signal.SIGKILL)
+                kill_step = 30
+                break
+        rest, _ = pub.communicate(timeout=60)
+    finally:
+        for p in (pub, rec):
+            if p.poll() is None:
+                p.kill()
+    rec.wait(timeout=10)
+    assert kill_step is not None and rec.returncode == -signal.SIGKILL
+    report = json.loads(rest.strip().splitlines()[-1])
+    (bag,) = list(tmp_path.iterdir())
+    assert not (bag / "metadata.yaml").exists()
+    with BagReader(bag) as r:
+        assert not r.complete
+        got: dict[str, list[str]] = {}
+        for m in r.messages():
+            got.setdefault(m.topic, []).append(_payload_sha(m.topic, m.data, m.msgtype))
+        assert r.episode().episode_id == "ep_5_0" and r.episode().success is None
+    exp = _expected(report, "ep_5_0")
+    n = len(got[M.image_topic("primary")])
+    # what was flushed is a prefix of what was published; at most ~0.2 s flush + 0.1 s reorder
+    # window + timer/scheduling slack (20 Hz steps) are lost
+    assert 30 - 14 <= n <= 31, n
+    for topic, shas in got.items():
+        assert shas == exp[topic][: len(shas)], topic
