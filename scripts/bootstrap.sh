@@ -58,7 +58,10 @@ fi
 h=$(hash_of mix3d_core/setup.py mix3d_ros/setup.py sim_bridge/setup.py)
 if fresh editable "$h"; then log "editable packages up to date"; else
   log "installing mix3d_core, mix3d_ros, sim_bridge (editable)"
-  "${PIP[@]}" install -q --no-deps --no-build-isolation -e mix3d_core -e mix3d_ros -e sim_bridge
+  # compat mode = a .pth path entry, so the ament package folders (mix3d_core/, sim_bridge/, ...) in
+  # the repo root cannot shadow the real packages as namespace packages when cwd is the root
+  "${PIP[@]}" install -q --no-deps --no-build-isolation --config-settings editable_mode=compat \
+    -e mix3d_core -e mix3d_ros -e sim_bridge
   stamp editable "$h"
 fi
 

@@ -41,7 +41,8 @@ logger = logging.getLogger(__name__)
 PARAMS = (
     Param("out_dir", str, "", "folder the episode bags are written to", required=True),
     Param("cameras", "str[]", list(M.DEFAULT_CAMERAS), "camera names: /camera/<name>/{image_raw,camera_info}"),
-    Param("extra_topics", "str[]", [], "more topics to record (their type comes from discovery)"),
+    # [""] rather than []: rclpy types an empty list default as a byte array
+    Param("extra_topics", "str[]", [""], "more topics to record (their type comes from discovery)"),
     Param("split_episodes", bool, True, "one bag per EpisodeEvent START..END (else one bag per run)"),
     Param("chunk_size", int, 1 << 20, "bytes of messages per MCAP chunk", min=1024),
     Param("flush_interval", float, 1.0, "close the chunk in progress at least this often (s)", min=0.01),
@@ -79,7 +80,7 @@ class RecorderNode(Node):
         if len(set(cameras)) != len(cameras) or any(not c or "/" in c for c in cameras):
             raise ParamError(f"parameter 'cameras' must be unique names without '/', got {cameras}")
         self.topics: dict[str, str | None] = dict(boundary_topics(cameras))
-        for topic in self.p["extra_topics"]:
+        for topic in filter(None, self.p["extra_topics"]):
             if not topic.startswith("/"):
                 raise ParamError(f"parameter 'extra_topics': {topic!r} is not an absolute topic name")
             self.topics.setdefault(topic, None)

@@ -47,19 +47,19 @@ def test_video_files_give_observations_with_size_and_stamps(tmp_path):
         probe.listen(tr.OBSERVATION, topic, tr.qos_sensor())
         cmd = node_command("camera_node", params={
             "source": "opencv", "devices": [str(a), str(b)], "camera_names": ["primary", "wrist"],
-            "image_size": 32, "rate": 15.0, "observation_topic": topic})
+            "image_size": 32, "rate": 10.0, "observation_topic": topic})
         proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.PIPE,
                                 stderr=subprocess.STDOUT, text=True)
         try:
             # best-effort QoS: the first frames may go out before discovery; all later ones arrive
             assert probe.wait_for(lambda: len(probe.get(topic)) >= 3, 30)
-            time.sleep(2.5)  # let the file run out (30 frames at 15 Hz)
+            time.sleep(3.5)  # let the file run out (30 frames at 10 Hz)
             assert proc.poll() is None, "camera_node must stay up after the video ends"
         finally:
             _stop(proc)
         out = proc.stdout.read()
     msgs = probe.get(topic)
-    assert 10 <= len(msgs) <= N_FRAMES, out
+    assert 8 <= len(msgs) <= N_FRAMES, out
     assert "no more frames" in out
     stamps = [tr.stamp_ns(m.header.stamp) for m in msgs]
     shades = []

@@ -224,3 +224,26 @@ def test_sigkill_mid_episode_leaves_readable_bag(tmp_path):
     assert 30 - 14 <= n <= 31, n
     for topic, shas in got.items():
         assert shas == exp[topic][: len(shas)], topic
+
+
+def test_sigterm_mid_episode_closes_the_open_bag(tmp_path):
+    rec = _recorder(tmp_path)
+    pub = subprocess.Popen([sys.executable, str(PUBLISHER), "--episodes", "1", "--steps", "40", "--no-end",
+                            "--seed", "6"], stdout=subprocess.PIPE, text=True, env=_env())
+    try:
+        for line in pub.stdout:
+            if json.loads(line).get("step") == 10:
+                break
+        log = _stop(rec, signal.SIGTERM)
+    finally:
+        for p in (pub, rec):
+            if p.poll() is None:
+                p.kill()
+        pub.communicate(timeout=30)
+    (bag,) = list(tmp_path.iterdir())
+    assert (bag / "metadata.yaml").is_file(), log
+    with BagReader(bag) as r:
+        assert r.complete                                   # summary + metadata written on SIGTERM
+        assert r.topics[M.image_topic("wrist")][1] >= 10
+        ep = r.episode()
+        assert ep.episode_id == "ep_6_0" and ep.success is None and r.custom_data["mix3d.seed"] == "100"

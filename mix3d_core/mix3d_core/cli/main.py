@@ -22,6 +22,7 @@ CORE_VERBS: dict[str, str] = {
     "train": "mix3d_core.cli.train:register",
     "collect": "mix3d_core.cli.collect:register",
     "eval": "mix3d_core.cli.eval:register",
+    "pretrain-geometry": "mix3d_core.cli.pretrain_geometry:register",
 }
 
 

@@ -52,5 +52,8 @@ def run(args) -> int:
     except (ConfigError, FileNotFoundError, FileExistsError) as exc:
         print(f"mix3d train: {exc}", file=sys.stderr)
         return 2
-    print(f"trained to step {result.step} ({result.stopped_by}); checkpoint: {result.checkpoint}")
+    import os
+
+    if os.environ.get("RANK", "0") == "0":  # under torchrun only rank 0 reports
+        print(f"trained to step {result.step} ({result.stopped_by}); checkpoint: {result.checkpoint}")
     return 0

@@ -34,10 +34,10 @@ class VLAPolicyAdapter:
         self.device = device
         self.num_steps = num_steps
         cfg = policy.config
-        self.horizon = int(cfg.action_horizon)
+        self.horizon = int(cfg.expert.horizon)
         self.camera_names = tuple(cfg.camera_names)
         self.image_size = cfg.image_size
-        self.action_dim = int(cfg.action_dim)
+        self.action_dim = int(cfg.expert.action_dim)
         self._gen = torch.Generator(device="cpu")
         self._instruction = ""
         self.latencies_s: list[float] = []

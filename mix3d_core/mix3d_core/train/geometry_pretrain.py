@@ -73,16 +73,22 @@ class GeometryPretrainConfig:
         except (TypeError, ValueError) as err:
             raise ValueError(f"GeometryPretrainConfig.vggt: {err}") from err
         object.__setattr__(self, "vggt", vcfg.to_dict())
-        for name in ("renders", "heldout", "steps", "batch_size", "log_every", "eval_batch_size"):
+        for name in ("lr", "weight_decay", "warmup_frac", "grad_clip", "action_noise", "max_depth"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ValueError(f"GeometryPretrainConfig.{name} must be a number, got {value!r}")
+        for name in ("renders", "heldout", "steps", "batch_size", "log_every", "eval_batch_size",
+                     "snapshots_per_episode", "snapshot_every"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) <= 0:
                 raise ValueError(f"GeometryPretrainConfig.{name} must be a positive integer, got {getattr(self, name)!r}")
         if self.lr <= 0 or self.weight_decay < 0 or self.grad_clip <= 0:
             raise ValueError("GeometryPretrainConfig: lr and grad_clip must be > 0, weight_decay >= 0")
         if not 0 <= self.warmup_frac < 1:
             raise ValueError(f"GeometryPretrainConfig.warmup_frac must be in [0, 1), got {self.warmup_frac}")
-        if self.time_budget_min is not None and self.time_budget_min <= 0:
+        if self.time_budget_min is not None and (not isinstance(self.time_budget_min, (int, float))
+                                                 or self.time_budget_min <= 0):
             raise ValueError(f"GeometryPretrainConfig.time_budget_min must be > 0 minutes, got {self.time_budget_min}")
-        if self.seed < 0:
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"GeometryPretrainConfig.seed must be >= 0, got {self.seed}")
         if self.png_samples < 0:
             raise ValueError(f"GeometryPretrainConfig.png_samples must be >= 0, got {self.png_samples}")
@@ -120,6 +126,25 @@ class GeometryPretrainConfig:
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+
+
+def config_from_dict(data: dict[str, Any], base: GeometryPretrainConfig | None = None) -> GeometryPretrainConfig:
+    """Fields in `data` override `base` (default: tiny); an unknown key is an error naming it."""
+    base = base or GeometryPretrainConfig.tiny()
+    names = {f.name for f in dataclasses.fields(GeometryPretrainConfig)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ValueError(f"GeometryPretrainConfig: unknown keys {unknown}; known: {sorted(names)}")
+    data = dict(data)
+    if isinstance(data.get("loss"), dict):
+        loss_names = {f.name for f in dataclasses.fields(LossWeights)}
+        bad = sorted(set(data["loss"]) - loss_names)
+        if bad:
+            raise ValueError(f"GeometryPretrainConfig.loss: unknown keys {bad}; known: {sorted(loss_names)}")
+        data["loss"] = dataclasses.replace(base.loss, **data["loss"])
+    if isinstance(data.get("vggt"), dict):
+        data["vggt"] = {**base.vggt, **data["vggt"]}
+    return dataclasses.replace(base, **data)
 
 
 def lr_factor(progress: float, warmup_frac: float) -> float:
@@ -192,9 +217,15 @@ def train_geometry(model: VGGT, train: dict[str, np.ndarray], cfg: GeometryPretr
             "steps_per_s": step / seconds if seconds > 0 else 0.0, "loss_curve": curve}
 
 
-def pretrain_geometry(cfg: GeometryPretrainConfig, out: str | Path, progress: bool = True) -> dict[str, Any]:
+@dataclass
+class GeometryPretrainResult:
+    model: VGGT  # the trained model, in eval mode (the same weights as `out/model.safetensors`)
+    metrics: dict[str, Any]  # what `out/metrics.json` holds
+
+
+def pretrain_geometry(cfg: GeometryPretrainConfig, out: str | Path, progress: bool = True) -> GeometryPretrainResult:
     """Render (or load cached) scenes, train, evaluate on held-out seeds, write the checkpoint
-    and metrics into `out`; returns the metrics dict (also in `out/metrics.json`)."""
+    and metrics into `out`."""
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise NotADirectoryError(f"pretrain-geometry --out {out} exists and is not a directory")
@@ -235,4 +266,4 @@ def pretrain_geometry(cfg: GeometryPretrainConfig, out: str | Path, progress: bo
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     logger.info("held-out depth abs-rel %.4f (per-image mean baseline %.4f, train mean %.4f); checkpoint %s",
                 depth["model"]["abs_rel"], depth["per_image_mean"]["abs_rel"], depth["train_mean"]["abs_rel"], out)
-    return metrics
+    return GeometryPretrainResult(model=model, metrics=metrics)

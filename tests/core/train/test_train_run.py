@@ -65,15 +65,25 @@ def test_checkpoint_loads_and_reproduces_actions(bags, tmp_path):
     from mix3d_core.train.run import build_datasets, build_policy, fit_normalizers
     from mix3d_core.train.trainer import Trainer
 
+    from mix3d_core.models.vggt import VGGT, VGGTConfig, save_vggt
+
+    torch.manual_seed(1)
+    vggt = VGGT(VGGTConfig.tiny())  # stands for a `mix3d pretrain-geometry` checkpoint
+    save_vggt(vggt, tmp_path / "vggt")
     cfg = load_config("tiny", overrides={"data": str(bags), "out": str(tmp_path / "ck"), "max_steps": 3,
-                                         "batch_size": 4, "num_workers": 0, "val_batches": 1})
+                                         "batch_size": 4, "num_workers": 0, "val_batches": 1,
+                                         "vggt_checkpoint": str(tmp_path / "vggt")})
     policy = build_policy(cfg)
+    ref = {k: v.clone() for k, v in vggt.aggregator.state_dict().items()}
     train_ds, val_ds = build_datasets(cfg, policy.config)
     assert set(e.instruction for e in val_ds.episodes) and not (
         {id(e) for e in val_ds.episodes} & {id(e) for e in train_ds.episodes})
     fit_normalizers(policy, train_ds)
     result = Trainer(cfg, policy, train_ds, val_ds, collate_fn=collate).fit()
     assert result.step == 3 and result.samples_per_s > 0
+    # the policy's geometry encoder is the given VGGT, and it stayed frozen through training
+    for k, v in policy.vggt.aggregator.state_dict().items():
+        assert torch.equal(v, ref[k]), f"VGGT tensor {k} differs from the checkpoint"
     loaded = VLAPolicy.from_pretrained(str(tmp_path / "ck"))
     batch = collate([val_ds[0], val_ds[1]])
     obs = {k: batch[k] for k in ("images", "instruction", "state")}

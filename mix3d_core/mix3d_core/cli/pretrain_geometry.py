@@ -1,0 +1,86 @@
+"""`mix3d pretrain-geometry`: train the tiny VGGT on multi-view sim renders (VGGT's own losses)."""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+_PROG = "mix3d pretrain-geometry"
+# flag attribute -> GeometryPretrainConfig field
+_FLAGS = {"renders": "renders", "heldout": "heldout", "steps": "steps", "batch_size": "batch_size",
+          "lr": "lr", "time_budget": "time_budget_min", "seed": "seed"}
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "pretrain-geometry", help="train the tiny VGGT on sim renders (checkpoint for the policy's frozen VGGT)",
+        description="Renders multi-view scenes in the MuJoCo sim (cached as .npz in --out), trains VGGT with "
+                    "camera / depth / point-map supervision, evaluates depth on held-out seeds against "
+                    "mean-depth baselines, and writes model.safetensors + config.json (load_vggt(OUT)), "
+                    "metrics.json and depth_predictions.png. Precedence: defaults < --config < flags.")
+    p.add_argument("--out", required=True, help="output directory (checkpoint, metrics, render cache)")
+    p.add_argument("--config", metavar="FILE", help="JSON object of GeometryPretrainConfig fields")
+    p.add_argument("--renders", type=int, help="training samples (scene instants; default 256)")
+    p.add_argument("--heldout", type=int, help="held-out samples from other sim seeds (default 32)")
+    p.add_argument("--steps", type=int, help="optimizer steps (default 2000)")
+    p.add_argument("--batch-size", type=int, help="scenes per step (default 4)")
+    p.add_argument("--lr", type=float, help="peak AdamW learning rate (default 1e-3)")
+    p.add_argument("--time-budget", type=float, metavar="MINUTES",
+                   help="stop training after this much wall time; the LR schedule follows the budget")
+    p.add_argument("--seed", type=int, help="seed of the model init, batches and sim scenes (default 0)")
+    p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's choice)")
+    p.add_argument("--no-png", action="store_true", help="skip depth_predictions.png")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=run)
+
+
+def build_config(args):
+    """GeometryPretrainConfig from --config and flags; ValueError names a bad key or value."""
+    from mix3d_core.train.geometry_pretrain import GeometryPretrainConfig, config_from_dict
+
+    data: dict = {}
+    if args.config:
+        path = Path(args.config)
+        if not path.is_file():
+            raise ValueError(f"--config {path}: no such file")
+        try:
+            data = json.loads(path.read_text())
+        except json.JSONDecodeError as err:
+            raise ValueError(f"--config {path}: not valid JSON ({err})") from err
+        if not isinstance(data, dict):
+            raise ValueError(f"--config {path}: must hold a JSON object")
+    for flag, key in _FLAGS.items():
+        if getattr(args, flag) is not None:
+            data[key] = getattr(args, flag)
+    if args.no_png:
+        data["png_samples"] = 0
+    return config_from_dict(data) if data else GeometryPretrainConfig.tiny()
+
+
+def run(args) -> int:
+    if args.threads is not None and args.threads <= 0:
+        print(f"{_PROG}: --threads must be > 0, got {args.threads}", file=sys.stderr)
+        return 2
+    try:
+        cfg = build_config(args)
+    except (TypeError, ValueError) as exc:
+        print(f"{_PROG}: {exc}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        print(f"{_PROG}: --out {out} exists and is not a directory", file=sys.stderr)
+        return 2
+    import torch
+
+    from mix3d_core.train.geometry_pretrain import pretrain_geometry
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    metrics = pretrain_geometry(cfg, out, progress=not args.quiet).metrics
+    d = metrics["heldout"]["depth"]
+    print(f"held-out depth abs-rel {d['model']['abs_rel']:.4f} (baselines: per-image mean "
+          f"{d['per_image_mean']['abs_rel']:.4f}, train mean {d['train_mean']['abs_rel']:.4f}, "
+          f"train mean map {d['train_mean_map']['abs_rel']:.4f}); RMSE {d['model']['rmse_m']:.4f} m; "
+          f"{metrics['train']['steps']} steps ({metrics['train']['stopped_by']})")
+    print(f"checkpoint: {out} (load_vggt); metrics: {out / 'metrics.json'}")
+    return 0
