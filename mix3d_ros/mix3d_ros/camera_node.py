@@ -35,6 +35,8 @@ class CameraNode(Stage):
               min=0.0),
         Param("rate", float, 5.0, "opencv read rate (Hz); <= 0 = the video's own frame rate"),
         Param("loop_video", bool, False, "restart video files at their end"),
+        Param("wait_for_subscriber", bool, False, "opencv: read no frame until the output has a subscriber "
+              "(plays a video file from its first frame to a late listener)"),
         Param("joint_states_topic", str, "/joint_states", "robot joint states attached to observations"),
     )
 
@@ -152,6 +154,9 @@ class CameraNode(Stage):
             return
         t_start = time.monotonic()
         grab_ns = self.now_ns()
+        if self.p["wait_for_subscriber"] and self.pub.get_subscription_count() == 0:
+            self.t0_ns = grab_ns  # the file's timeline starts with the first frame read
+            return
         views, file_ms = {}, None
         for name, cap, is_file in zip(self.p["camera_names"], self.caps, self.is_file):
             ok, frame = cap.read()

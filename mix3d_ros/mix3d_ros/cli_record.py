@@ -15,6 +15,7 @@ def _record(args: argparse.Namespace) -> int:
         "flush_interval": str(args.flush_interval),
         "queue_depth": str(args.queue_depth),
         "reorder_window": str(args.reorder_window),
+        "preroll": str(args.preroll),
     }
     if args.topics:
         params["extra_topics"] = "[" + ",".join(args.topics) + "]"
@@ -39,6 +40,8 @@ def register_record(sub) -> None:
     p.add_argument("--queue-depth", type=int, default=100, help="subscription queue depth")
     p.add_argument("--reorder-window", type=float, default=0.3,
                    help="seconds messages wait so they are written in receive order")
+    p.add_argument("--preroll", type=float, default=0.5,
+                   help="sensor messages up to S seconds before an episode START join it")
     p.add_argument("--use-sim-time", action="store_true", help="stamp messages with /clock time")
     p.set_defaults(func=_record)
 

@@ -116,15 +116,21 @@ def collect_live(tasks: list[str], episodes: int, out_dir: str | Path, *, seed: 
     if max_steps:
         sim_kw["max_steps"] = max_steps
     sim = SimNode(context=ctx, **sim_kw)
-    # Keep the last published observation so it can be re-sent from this thread (rendering is
-    # bound to the sim thread's GL context; publishing the rendered arrays is not).
-    publish_obs, last_obs = sim._publish_obs, {}
+    # sim_node publishes an episode's reset observation just before its START event, and the
+    # recorder opens the bag on START, so that observation would be lost (or, as DDS does not
+    # order across topics, sometimes kept, and then twice). While resetting, the observation is
+    # held back here and published once START is out. Publishing the rendered arrays from this
+    # thread is fine; rendering is not (the GL context belongs to the sim thread).
+    publish_obs, held = sim._publish_obs, {}
 
-    def _remember(obs) -> None:
-        last_obs["obs"] = obs
-        publish_obs(obs)
+    def _publish_or_hold(obs) -> None:
+        if held.get("resetting"):
+            held["obs"] = obs
+            sim.newest_obs_stamp = sim.sim_time  # what publishing would have set (START's stamp)
+        else:
+            publish_obs(obs)
 
-    sim._publish_obs = _remember
+    sim._publish_obs = _publish_or_hold
     expert = ExpertNode(sim, context=ctx)
     recorder = RecorderNode(context=ctx, parameter_overrides=[
         Parameter("out_dir", value=str(out)), Parameter("flush_interval", value=0.2)])
@@ -142,12 +148,15 @@ def collect_live(tasks: list[str], episodes: int, out_dir: str | Path, *, seed: 
             sim.stop()
             expert.disarm()
             time.sleep(0.3)  # let the previous episode's tail pass the recorder's reorder window
-            episode_id = sim.reset_episode(plan.task, plan.seed)
+            held["resetting"] = True
+            try:
+                episode_id = sim.reset_episode(plan.task, plan.seed)
+            finally:
+                held["resetting"] = False
             expert.arm()
+            time.sleep(0.05)  # START ahead of the reset observation at the recorder
             with sim._lock:
-                # sim_node publishes the reset observation before its START event, so the recorder
-                # (which opens the bag on START) would miss it; publish it again, same stamp.
-                publish_obs(last_obs["obs"])
+                publish_obs(held.pop("obs"))
             accepted = sim.executor_.stats.accepted
             _wait(lambda: sim.executor_.stats.accepted > accepted, 10.0, "the first action chunk")
             sim.start()

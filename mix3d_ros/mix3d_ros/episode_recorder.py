@@ -6,12 +6,17 @@ No rclpy here (the ROS side is ``recorder_node``), so the rules can be tested wi
   directory exists already; ``episode_NNNN`` when the event has no id) with task, instruction and
   seed in its metadata; END writes success and steps and closes it.  A START while an episode is
   open closes the open one first (its metadata then has no success: the episode never ended).
-- Messages outside an episode are not recorded, except that the latest ``/mix3d/instruction``
-  and the latest message of every ``camera_info`` topic are kept and written right after the
-  START event (stamped with the START receive time), so every bag is self-contained.  A kept
-  instruction that differs from the START event's own instruction is stale (the new one is on
-  its way) and is not written.  Every other message outside an episode is counted per topic
-  (``dropped_outside``) and reported when the recorder stops.
+- Messages outside an episode are not recorded, except:
+  * the latest ``/mix3d/instruction`` and the latest message of every ``camera_info`` topic are
+    kept and written right after the START event (stamped with the START receive time), so every
+    bag is self-contained.  A kept instruction that differs from the START event's own
+    instruction is stale (the new one is on its way) and is not written;
+  * pre-roll: the latest message of every other topic (not action chunks, which would be the
+    previous episode's) received at most ``preroll_s`` before START is written with its own
+    receive time, because a robot publishes the reset observation just before the START event
+    and that observation is step 0 of the episode.
+  Every other message outside an episode is counted per topic (``dropped_outside``) and
+  reported when the recorder stops.
 - Durable (transient local) events can be delivered again after a re-subscription; an event whose
   bytes were seen before is ignored.
 - ``split=False``: one bag for the whole session, events recorded like any other topic.
@@ -47,6 +52,10 @@ def _is_kept_between_episodes(topic: str) -> bool:
     return topic == M.INSTRUCTION_TOPIC or topic.endswith("/camera_info")
 
 
+def _is_preroll(topic: str) -> bool:
+    return topic not in (M.ACTION_TOPIC, M.EPISODE_TOPIC) and not _is_kept_between_episodes(topic)
+
+
 class ReorderBuffer:
     """Messages sorted by receive time; ``pop_until(t)`` releases those received at or before t."""
 
@@ -70,7 +79,11 @@ class ReorderBuffer:
 class EpisodeRecorder:
     """Routes ``(topic, msgtype, cdr, t_ns)`` to the bag of the current episode."""
 
-    def __init__(self, out_dir: str | Path, cfg: BagWriterConfig | None = None, split: bool = True) -> None:
+    def __init__(self, out_dir: str | Path, cfg: BagWriterConfig | None = None, split: bool = True,
+                 preroll_s: float = 0.5) -> None:
+        if preroll_s < 0:
+            raise ValueError(f"preroll_s must be >= 0, got {preroll_s}")
+        self.preroll_ns = int(preroll_s * 1e9)
         self.out_dir = Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.cfg = cfg or BagWriterConfig()
@@ -78,6 +91,7 @@ class EpisodeRecorder:
         self.writer: EpisodeBagWriter | None = None
         self.qos: dict[str, list[Qos]] = {}                 # topic -> offered profiles (for new bags)
         self.kept: dict[str, tuple[str, bytes]] = {}        # topic -> (msgtype, cdr) between episodes
+        self.latest: dict[str, tuple[str, bytes, int]] = {}  # pre-roll candidates outside episodes
         self.dropped_outside: Counter[str] = Counter()
         self.written: Counter[str] = Counter()              # messages written, all bags
         self.bags: list[Path] = []
@@ -101,6 +115,8 @@ class EpisodeRecorder:
             self._write(topic, msgtype, data, t_ns)
         elif not _is_kept_between_episodes(topic):
             self.dropped_outside[topic] += 1
+            if _is_preroll(topic):
+                self.latest[topic] = (msgtype, data, t_ns)
 
     def _write(self, topic: str, msgtype: str, data: bytes, t_ns: int) -> None:
         assert self.writer is not None
@@ -138,6 +154,11 @@ class EpisodeRecorder:
         self._open(self._episode_name(ev.episode_id))
         assert self.writer is not None
         self.writer.meta.update(task=ev.task, instruction=ev.instruction, seed=str(int(ev.seed)))
+        for topic, (msgtype, pre, t_pre) in sorted(self.latest.items(), key=lambda kv: kv[1][2]):
+            if t_pre >= t_ns - self.preroll_ns:
+                self._write(topic, msgtype, pre, t_pre)
+                self.dropped_outside[topic] -= 1
+        self.latest.clear()
         self._write(M.EPISODE_TOPIC, EPISODE_EVENT, data, t_ns)
         for topic, (msgtype, kept) in sorted(self.kept.items()):
             if topic == M.INSTRUCTION_TOPIC and ev.instruction and \
@@ -187,5 +208,6 @@ class EpisodeRecorder:
     def close(self) -> None:
         """Close the open bag (summary + metadata.yaml) and report what was not recorded."""
         self._close()
-        if self.dropped_outside:
-            logger.info("not recorded (outside any episode): %s", dict(self.dropped_outside))
+        dropped = {t: n for t, n in self.dropped_outside.items() if n > 0}
+        if dropped:
+            logger.info("not recorded (outside any episode): %s", dropped)

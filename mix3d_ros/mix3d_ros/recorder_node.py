@@ -48,6 +48,8 @@ PARAMS = (
     Param("flush_interval", float, 1.0, "close the chunk in progress at least this often (s)", min=0.01),
     Param("queue_depth", int, 100, "subscription queue depth per topic", min=1),
     Param("discovery_period", float, 0.2, "how often publishers are re-checked (s)", min=0.01),
+    Param("preroll", float, 0.5, "latest sensor messages up to this long (s) before START join the "
+          "episode (the reset observation)", min=0.0),
     Param("reorder_window", float, 0.3, "messages wait this long (s) to be written in receive order",
           min=0.0),
 )
@@ -85,7 +87,8 @@ class RecorderNode(Node):
                 raise ParamError(f"parameter 'extra_topics': {topic!r} is not an absolute topic name")
             self.topics.setdefault(topic, None)
         cfg = BagWriterConfig(chunk_size=self.p["chunk_size"], flush_interval_s=self.p["flush_interval"])
-        self.recorder = EpisodeRecorder(self.p["out_dir"], cfg, split=self.p["split_episodes"])
+        self.recorder = EpisodeRecorder(self.p["out_dir"], cfg, split=self.p["split_episodes"],
+                                      preroll_s=self.p["preroll"])
         self.subs: dict[str, _Subscribed] = {}
         self._type_warned: set[tuple[str, str]] = set()
         self._sim_time = bool(self.get_parameter("use_sim_time").value)

@@ -4,6 +4,13 @@ Publishes /camera/<name>/image_raw + camera_info, /joint_states, /clock (sim tim
 and /mix3d/instruction; executes /mix3d/action_chunk through a ChunkExecutor (replace, drop stale,
 watchdog -> hold). Services ~/reset and ~/status. All stamps are on the sim clock, which is
 monotonic across episodes. Started with no arguments it resets the default task and publishes.
+
+`lockstep` (evaluation): the sim steps only while it executes a chunk. After a reset, and after the
+first `execute_steps` control steps of a chunk, the clock stops and the newest observation waits
+(re-published every `resend_period` wall seconds) for a chunk stamped with exactly that
+observation; chunks computed from older observations are dropped as stale. An episode then runs
+the same actions whatever the policy's latency: open-loop execution of k steps per plan, as the
+in-process evaluator does. The watchdog is off there, since the clock runs only while executing.
 """
 from __future__ import annotations
 
@@ -26,7 +33,7 @@ from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
-from .chunk_executor import ChunkExecutor
+from .chunk_executor import ActionChunk, ChunkExecutor
 from .config import SimConfig
 from .env import SimEnv
 from .ros_convert import camera_info_msg, chunk_from_msg, image_msg, joint_state_msg, to_time
@@ -47,6 +54,11 @@ _PARAMS = {  # name: (default, description)
                                "this many sim seconds"),
     "max_steps": (60, "control steps per episode"),
     "robot_xml": ("", "MJCF of another robot with wx250s joint names; empty = bundled wx250s_like"),
+    "lockstep": (False, "step only while executing a chunk; wait (clock stopped) for a chunk stamped with "
+                        "the newest observation after each reset and each executed chunk"),
+    "execute_steps": (0, "lockstep: control steps of each chunk executed before waiting for the next "
+                         "(open-loop k); 0 = the whole chunk"),
+    "resend_period": (1.0, "lockstep: re-publish the waiting observation every this many wall seconds"),
 }
 
 
@@ -66,8 +78,14 @@ class SimNode(Node):
         self.cfg = SimConfig(image_width=size, image_height=size, render_depth=False, control_mode=p["control_mode"],
                              max_steps=int(p["max_steps"]), default_task=p["task"], **extra)
         self.rtf = float(p["real_time_factor"])
+        self.lockstep, self.execute_steps = bool(p["lockstep"]), int(p["execute_steps"])
+        self.resend_period = float(p["resend_period"])
+        if self.execute_steps < 0 or self.resend_period <= 0:
+            raise ValueError(f"SimNode: execute_steps must be >= 0 and resend_period > 0, got "
+                             f"{self.execute_steps} and {self.resend_period}")
+        self._last_obs, self._last_publish = None, 0.0
         self.executor_ = ChunkExecutor(self.cfg.control_dt, stale_threshold=float(p["stale_threshold"]),
-                                       watchdog_timeout=float(p["watchdog_timeout"]),
+                                       watchdog_timeout=float("inf") if self.lockstep else float(p["watchdog_timeout"]),
                                        delta_dims=6 if self.cfg.control_mode == "ee_delta" else 0)
         self.action_names = EE_ACTION_NAMES if self.cfg.control_mode == "ee_delta" else (*ARM_JOINT_NAMES, "gripper")
         self._lock = threading.RLock()
@@ -171,6 +189,7 @@ class SimNode(Node):
                 self._publish_obs(obs)
 
     def _publish_obs(self, obs) -> None:
+        self._last_obs, self._last_publish = obs, time.monotonic()
         self.newest_obs_stamp = self.sim_time
         stamp = to_time(self.newest_obs_stamp)
         self._clock_pub.publish(Clock(clock=stamp))
@@ -191,8 +210,33 @@ class SimNode(Node):
                 self.executor_.stats.rejected += 1
                 self.get_logger().error(f"rejected action chunk: {err}")
             else:
-                self.executor_.submit(chunk, self.sim_time, self.newest_obs_stamp)
+                if self.lockstep:
+                    chunk = self._lockstep_chunk(chunk)
+                if chunk is not None:
+                    self.executor_.submit(chunk, self.sim_time, self.newest_obs_stamp)
             self._publish_stats()
+
+    def _lockstep_chunk(self, chunk):
+        """The part of `chunk` lockstep executes, or None (counted stale) when it is not awaited."""
+        if self.episode_done or self.executor_.active or abs(chunk.stamp - self.newest_obs_stamp) > 1e-6:
+            self.executor_.stats.dropped_stale += 1
+            return None
+        if self.execute_steps:
+            n = int(np.ceil(self.execute_steps * self.cfg.control_dt / chunk.dt - 1e-9))
+            chunk = ActionChunk(chunk.stamp, chunk.dt, chunk.actions[:n])
+        return chunk
+
+    def _lockstep_waiting(self) -> bool:
+        """Lockstep and nothing to execute: keep the clock stopped (re-publishing the observation)."""
+        if not self.lockstep:
+            return False
+        with self._lock:
+            if self.executor_.active:
+                return False
+            if not self.episode_done and self._last_obs is not None and \
+                    time.monotonic() - self._last_publish > self.resend_period:
+                self._publish_obs(self._last_obs)
+        return True
 
     def _on_reset(self, req: ResetEpisode.Request, res: ResetEpisode.Response) -> ResetEpisode.Response:
         try:
@@ -230,8 +274,8 @@ class SimNode(Node):
         try:
             while self._alive and rclpy.ok(context=self.context):
                 self._serve_resets()
-                if not self._running:
-                    time.sleep(0.005)
+                if not self._running or self._lockstep_waiting():
+                    time.sleep(0.002 if self._running else 0.005)
                     wall0, sim0 = time.monotonic(), self.sim_time
                     continue
                 try:

@@ -47,11 +47,11 @@ def test_video_files_give_observations_with_size_and_stamps(tmp_path):
         probe.listen(tr.OBSERVATION, topic, tr.qos_sensor())
         cmd = node_command("camera_node", params={
             "source": "opencv", "devices": [str(a), str(b)], "camera_names": ["primary", "wrist"],
-            "image_size": 32, "rate": 10.0, "observation_topic": topic})
+            "image_size": 32, "rate": 10.0, "observation_topic": topic,
+            "wait_for_subscriber": True})
         proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.PIPE,
                                 stderr=subprocess.STDOUT, text=True)
         try:
-            # best-effort QoS: the first frames may go out before discovery; all later ones arrive
             assert probe.wait_for(lambda: len(probe.get(topic)) >= 3, 30)
             time.sleep(3.5)  # let the file run out (30 frames at 10 Hz)
             assert proc.poll() is None, "camera_node must stay up after the video ends"
@@ -59,7 +59,7 @@ def test_video_files_give_observations_with_size_and_stamps(tmp_path):
             _stop(proc)
         out = proc.stdout.read()
     msgs = probe.get(topic)
-    assert 8 <= len(msgs) <= N_FRAMES, out
+    assert 20 <= len(msgs) <= N_FRAMES, out  # best effort on loopback: (almost) all arrive
     assert "no more frames" in out
     stamps = [tr.stamp_ns(m.header.stamp) for m in msgs]
     shades = []

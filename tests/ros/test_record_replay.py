@@ -10,6 +10,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -37,8 +38,16 @@ def _sha(b) -> str:
 
 
 def _recorder(out: Path, *extra: str) -> subprocess.Popen:
-    return subprocess.Popen([*CLI, "record", "--out", str(out), "--flush-interval", "0.2", *extra],
+    """`mix3d record` as a subprocess, returned once its node is up (it logs 'recording N topics')."""
+    proc = subprocess.Popen([*CLI, "record", "--out", str(out), "--flush-interval", "0.2", *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=_env())
+    head = []
+    for line in proc.stdout:
+        head.append(line)
+        if " topics into " in line:
+            return proc
+    proc.wait(timeout=10)
+    raise AssertionError("recorder did not start:\n" + "".join(head))
 
 
 def _stop(proc: subprocess.Popen, sig=signal.SIGINT) -> str:
@@ -247,3 +256,49 @@ def test_sigterm_mid_episode_closes_the_open_bag(tmp_path):
         assert r.topics[M.image_topic("wrist")][1] >= 10
         ep = r.episode()
         assert ep.episode_id == "ep_6_0" and ep.success is None and r.custom_data["mix3d.seed"] == "100"
+
+
+def test_record_sim_node_episode(tmp_path):
+    """The real sim_node (best-effort sensors) -> `mix3d record`: both readers agree and the episode
+    metadata comes from its events.  The sim starts stepping at once, so the first observations
+    may go by before the recorder has discovered it; the START event is durable and still opens
+    the bag."""
+    pytest.importorskip("sim_bridge.sim_node")
+    from mcap_ros2.reader import read_ros2_messages
+    from rosbags.highlevel import AnyReader
+
+    rec = _recorder(tmp_path)
+    sim = subprocess.Popen([sys.executable, "-m", "sim_bridge.sim_node", "--ros-args", "-p", "max_steps:=20",
+                            "-p", "image_size:=48", "-p", "real_time_factor:=1.0"],
+                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=_env())
+    try:
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline and not list(tmp_path.glob("*/metadata.yaml")):
+            assert sim.poll() is None, sim.communicate()[0]
+            time.sleep(0.2)
+    finally:
+        sim.send_signal(signal.SIGINT)
+        sim_log = sim.communicate(timeout=30)[0]
+    log = _stop(rec)
+    (bag,) = list(tmp_path.iterdir())
+    assert (bag / "metadata.yaml").is_file(), log + sim_log
+    with AnyReader([bag], default_typestore=mix3d_typestore()) as r:
+        counts = {t: info.msgcount for t, info in r.topics.items()}
+        shas = {c: [_payload_sha(conn.topic, raw, conn.msgtype) for conn, _, raw in
+                    r.messages(connections=[x for x in r.connections if x.topic == M.image_topic(c)])]
+                for c in ("primary", "wrist")}
+    counts2: dict[str, int] = {}
+    shas2: dict[str, list[str]] = {"primary": [], "wrist": []}
+    for m in read_ros2_messages(str(bag / f"{bag.name}_0.mcap")):
+        counts2[m.channel.topic] = counts2.get(m.channel.topic, 0) + 1
+        if m.channel.topic.endswith("image_raw"):
+            assert (m.ros_msg.height, m.ros_msg.width) == (48, 48)
+            shas2[m.channel.topic.split("/")[2]].append(_sha(m.ros_msg.data))
+    assert counts == counts2, (counts, counts2)
+    assert shas == shas2, (shas, shas2, log, sim_log)
+    assert counts[M.EPISODE_TOPIC] == 2 and counts[M.INSTRUCTION_TOPIC] >= 1
+    # 21 published over 4 s; DDS discovery on a loaded 2-core machine can take ~2 s of them
+    assert counts[M.image_topic("primary")] >= 5
+    with BagReader(bag) as r:
+        ep = r.episode()
+    assert ep.task == "carrot_on_plate" and ep.steps == 20 and ep.success is not None

@@ -30,7 +30,7 @@ def _feed(rec, topic, msgtype, data, t):
 
 
 def test_split_keep_latched_and_drop_outside(tmp_path):
-    rec = EpisodeRecorder(tmp_path)
+    rec = EpisodeRecorder(tmp_path, preroll_s=0.0)
     info = _cdr(M.camera_info_msg(np.eye(3), 4, 3, 5), M.CAMERA_INFO)
     _feed(rec, M.INSTRUCTION_TOPIC, M.STRING, _cdr(M.string_msg("stack"), M.STRING), 1)
     _feed(rec, "/camera/primary/camera_info", M.CAMERA_INFO, info, 2)
@@ -60,6 +60,23 @@ def test_split_keep_latched_and_drop_outside(tmp_path):
         assert M.INSTRUCTION_TOPIC not in r.topics
         assert r.topics["/camera/primary/camera_info"][1] == 1
         assert r.episode().success is None and "mix3d.success" not in r.custom_data
+
+
+def test_preroll_takes_the_reset_observation_not_chunks(tmp_path):
+    rec = EpisodeRecorder(tmp_path, preroll_s=0.5)
+    s = 1_000_000_000
+    _feed(rec, M.JOINT_STATES_TOPIC, M.JOINT_STATE, _joint(1 * s), 1 * s)            # too old
+    _feed(rec, M.JOINT_STATES_TOPIC, M.JOINT_STATE, _joint(9 * s), 9 * s)            # older than 0.5 s
+    _feed(rec, M.JOINT_STATES_TOPIC, M.JOINT_STATE, _joint(98 * s // 10), 98 * s // 10)  # reset obs
+    chunk = _cdr(M.action_chunk_msg(np.zeros((2, 7)), 99 * s // 10), M.TRAJECTORY)
+    _feed(rec, M.ACTION_TOPIC, M.TRAJECTORY, chunk, 99 * s // 10)                    # previous episode's
+    _feed(rec, M.EPISODE_TOPIC, EPISODE_EVENT, _event(M.EVENT_START, "p", 10 * s), 10 * s)
+    rec.close()
+    with BagReader(rec.bags[0]) as r:
+        msgs = list(r.messages())
+    assert [(m.topic, m.log_time) for m in msgs] == [(M.JOINT_STATES_TOPIC, 98 * s // 10), (M.EPISODE_TOPIC, 10 * s)]
+    assert msgs[0].data == _joint(98 * s // 10)
+    assert rec.dropped_outside == {M.JOINT_STATES_TOPIC: 2, M.ACTION_TOPIC: 1}
 
 
 def test_duplicate_and_bad_events(tmp_path, caplog):

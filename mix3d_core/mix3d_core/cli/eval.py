@@ -10,7 +10,7 @@ logger = logging.getLogger(__name__)
 
 def register(sub) -> None:
     p = sub.add_parser(
-        "eval", help="closed-loop evaluation in the sim: per-task success with 95% CIs",
+        "eval", help="closed-loop evaluation in the sim: per-task success with 95%% CIs",
         description="Roll a policy out on held-out seeds (seed_base + 10000*task_index + i) and "
                     "write eval.json and eval.md (per-task success, Wilson 95%% CI, episode length, "
                     "policy latency).")
