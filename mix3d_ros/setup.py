@@ -37,6 +37,7 @@ setup(
         "mix3d.verbs": ["plumbing-check = mix3d_ros.cli_verbs:register_plumbing_check",
                         "up = mix3d_ros.cli_up:register",
                         "record = mix3d_ros.cli_record:register_record",
-                        "replay = mix3d_ros.cli_record:register_replay"],
+                        "replay = mix3d_ros.cli_record:register_replay",
+                        "demo = mix3d_ros.cli_demo:register"],
     },
 )

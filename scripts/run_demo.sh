@@ -1,12 +1,14 @@
 #!/usr/bin/env bash
-# The README's main command. Sets up (idempotent), then runs the main job.
-# Until the closed-loop evaluation exists, the main job is the ROS plumbing check: two processes
-# exchange a mix3d_msgs/Tensor and a sensor_msgs/Image over loopback and compare payloads and stamps.
+# The README's main command. Sets up (idempotent), then runs the main job: the shipped policy
+# (checkpoints/mix3d_tiny_gated) drives the sim robot through the live ROS graph for N episodes,
+# each recorded as a bag. Options (see `mix3d demo --help`): --episodes N, --policy-node, --ckpt DIR.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
 bash scripts/bootstrap.sh
+set +u  # colcon's setup.bash reads variables that may be unset
 # shellcheck disable=SC1091
 source scripts/env.sh
+set -u
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST MUJOCO_GL=egl
-exec mix3d plumbing-check "$@"
+exec mix3d demo "$@"

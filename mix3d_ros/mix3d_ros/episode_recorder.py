@@ -85,7 +85,8 @@ class EpisodeRecorder:
             raise ValueError(f"preroll_s must be >= 0, got {preroll_s}")
         self.preroll_ns = int(preroll_s * 1e9)
         self.out_dir = Path(out_dir)
-        self.out_dir.mkdir(parents=True, exist_ok=True)
+        if self.out_dir.exists() and not self.out_dir.is_dir():
+            raise NotADirectoryError(f"recorder output {self.out_dir} exists and is not a directory")
         self.cfg = cfg or BagWriterConfig()
         self.split = split
         self.writer: EpisodeBagWriter | None = None
@@ -185,6 +186,7 @@ class EpisodeRecorder:
         return name
 
     def _open(self, name: str) -> None:
+        self.out_dir.mkdir(parents=True, exist_ok=True)   # only once there is something to write
         self.writer = EpisodeBagWriter(self.out_dir, name, self.cfg)
         self._in_bag = set()
         self.bags.append(self.writer.path)

@@ -39,7 +39,8 @@ from mix3d_ros.transport import rclpy_type
 logger = logging.getLogger(__name__)
 
 PARAMS = (
-    Param("out_dir", str, "", "folder the episode bags are written to", required=True),
+    Param("out_dir", str, "bags", "folder the episode bags are written to (created with the first bag)",
+          required=True),
     Param("cameras", "str[]", list(M.DEFAULT_CAMERAS), "camera names: /camera/<name>/{image_raw,camera_info}"),
     # [""] rather than []: rclpy types an empty list default as a byte array
     Param("extra_topics", "str[]", [""], "more topics to record (their type comes from discovery)"),

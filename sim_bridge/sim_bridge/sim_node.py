@@ -11,6 +11,7 @@ first `execute_steps` control steps of a chunk, the clock stops and the newest o
 observation; chunks computed from older observations are dropped as stale. An episode then runs
 the same actions whatever the policy's latency: open-loop execution of k steps per plan, as the
 in-process evaluator does. The watchdog is off there, since the clock runs only while executing.
+A lockstep node publishes nothing before its first ~/reset: the task runner starts every episode.
 """
 from __future__ import annotations
 
@@ -55,7 +56,8 @@ _PARAMS = {  # name: (default, description)
     "max_steps": (60, "control steps per episode"),
     "robot_xml": ("", "MJCF of another robot with wx250s joint names; empty = bundled wx250s_like"),
     "lockstep": (False, "step only while executing a chunk; wait (clock stopped) for a chunk stamped with "
-                        "the newest observation after each reset and each executed chunk"),
+                        "the newest observation after each reset and each executed chunk; nothing is "
+                        "published before the first ~/reset"),
     "execute_steps": (0, "lockstep: control steps of each chunk executed before waiting for the next "
                          "(open-loop k); 0 = the whole chunk"),
     "resend_period": (1.0, "lockstep: re-publish the waiting observation every this many wall seconds"),
@@ -155,9 +157,10 @@ class SimNode(Node):
             self._hold_gripper = 1.0
             self.episode_id = uuid.uuid4().hex[:12]
             self.episode_done, self.episode_success = False, False
+            # the instruction goes first, so a policy planning on the reset observation has it
+            self._instr_pub.publish(String(data=self.env.instruction))
             self._publish_obs(obs)
             self._event(EpisodeEvent.START)
-            self._instr_pub.publish(String(data=self.env.instruction))
             self.get_logger().info(f"episode {self.episode_id}: {self.env.task.task_id} seed {seed}")
             return self.episode_id
 
@@ -193,10 +196,11 @@ class SimNode(Node):
         self.newest_obs_stamp = self.sim_time
         stamp = to_time(self.newest_obs_stamp)
         self._clock_pub.publish(Clock(clock=stamp))
+        # joint states first: a camera pipeline pairing views with the latest state then gets this step's
+        self._js_pub.publish(joint_state_msg(obs.joint_names, obs.joint_positions, obs.joint_velocities, stamp))
         for name, (img_pub, info_pub) in self._cam_pubs.items():
             img_pub.publish(image_msg(obs.images[name], stamp, f"{name}_optical_frame"))
             info_pub.publish(camera_info_msg(obs.cameras[name], stamp, f"{name}_optical_frame"))
-        self._js_pub.publish(joint_state_msg(obs.joint_names, obs.joint_positions, obs.joint_velocities, stamp))
 
     def _publish_stats(self) -> None:
         self._stats_pub.publish(String(data=json.dumps(vars(self.executor_.stats))))
@@ -231,7 +235,7 @@ class SimNode(Node):
         if not self.lockstep:
             return False
         with self._lock:
-            if self.executor_.active:
+            if self.executor_.active and not self.episode_done:
                 return False
             if not self.episode_done and self._last_obs is not None and \
                     time.monotonic() - self._last_publish > self.resend_period:
@@ -264,7 +268,11 @@ class SimNode(Node):
     def _thread_main(self, task: str, seed: int) -> None:
         try:
             self.env = SimEnv(self.cfg)
-            self._do_reset(task, seed)
+            if self.lockstep:  # the task runner starts every episode: nothing runs before ~/reset
+                self.env.reset(task or None, seed)
+                self.episode_done = True
+            else:
+                self._do_reset(task, seed)
         except BaseException as err:  # reported to the constructor, which raises it
             self._init_error = err
             self._ready.set()

@@ -302,3 +302,51 @@ def test_record_sim_node_episode(tmp_path):
     with BagReader(bag) as r:
         ep = r.episode()
     assert ep.task == "carrot_on_plate" and ep.steps == 20 and ep.success is not None
+
+
+def test_qos_adapts_when_a_best_effort_publisher_joins(tmp_path):
+    import rclpy
+    from rclpy.qos import QoSProfile, QoSReliabilityPolicy
+
+    from mix3d_ros.transport import rclpy_type
+
+    rec = _recorder(tmp_path, "--no-split", "--reorder-window", "0.1")
+    ts = mix3d_typestore()
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node("qos_probe", context=ctx)
+
+    def js(tag: str, i: int) -> bytes:
+        return bytes(ts.serialize_cdr(M.joint_state_msg([tag], [float(i)], [0.0], i), M.JOINT_STATE))
+
+    def wait_matched(pub) -> None:
+        deadline = time.monotonic() + 30
+        while not pub.get_subscription_count():
+            assert time.monotonic() < deadline, "recorder never subscribed"
+            time.sleep(0.05)
+        time.sleep(0.3)
+
+    try:
+        cls = rclpy_type(M.JOINT_STATE)
+        a = node.create_publisher(cls, M.JOINT_STATES_TOPIC, QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE))
+        wait_matched(a)
+        for i in range(5):
+            a.publish(js("A", i))
+            time.sleep(0.02)
+        b = node.create_publisher(cls, M.JOINT_STATES_TOPIC,
+                                  QoSProfile(depth=10, reliability=QoSReliabilityPolicy.BEST_EFFORT))
+        wait_matched(b)   # a reliable subscription never matches b: the recorder re-subscribed
+        for i in range(5):
+            b.publish(js("B", i))
+            time.sleep(0.05)
+        time.sleep(0.5)
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+    log = _stop(rec)
+    assert "re-subscribing as best_effort" in log, log
+    (bag,) = list(tmp_path.iterdir())
+    with BagReader(bag) as r:
+        tags = [(r.decode(m).name[0], int(r.decode(m).position[0])) for m in r.messages([M.JOINT_STATES_TOPIC])]
+    assert [t for t in tags if t[0] == "A"] == [("A", i) for i in range(5)]
+    assert len([t for t in tags if t[0] == "B"]) >= 4, tags     # best effort on loopback

@@ -30,6 +30,11 @@ def register(sub) -> None:
     p.add_argument("--video", type=int, default=0, help="record MP4s of the first N episodes per task")
     p.add_argument("--label", default=None, help="column label in the report")
     p.add_argument("--device", default="cpu")
+    p.add_argument("--mode", choices=["inprocess", "ros"], default="inprocess",
+                   help="inprocess: env + policy in this process; ros: sim_node + the policy nodes as "
+                        "separate processes on a live ROS graph, in lockstep (needs mix3d_ros)")
+    p.add_argument("--graph", choices=["split", "policy_node"], default="split",
+                   help="ros mode: geometry -> encoder -> action nodes, or one policy_node")
     p.set_defaults(func=run)
 
 
@@ -45,6 +50,36 @@ def _task_list(spec: str) -> list[str]:
     return tasks
 
 
+def _run_ros(args, tasks: list[str]) -> int:
+    """The ROS graph runs in a child process, so this process never imports rclpy."""
+    import importlib.util
+    import subprocess
+    import sys
+
+    if args.expert:
+        raise SystemExit("mix3d eval: --mode ros needs --ckpt (the scripted expert reads the sim's "
+                         "privileged state and has no ROS node)")
+    if args.execution != "open_loop" or args.video or args.device != "cpu":
+        raise SystemExit("mix3d eval: --mode ros supports open-loop execution on CPU without --video "
+                         "(the robot side replaces chunks; it does not blend them)")
+    missing = [m for m in ("rclpy", "mix3d_ros") if importlib.util.find_spec(m) is None]
+    if missing:
+        raise SystemExit(f"mix3d eval: --mode ros needs {' and '.join(missing)} (ROS 2 Jazzy and "
+                         "`pip install -e mix3d_ros`; scripts/bootstrap.sh sets both up)")
+    if not Path(args.ckpt).is_dir():
+        raise SystemExit(f"mix3d eval: checkpoint directory '{args.ckpt}' does not exist")
+    cmd = [sys.executable, "-m", "mix3d_ros.graph_eval", "--ckpt", args.ckpt, "--tasks", ",".join(tasks),
+           "--episodes", str(args.episodes), "--seed-base", str(args.seed_base), "--out", args.out,
+           "--graph", args.graph]
+    if args.execute_steps is not None:
+        cmd += ["--execute-steps", str(args.execute_steps)]
+    if args.num_steps is not None:
+        cmd += ["--num-steps", str(args.num_steps)]
+    if args.label:
+        cmd += ["--label", args.label]
+    return subprocess.call(cmd)
+
+
 def run(args) -> int:
     from sim_bridge.config import SimConfig
     from sim_bridge.env import SimEnv
@@ -54,6 +89,8 @@ def run(args) -> int:
     from mix3d_core.eval.evaluate import evaluate
 
     tasks = _task_list(args.tasks)
+    if args.mode == "ros":
+        return _run_ros(args, tasks)
     execution = ExecutionConfig(mode=args.execution, execute_steps=args.execute_steps,
                                 ensemble_decay=args.ensemble_decay)
     training_seeds = None

@@ -22,7 +22,7 @@ def register(sub) -> None:
     p.add_argument("--config", metavar="FILE", help="JSON object of GeometryPretrainConfig fields")
     p.add_argument("--renders", type=int, help="training samples (scene instants; default 256)")
     p.add_argument("--heldout", type=int, help="held-out samples from other sim seeds (default 32)")
-    p.add_argument("--steps", type=int, help="optimizer steps (default 2000)")
+    p.add_argument("--steps", type=int, help="optimizer steps (default 1500)")
     p.add_argument("--batch-size", type=int, help="scenes per step (default 4)")
     p.add_argument("--lr", type=float, help="peak AdamW learning rate (default 1e-3)")
     p.add_argument("--time-budget", type=float, metavar="MINUTES",

@@ -8,6 +8,12 @@ maps with aleatoric confidence; `geometry_losses`) on renders of the sim's two c
 Outputs in `out`: `model.safetensors` + `config.json` (`save_vggt`, loadable by `load_vggt(out)`),
 `metrics.json` (loss curve, held-out errors against trivial baselines), `pretrain_config.json`,
 `depth_predictions.png`, and the render caches `renders-*.npz`.
+
+The defaults (tiny VGGT, 256 training renders, batch 4, 1500 steps, AdamW 1e-3 warm-up + cosine)
+are the checkpoint recipe for the shipped tiny policy: ~930 CPU-seconds of training (one thread;
+about 10 minutes on 2 free cores) plus ~1 minute of rendering, reaching held-out depth abs-rel
+0.089 against 0.84 for the per-image mean depth and 0.127 for the per-camera mean depth map.
+On a machine shared with other jobs, `--threads 1` is faster than 2 contended threads.
 """
 from __future__ import annotations
 
@@ -44,7 +50,7 @@ class GeometryPretrainConfig:
     vggt: dict[str, Any] = field(default_factory=lambda: VGGTConfig.tiny().to_dict())
     renders: int = 256  # training samples (one sample = the S cameras of one scene instant)
     heldout: int = 32  # held-out samples, from other sim seeds
-    steps: int = 2000
+    steps: int = 1500
     batch_size: int = 4
     lr: float = 1e-3
     weight_decay: float = 0.05
@@ -99,7 +105,7 @@ class GeometryPretrainConfig:
 
     @classmethod
     def tiny(cls, **overrides) -> "GeometryPretrainConfig":
-        """Tiny VGGT at 112x112 on 2 CPU cores (see docs: ~10 min gives the shipped checkpoint)."""
+        """Tiny VGGT at 112x112 on CPU; the defaults are the shipped-checkpoint recipe (module doc)."""
         return cls(**overrides)
 
     @classmethod
@@ -174,7 +180,7 @@ def train_geometry(model: VGGT, train: dict[str, np.ndarray], cfg: GeometryPretr
     acc: dict[str, float] = {}
     acc_n = 0
     model.train()
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     stopped_by, step, lr = "steps", 0, cfg.lr
     bar = tqdm(total=cfg.steps, desc="pretrain-geometry", disable=not progress, unit="step")
     try:
@@ -213,7 +219,9 @@ def train_geometry(model: VGGT, train: dict[str, np.ndarray], cfg: GeometryPretr
     if acc_n:  # the partial interval before a time-budget stop
         curve.append({"step": step, "lr": lr, "seconds": round(seconds, 3), **{k: v / acc_n for k, v in acc.items()}})
     model.eval()
+    # cpu_seconds (all threads of this process) tells a run's cost on a machine shared with others
     return {"steps": step, "stopped_by": stopped_by, "seconds": seconds,
+            "cpu_seconds": time.process_time() - cpu_start,
             "steps_per_s": step / seconds if seconds > 0 else 0.0, "loss_curve": curve}
 
 

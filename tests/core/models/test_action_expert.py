@@ -90,14 +90,6 @@ def test_loss_is_flow_matching_mse_with_mask():
     assert not torch.allclose(e.loss(a, s, c, None, noise=eps, tau=tau), expected)
 
 
-def test_tau_distribution_is_beta_1p5_1():
-    torch.manual_seed(0)
-    t = ActionExpert(cfg()).sample_tau(20000, torch.device("cpu"))
-    assert 0 <= t.min() and t.max() <= 1
-    assert abs(t.mean().item() - 0.6) < 0.01  # Beta(1.5, 1) mean = 1.5 / 2.5
-    assert abs(t.var().item() - 1.5 / 21.875) < 0.005  # ab / ((a+b)^2 (a+b+1)) = 1.5 / 21.875
-
-
 def test_euler_sampling_steps_and_determinism():
     torch.manual_seed(0)
     e = ActionExpert(cfg()).eval()
@@ -114,3 +106,20 @@ def test_euler_sampling_steps_and_determinism():
         x = x + 0.25 * e(x, torch.full((B,), k / 4), s, c)
     torch.testing.assert_close(out, x)
     assert e.sample(s, c, noise, num_steps=2).shape == (B, T, DA)
+
+
+def test_tau_sampling_follows_beta_1p5_1():
+    # s ~ Beta(1.5, 1) has mean 0.6; "groot" maps tau = (0.999 - s)/0.999 (mass near noise, tau -> 0),
+    # "literal" maps tau = 0.999 s (mass near data). Both stay in [0, 1).
+    from mix3d_core.models.action_expert import ActionExpert, ActionExpertConfig
+
+    torch.manual_seed(0)
+    groot = ActionExpert(ActionExpertConfig.tiny()).sample_tau(20000, torch.device("cpu"))
+    literal = ActionExpert(ActionExpertConfig.tiny(tau_sampling="literal")).sample_tau(20000, torch.device("cpu"))
+    assert 0 <= groot.min() and groot.max() < 1 and 0 <= literal.min() and literal.max() < 1
+    assert abs(literal.mean().item() - 0.6 * 0.999) < 0.01
+    assert abs(groot.mean().item() - (0.999 - 0.6) / 0.999) < 0.01
+    # Beta(1.5, 1) CDF is s^1.5: P(s < 0.5) = 0.354
+    assert abs((literal < 0.5 * 0.999).float().mean().item() - 0.5 ** 1.5) < 0.015
+    with pytest.raises(ValueError, match="tau_sampling"):
+        ActionExpertConfig.tiny(tau_sampling="bogus")

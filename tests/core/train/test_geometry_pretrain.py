@@ -99,6 +99,14 @@ def test_lr_schedule_warms_up_then_decays_to_zero():
     assert lr_factor(1.0, 0.1) == pytest.approx(0.0, abs=1e-12)
 
 
+def test_config_round_trips_through_its_json_dict():
+    cfg = GeometryPretrainConfig.tiny(renders=8, steps=5, loss=LossWeights(camera=2.0), cameras=("primary",))
+    again = config_from_dict(json.loads(json.dumps(cfg.to_dict())))
+    assert again == cfg and again.render_spec("train").key() == cfg.render_spec("train").key()
+    assert cfg.render_spec("train").seed_base != cfg.render_spec("heldout").seed_base
+    assert GeometryPretrainConfig.full().vggt_config == VGGTConfig.full()
+
+
 @pytest.mark.parametrize("overrides, needle", [
     ({"renders": 0}, "renders"),
     ({"steps": -3}, "steps"),
