@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
 import subprocess
 import sys
 import tempfile
@@ -23,7 +22,8 @@ import numpy as np
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 from mix3d_ros import transport as tr  # noqa: E402
-from mix3d_ros.graph_tools import Probe, fake_observation, node_command, save_tiny_checkpoint  # noqa: E402
+from mix3d_ros.graph_tools import (  # noqa: E402
+    Probe, fake_observation, node_command, save_tiny_checkpoint, stop_processes)
 
 S = 1_000_000_000
 CHUNKS = "/bench/action_chunk"
@@ -98,14 +98,7 @@ def graph(exes: list[str], ckpt: str, iters: int, threads: int, log_dir: str, pe
         lat = [(arrivals[s] - t) * 1e3 for s, t in sent.items() if s in arrivals][2:]
         return {"latency": _stats(lat), "received": len(lat), "sent": iters}
     finally:
-        for p in procs:
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGINT)
-        for p in procs:
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
+        stop_processes(procs)
 
 
 def main() -> int:

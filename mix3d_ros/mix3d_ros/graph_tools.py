@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
+import subprocess
 import sys
 import tempfile
 import threading
@@ -47,6 +49,22 @@ def node_command(exe: str, node_name: str | None = None, params: dict[str, Any] 
             yaml.safe_dump({"/**": {"ros__parameters": dict(params)}}, f)
         ros_args += ["--params-file", path]
     return cmd + (ros_args if len(ros_args) > 1 else [])
+
+
+def stop_processes(procs, timeout: float = 10.0) -> None:
+    """Ctrl-C every process group that still runs, then SIGKILL what has not exited in `timeout` s."""
+    for p in procs:
+        if p.poll() is None:
+            try:
+                os.killpg(p.pid, signal.SIGINT)
+            except ProcessLookupError:
+                pass
+    for p in procs:
+        try:
+            p.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
 
 
 class Probe:

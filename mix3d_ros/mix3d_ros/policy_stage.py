@@ -11,7 +11,7 @@ from mix3d_ros import policy_io
 from mix3d_ros import transport as tr
 from mix3d_ros.gating import StampGate
 from mix3d_ros.params import Param
-from mix3d_ros.stage import POLICY_PARAMS, Stage
+from mix3d_ros.stage import Stage
 
 GEOMETRY_TOPIC = "/mix3d/geometry"
 CONDITIONING_TOPIC = "/mix3d/conditioning"

@@ -13,7 +13,7 @@ import pytest
 from mix3d_core.data.messages import action_chunk_to_array
 from mix3d_ros import transport as tr
 from mix3d_ros.diagnostics import status_values
-from mix3d_ros.graph_tools import Probe, fake_observation, node_command, save_tiny_checkpoint
+from mix3d_ros.graph_tools import Probe, fake_observation, node_command, save_tiny_checkpoint, stop_processes
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -34,15 +34,7 @@ def _start(exe, params, log_dir, name=None):
 
 
 def _stop(procs):
-    for p in procs:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGINT)
-    for p in procs:
-        try:
-            p.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.wait()
+    stop_processes(procs)
 
 
 def _diag(probe, name):

@@ -18,10 +18,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 from tqdm import tqdm
+
+from mix3d_core.obs import resize_rgb
 
 from mix3d_core.data import messages as M
 from mix3d_core.data.bag_reader import BagError
@@ -151,8 +152,10 @@ class BagDataset(torch.utils.data.Dataset):
         else:
             raise BagError(f"{file}: image message (channel {ch}, t={lt}) missing from its chunk")
         H, W = self.cfg.image_size
-        if resize and rgb.shape[:2] != (H, W):
-            rgb = cv2.resize(rgb, (W, H), interpolation=cv2.INTER_AREA)
+        if resize:
+            # the same resize as evaluation and the nodes (mix3d_core.obs), so training images
+            # match what the policy sees in closed loop
+            rgb = resize_rgb(rgb, (H, W))
         return rgb
 
     def __getitem__(self, i: int) -> dict:

@@ -41,7 +41,6 @@ def _pick_device(local_rank: int) -> torch.device:
 def setup(mode: str = "auto") -> DistInfo:
     """Initialise from torchrun's environment (RANK, WORLD_SIZE, LOCAL_RANK, MASTER_ADDR/PORT)."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
-    rank = int(os.environ.get("RANK", "0"))
     local_rank = int(os.environ.get("LOCAL_RANK", "0"))
     if mode == "auto":
         mode = "ddp" if world > 1 else "none"

@@ -54,6 +54,24 @@ def build_datasets(cfg: TrainConfig, policy_cfg):
     return train, val
 
 
+def data_provenance(data_dir: str) -> dict[str, Any]:
+    """Tasks and seeds of every episode bag under `data_dir` (from metadata.yaml custom_data), so
+    `mix3d eval` can check that its seeds are held out."""
+    import yaml
+
+    episodes = []
+    for meta in sorted(Path(data_dir).rglob("metadata.yaml")):
+        try:
+            info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
+            cd = info.get("custom_data") or {}
+            episodes.append({"bag": meta.parent.name, "task": cd.get("mix3d.task", ""),
+                             "seed": int(cd["mix3d.seed"])})
+        except (KeyError, TypeError, ValueError, yaml.YAMLError):
+            continue  # a bag without episode metadata has no seed to protect
+    return {"data": str(data_dir), "episodes": episodes,
+            "data_seeds": sorted({e["seed"] for e in episodes})}
+
+
 def fit_normalizers(policy, train_ds) -> None:
     """Stats from the training split only (per control step, so every step counts once)."""
     actions = torch.from_numpy(np.concatenate([e.actions for e in train_ds.episodes])).float()  # [N, d_a]
@@ -102,7 +120,7 @@ def run_training(cfg: TrainConfig, *, resume: bool = False) -> TrainResult:
         from mix3d_core.data import collate
 
         trainer = Trainer(cfg, policy, train_ds, val_ds, collate_fn=collate, dist_info=info,
-                          resume_state=resume_state)
+                          resume_state=resume_state, provenance=data_provenance(cfg.data))
         result = trainer.fit()
         if info.is_main:
             logger.info("trained to step %d (%s): %.1f samples/s, data wait %.1f%% -> %s",

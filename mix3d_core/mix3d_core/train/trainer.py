@@ -72,8 +72,12 @@ def to_device(batch: dict[str, Any], device: torch.device) -> dict[str, Any]:
 class Trainer:
     def __init__(self, cfg: TrainConfig, policy: nn.Module, train_ds, val_ds, *,
                  collate_fn: Callable, dist_info: D.DistInfo | None = None,
-                 resume_state: dict[str, Any] | None = None) -> None:
+                 resume_state: dict[str, Any] | None = None,
+                 provenance: dict[str, Any] | None = None) -> None:
         self.cfg = cfg
+        # what the checkpoint was trained on (e.g. the episode seeds, so evaluation can refuse
+        # to score on them); written as training.json with every checkpoint
+        self.provenance = provenance or {}
         self.dist = dist_info or D.DistInfo("none", 0, 0, 1, torch.device("cpu"), None)
         self.policy = policy.to(self.dist.device)
         self.train_ds, self.val_ds, self.collate_fn = train_ds, val_ds, collate_fn
@@ -131,6 +135,7 @@ class Trainer:
                 "step": self.step, "history": self.history, "val_history": self.val_history,
                 "config": self.cfg.to_dict(), "world_size": self.dist.world_size})
             save_config(self.cfg, tmp / "train_config.yaml")
+            (tmp / "training.json").write_text(json.dumps({**self.provenance, "step": self.step}, indent=2))
             with (tmp / "metrics.jsonl").open("w") as f:
                 for row in self.history + self.val_history:
                     f.write(json.dumps(row) + "\n")

@@ -40,6 +40,9 @@ def test_short_run_lowers_val_loss_and_resume_continues_schedule(bags, tmp_path)
     assert val[-1] < val[0], f"validation loss did not fall: {val}"
     assert (tmp_path / "full" / "loss_curve.png").stat().st_size > 1000
     assert {"action", "total"} <= set(full["history"][0])  # action loss logged on its own
+    # the checkpoint names the episode seeds it was trained on (eval refuses to score on them)
+    prov = json.loads((tmp_path / "full" / "training.json").read_text())
+    assert prov["data_seeds"] == [0, 1, 2, 3, 4] and len(prov["episodes"]) == 5
 
     # interrupted at step 10, then resumed to 20: same step count and the same LR at every step
     part = _train(bags, tmp_path / "part", 10)
