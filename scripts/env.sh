@@ -6,8 +6,12 @@ export AMENT_PREFIX_PATH="$VIRTUAL_ENV${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}"
 export CMAKE_PREFIX_PATH="$VIRTUAL_ENV${CMAKE_PREFIX_PATH:+:$CMAKE_PREFIX_PATH}"
 # colcon's overlay: mix3d_msgs Python module, its typesupport libraries, the package index
 if [ -f "$_MIX3D_ROOT/ros2_ws/install/setup.bash" ]; then
+  # colcon's scripts read unset variables: lift `set -u` (if the caller has it) while sourcing
+  case $- in *u*) _MIX3D_NOUNSET=1; set +u ;; *) _MIX3D_NOUNSET= ;; esac
   # shellcheck disable=SC1091
   COLCON_CURRENT_PREFIX="$_MIX3D_ROOT/ros2_ws/install" source "$_MIX3D_ROOT/ros2_ws/install/setup.bash"
+  [ -n "$_MIX3D_NOUNSET" ] && set -u
+  unset _MIX3D_NOUNSET
 fi
 # DDS traffic stays on this machine; offscreen rendering for MuJoCo.
 export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"

@@ -6,9 +6,7 @@ set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
 bash scripts/bootstrap.sh
-set +u  # colcon's setup.bash reads variables that may be unset
 # shellcheck disable=SC1091
 source scripts/env.sh
-set -u
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST MUJOCO_GL=egl
 exec mix3d demo "$@"

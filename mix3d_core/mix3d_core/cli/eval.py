@@ -102,7 +102,7 @@ def run(args) -> int:
 
         ckpt = Path(args.ckpt)
         vla = VLAPolicy.from_pretrained(ckpt)
-        env = SimEnv(SimConfig())
+        env = SimEnv(SimConfig(render_depth=False))  # the policy reads RGB only
         policy, label = VLAPolicyAdapter(vla, num_steps=args.num_steps, device=args.device), \
             args.label or ckpt.name
         meta = ckpt / "training.json"
