@@ -90,7 +90,15 @@ def test_closed_loop_split_graph_then_policy_node(tmp_path):
         # geometry_node dies: no chunks, the sim's watchdog holds the arm still, the others live
         os.killpg(procs["geometry_node"].pid, signal.SIGKILL)
         procs["geometry_node"].wait()
-        time.sleep(2.5)  # the last chunk is cut off by the watchdog (1 s)
+        # chunks already in flight when it died may still land (late under CPU load); wait for
+        # a quiet period longer than the sim's watchdog (1 s), then the arm must hold
+        deadline = time.monotonic() + 30.0
+        while True:
+            probe.clear()
+            time.sleep(1.5)
+            if not probe.get(CHUNKS):
+                break
+            assert time.monotonic() < deadline, "chunks kept arriving after geometry_node died"
         probe.clear()
         time.sleep(1.5)
         assert not probe.get(CHUNKS)

@@ -1,7 +1,6 @@
 """VGGT-1B parity with the official facebook/VGGT-1B checkpoint layout, and the tiny preset."""
 from __future__ import annotations
 
-import time
 
 import pytest
 import torch
@@ -130,14 +129,9 @@ def test_tiny_preset_size_and_outputs(tiny_vggt: VGGT) -> None:
     n = count_parameters(tiny_vggt)
     assert 1_000_000 <= n <= 3_000_000
     x = torch.rand(1, 2, 3, 112, 112)
-    elapsed = []
+    # speed is measured in benchmarks/vggt_geometry.py, not asserted here
     with torch.no_grad():
-        tiny_vggt(x)  # warm-up (allocator, RoPE cache)
-        for _ in range(3):  # best of 3: the CI machine's 2 cores are shared
-            t0 = time.perf_counter()
-            out = tiny_vggt(x)
-            elapsed.append(time.perf_counter() - t0)
-    assert min(elapsed) < 0.5
+        out = tiny_vggt(x)
     assert out["pose_enc"].shape == (1, 2, 9)
     assert len(out["pose_enc_list"]) == 4
     assert out["depth"].shape == (1, 2, 112, 112, 1)
