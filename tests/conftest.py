@@ -14,3 +14,22 @@ if "MIX3D_TEST_DOMAIN_ID" not in os.environ:
     # unique per test session so parallel sessions on one machine never see each other
     os.environ["MIX3D_TEST_DOMAIN_ID"] = str(random.Random(os.getpid()).randint(1, 100))
 os.environ["ROS_DOMAIN_ID"] = os.environ["MIX3D_TEST_DOMAIN_ID"]
+
+
+import pytest  # noqa: E402
+
+_DOMAIN_BASE = int(os.environ["MIX3D_TEST_DOMAIN_ID"])
+_modules_seen = [0]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _private_ros_domain_per_module():
+    """Each test module gets its own ROS domain (1..100), so a process a previous module left
+    shutting down (a sim still publishing /joint_states for a moment) cannot reach this one.
+    Module scope: module-scoped fixtures that start processes share their tests' domain."""
+    domain = 1 + (_DOMAIN_BASE + _modules_seen[0]) % 100
+    _modules_seen[0] += 1
+    old = os.environ["ROS_DOMAIN_ID"]
+    os.environ["ROS_DOMAIN_ID"] = str(domain)
+    yield domain
+    os.environ["ROS_DOMAIN_ID"] = old

@@ -91,11 +91,12 @@ def test_closed_loop_split_graph_then_policy_node(tmp_path):
         os.killpg(procs["geometry_node"].pid, signal.SIGKILL)
         procs["geometry_node"].wait()
         # chunks already in flight when it died may still land (late under CPU load); wait for
-        # a quiet period longer than the sim's watchdog (1 s), then the arm must hold
+        # a quiet period longer than the sim's watchdog (2 s by default: the last chunk runs at
+        # most that long), then the arm must hold
         deadline = time.monotonic() + 30.0
         while True:
             probe.clear()
-            time.sleep(1.5)
+            time.sleep(2.5)
             if not probe.get(CHUNKS):
                 break
             assert time.monotonic() < deadline, "chunks kept arriving after geometry_node died"
