@@ -84,6 +84,16 @@ class SimEnv:
             q_target, grip = self.controller.ee_delta_targets(self.data, action)
         else:
             q_target, grip = self.controller.joint_targets(action)
+        return self._advance(q_target, grip)
+
+    def hold(self, gripper: float | None = None) -> StepResult:
+        """One control period keeping the commanded joint positions: what the robot side does when
+        no action arrives. (A zero end-effector delta is not quite that: it re-solves IK from the
+        commanded pose, which moves the arm wherever that pose is clipped or IK is inexact.)"""
+        grip = self.controller.gripper_cmd if gripper is None else float(np.clip(gripper, 0.0, 1.0))
+        return self._advance(self.controller.q_cmd.copy(), grip)
+
+    def _advance(self, q_target: np.ndarray, grip: float) -> StepResult:
         self._run(q_target, grip)
         self.step_count += 1
         self._hold = self._hold + 1 if placed_now(self.model, self.data, self.index, self.task) else 0

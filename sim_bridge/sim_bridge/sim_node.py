@@ -171,18 +171,15 @@ class SimNode(Node):
         msg.header.stamp = to_time(self.newest_obs_stamp)
         self._event_pub.publish(msg)
 
-    def _hold_action(self) -> np.ndarray:
-        if self.cfg.control_mode == "ee_delta":
-            return np.array([0, 0, 0, 0, 0, 0, self._hold_gripper])
-        return np.append(self.env.controller.q_cmd, self._hold_gripper)
-
     def tick(self) -> None:
         """One control period: pick the action (chunk or hold), step physics, publish."""
         with self._lock:
             action = None if self.episode_done else self.executor_.next_action(self.sim_time)
-            action = self._hold_action() if action is None else action
-            self._hold_gripper = float(action[6])
-            obs, success, done = self.env.step(action)
+            if action is None:  # no fresh chunk: hold the commanded joints and the gripper
+                obs, success, done = self.env.hold(self._hold_gripper)
+            else:
+                self._hold_gripper = float(action[6])
+                obs, success, done = self.env.step(action)
             if not self.episode_done and done:
                 self.episode_done, self.episode_success = True, bool(success)
                 self._publish_obs(obs)

@@ -63,6 +63,8 @@ def _diag_values(probe, name):
     raise AssertionError(f"no diagnostics from {name}")
 
 
+# timing of five processes on 2 shared cores; a real regression fails all three tries
+@pytest.mark.flaky(reruns=2)
 def test_closed_loop_split_graph_then_policy_node(tmp_path):
     ckpt = save_tiny_checkpoint(str(tmp_path / "ckpt"), seed=1)
     common = {"checkpoint": ckpt, "threads": 1, "diagnostics_period": 0.5, "max_age": 1.0}

@@ -94,3 +94,23 @@ def test_swap_in_menagerie_wx250s():
         assert not env.warnings()
     finally:
         env.close()
+
+
+def test_hold_keeps_the_commanded_joints():
+    """`hold` (what sim_node does without a fresh chunk) keeps the arm still, also after random
+    moves that leave the commanded pose at the workspace edge."""
+    from sim_bridge.config import SimConfig
+    from sim_bridge.env import SimEnv
+
+    env = SimEnv(SimConfig(render=False))
+    env.reset("carrot_on_plate", 3)
+    rng = np.random.default_rng(0)
+    for _ in range(15):
+        env.step(np.concatenate([rng.uniform(-0.05, 0.05, 3), rng.uniform(-0.3, 0.3, 3), [1.0]]))
+    for _ in range(3):  # let the last move settle
+        env.hold()
+    q0 = env.observe().joint_positions[:6].copy()
+    for _ in range(10):
+        obs, _, _ = env.hold()
+    assert np.abs(obs.joint_positions[:6] - q0).max() < 2e-3
+    env.close()
