@@ -177,7 +177,7 @@ class PromptBuilder:
         found = sum(1 for i in ids if i == self.image_token_id)
         if found != num_views:
             raise ValueError(
-                f"chat template produced {found} image placeholders for {num_views} views "
+                f"chat template produced {found} <|image_pad|> runs for {num_views} views "
                 f"(instruction {instruction!r}); the template must emit one per image entry")
         return ids
 
