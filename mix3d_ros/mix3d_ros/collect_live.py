@@ -31,7 +31,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from mix3d_core.train.collect import EpisodeRecord, parse_tasks, plan_episodes, write_summary
+from mix3d_core.train.collect import EpisodeRecord, parse_tasks, prepare_output, write_summary
 from mix3d_ros.recorder_node import RecorderNode, boundary_topics
 
 logger = logging.getLogger(__name__)
@@ -103,12 +103,7 @@ def collect_live(tasks: list[str], episodes: int, out_dir: str | Path, *, seed: 
     from tqdm import tqdm
 
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    plans = plan_episodes(tasks, episodes, seed)
-    clash = [p.episode_id for p in plans if (out / p.episode_id).exists()]
-    if clash:
-        raise FileExistsError(f"{out} already holds episode(s) {clash[:3]}; choose another --out or --seed")
+    out, plans = prepare_output(tasks, episodes, out_dir, seed)
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     sim_kw = {"image_size": image_size, "real_time_factor": real_time_factor, "task": plans[0].task,

@@ -115,15 +115,22 @@ def write_summary(out_dir: Path, records: list[EpisodeRecord], mode: str) -> Pat
     return path
 
 
-def collect(tasks: list[str], episodes: int, out_dir: str | Path, *, seed: int = 0,
-            image_size: int = 224, max_steps: int | None = None) -> list[EpisodeRecord]:
-    """In-process collection: one env reused across episodes (reset re-seeds everything)."""
+def prepare_output(tasks: list[str], episodes: int, out_dir: str | Path, seed: int):
+    """(out dir, episode plans) for a collection run; refuses to overwrite episodes already there.
+    Shared by the in-process and the live collector."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     plans = plan_episodes(tasks, episodes, seed)
     clash = [p.episode_id for p in plans if (out / p.episode_id).exists()]
     if clash:
         raise FileExistsError(f"{out} already holds episode(s) {clash[:3]}; choose another --out or --seed")
+    return out, plans
+
+
+def collect(tasks: list[str], episodes: int, out_dir: str | Path, *, seed: int = 0,
+            image_size: int = 224, max_steps: int | None = None) -> list[EpisodeRecord]:
+    """In-process collection: one env reused across episodes (reset re-seeds everything)."""
+    out, plans = prepare_output(tasks, episodes, out_dir, seed)
     env = make_env(image_size, max_steps)
     records: list[EpisodeRecord] = []
     try:
