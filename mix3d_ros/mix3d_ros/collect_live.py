@@ -6,8 +6,10 @@ writing one bag per episode. The expert is an oracle: it reads the sim's privile
 poses) in-process, as `mix3d_core.train.collect` does, so both modes record the same
 demonstrations; only the transport differs.
 
-The sim ticks on its own clock (`real_time_factor`), so the expert must answer within one
-control period; at the default factor 1.0 that is 200 ms, far above the loopback round trip.
+The sim runs in `lockstep`: it executes each one-step chunk and then waits, clock stopped, for
+the chunk planned on its newest observation. A real-time sim would hold the arm whenever the
+expert's answer was late (a loaded machine) and end an episode before the last chunk reached the
+recorder, so the live bags would differ from the in-process ones by timing alone.
 Run as ``python -m mix3d_ros.collect_live`` (the `mix3d collect --live` verb starts it in a
 child process so the `mix3d` process itself never imports rclpy).
 """
@@ -106,8 +108,10 @@ def collect_live(tasks: list[str], episodes: int, out_dir: str | Path, *, seed: 
     out, plans = prepare_output(tasks, episodes, out_dir, seed)
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
+    # resend_period: a re-published waiting observation would be recorded twice; the expert answers
+    # in milliseconds, so the resend is only a guard against a lost message
     sim_kw = {"image_size": image_size, "real_time_factor": real_time_factor, "task": plans[0].task,
-              "seed": plans[0].seed}
+              "seed": plans[0].seed, "lockstep": True, "resend_period": 30.0}
     if max_steps:
         sim_kw["max_steps"] = max_steps
     sim = SimNode(context=ctx, **sim_kw)
@@ -173,7 +177,7 @@ def collect_live(tasks: list[str], episodes: int, out_dir: str | Path, *, seed: 
             node.destroy_node()
         rclpy.try_shutdown(context=ctx)
         spin.join(timeout=5.0)
-        # the sim's start-up episode (before the first reset) is not one of ours
+        # a start-up episode (before the first reset) is not one of ours (lockstep makes none; a guard)
         for bag in recorder.recorder.bags:
             if bag.exists() and bag not in ours.values() and bag.parent == out:
                 shutil.rmtree(bag)

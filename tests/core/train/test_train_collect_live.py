@@ -23,9 +23,6 @@ def _topics(bag):
             meta["custom_data"])
 
 
-# a live graph on 2 shared cores: a message can miss the recorder's window now and then (the
-# in-process path is deterministic); a real regression fails every try
-@pytest.mark.flaky(reruns=4)
 def test_live_and_in_process_record_the_same_episodes(tmp_path):
     from mix3d_core.data import BagDataset, DatasetConfig
 
