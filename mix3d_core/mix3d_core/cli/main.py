@@ -23,6 +23,7 @@ CORE_VERBS: dict[str, str] = {
     "collect": "mix3d_core.cli.collect:register",
     "eval": "mix3d_core.cli.eval:register",
     "pretrain-geometry": "mix3d_core.cli.pretrain_geometry:register",
+    "pretrain-mllm": "mix3d_core.cli.pretrain_mllm:register",
 }
 
 

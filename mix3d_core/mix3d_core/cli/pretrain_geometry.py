@@ -57,25 +57,34 @@ def build_config(args):
     return config_from_dict(data) if data else GeometryPretrainConfig.tiny()
 
 
-def run(args) -> int:
-    if args.threads is not None and args.threads <= 0:
-        print(f"{_PROG}: --threads must be > 0, got {args.threads}", file=sys.stderr)
-        return 2
+def start_run(prog: str, args, build) -> tuple[object, Path] | None:
+    """Shared start of the pretraining verbs: (config from `build(args)`, output dir), with torch's
+    thread count set; None after printing why the arguments are rejected (nothing is written)."""
     try:
-        cfg = build_config(args)
+        if args.threads is not None and args.threads <= 0:
+            raise ValueError(f"--threads must be > 0, got {args.threads}")
+        cfg = build(args)
     except (TypeError, ValueError) as exc:
-        print(f"{_PROG}: {exc}", file=sys.stderr)
-        return 2
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return None
     out = Path(args.out)
     if out.exists() and not out.is_dir():
-        print(f"{_PROG}: --out {out} exists and is not a directory", file=sys.stderr)
-        return 2
-    import torch
+        print(f"{prog}: --out {out} exists and is not a directory", file=sys.stderr)
+        return None
+    if args.threads:
+        import torch
 
+        torch.set_num_threads(args.threads)
+    return cfg, out
+
+
+def run(args) -> int:
+    started = start_run(_PROG, args, build_config)
+    if started is None:
+        return 2
+    cfg, out = started
     from mix3d_core.train.geometry_pretrain import pretrain_geometry
 
-    if args.threads:
-        torch.set_num_threads(args.threads)
     metrics = pretrain_geometry(cfg, out, progress=not args.quiet).metrics
     d = metrics["heldout"]["depth"]
     print(f"held-out depth abs-rel {d['model']['abs_rel']:.4f} (baselines: per-image mean "

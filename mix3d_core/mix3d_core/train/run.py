@@ -25,9 +25,20 @@ def build_policy(cfg: TrainConfig):
         if not Path(cfg.vggt_checkpoint).exists():
             raise FileNotFoundError(f"vggt_checkpoint {cfg.vggt_checkpoint} does not exist")
         kw["vggt_path"] = cfg.vggt_checkpoint
+    # "mllm.model_dir" style keys set one field of a nested backbone config (mllm / vggt dicts)
+    nested = {k: kw.pop(k) for k in list(kw) if "." in k}
     try:
         pcfg = preset(cfg.preset, **kw)
-    except TypeError as exc:  # an unknown policy.<key> override
+        for key, value in nested.items():
+            part, _, field_name = key.partition(".")
+            sub = getattr(pcfg, part, None)
+            if part not in ("mllm", "vggt") or not isinstance(sub, dict) or field_name not in sub:
+                raise ConfigError(f"policy override {key!r}: only mllm.<field> / vggt.<field> of the "
+                                  f"preset's backbone configs can be set this way")
+            pcfg = pcfg.replace(**{part: {**sub, field_name: value}})
+    except (TypeError, ValueError) as exc:  # an unknown policy.<key> override or a bad value
+        if isinstance(exc, ConfigError):
+            raise
         raise ConfigError(f"policy overrides {sorted(cfg.policy)}: {exc}") from None
     return VLAPolicy(pcfg)
 

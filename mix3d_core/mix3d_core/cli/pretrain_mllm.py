@@ -1,0 +1,62 @@
+"""`mix3d pretrain-mllm`: ground the tiny MLLM in sim scenes (where is the object to pick / the target)."""
+from __future__ import annotations
+
+_PROG = "mix3d pretrain-mllm"
+
+
+def register(sub) -> None:
+    from types import SimpleNamespace
+
+    # GroundingPretrainConfig's defaults (not imported here: registering a verb must not load torch)
+    d = SimpleNamespace(scenes=2400, heldout=240, steps=1500, batch_size=32, lr=1e-3, image_size=112, seed=0)
+    p = sub.add_parser(
+        "pretrain-mllm", help="ground the tiny MLLM in sim scenes before policy training (stand-in for "
+                              "a pretrained Qwen3-VL)",
+        description="Renders seeded sim scenes (the policy's two views at its image size; the scripted "
+                    "expert stepped with noise so the arm and wrist view vary), trains the tiny Qwen3-VL "
+                    "with a last-token head to regress the world x/y of the object to pick and of the "
+                    "target, reports the held-out error against the train-mean baseline, and saves the "
+                    "MLLM (no head) to --out. Use it with `mix3d train --set policy.mllm.model_dir=OUT`.")
+    p.add_argument("--out", required=True, help="output directory (MLLM, metrics.json, scene cache)")
+    p.add_argument("--scenes", type=int, default=d.scenes, help=f"training scene instants (default {d.scenes})")
+    p.add_argument("--heldout", type=int, default=d.heldout, help=f"held-out scenes (default {d.heldout})")
+    p.add_argument("--steps", type=int, default=d.steps, help=f"optimizer steps (default {d.steps})")
+    p.add_argument("--batch-size", type=int, default=d.batch_size, help=f"default {d.batch_size}")
+    p.add_argument("--lr", type=float, default=d.lr, help=f"peak AdamW LR (default {d.lr})")
+    p.add_argument("--time-budget", type=float, default=0.0, metavar="MINUTES",
+                   help="stop the training loop after this much wall time (the LR schedule follows it)")
+    p.add_argument("--image-size", type=int, default=d.image_size, help="the policy's image size (default 112)")
+    p.add_argument("--seed", type=int, default=d.seed, help="batch-order seed")
+    p.add_argument("--threads", type=int, help="torch CPU threads")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=run)
+
+
+def _build(args):
+    from mix3d_core.train.grounding_pretrain import GroundingPretrainConfig
+
+    return GroundingPretrainConfig(scenes=args.scenes, heldout=args.heldout, steps=args.steps,
+                                   batch_size=args.batch_size, lr=args.lr, time_budget_min=args.time_budget,
+                                   image_size=args.image_size, seed=args.seed)
+
+
+def run(args) -> int:
+    from .pretrain_geometry import start_run
+
+    started = start_run(_PROG, args, _build)
+    if started is None:
+        return 2
+    cfg, out = started
+    from mix3d_core.train.grounding_pretrain import pretrain_grounding
+
+    m = pretrain_grounding(cfg, out, progress=not args.quiet)
+    a, b = m["heldout"]["after"], m["heldout"]["before"]
+    print(f"held-out x/y error: source {a['model']['source_cm']:.1f} cm, target {a['model']['target_cm']:.1f} cm "
+          f"(train-mean baseline {a['train_mean']['source_cm']:.1f} / {a['train_mean']['target_cm']:.1f} cm; "
+          f"untrained {b['model']['source_cm']:.1f} / {b['model']['target_cm']:.1f} cm); "
+          f"{m['train']['steps']} steps ({m['train']['stopped_by']})")
+    print(f"MLLM: {out} (mix3d train --set policy.mllm.model_dir={out}); metrics: {out / 'metrics.json'}")
+    return 0
+
+
+__all__ = ["register", "run"]

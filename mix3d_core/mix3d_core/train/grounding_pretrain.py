@@ -1,0 +1,243 @@
+"""`mix3d pretrain-mllm`: ground the tiny MLLM in the sim's scenes before policy training.
+
+The paper's MLLM is a pretrained Qwen3-VL-4B: it already knows where "the carrot" is in an image.
+The tiny Qwen3-VL built in code starts from random weights, and learning to find the named object
+from the action loss alone is what kept the first tiny policies from approaching it (their first
+plans pointed the same way whatever the image; `benchmarks/bench_policy_probe.py`). This stage
+stands in for the missing pretraining, as `mix3d pretrain-geometry` does for VGGT: the MLLM reads
+the policy's own inputs (both camera views at the policy's image size, the task instruction) and
+a linear head on the last token (the position the model would answer from) regresses the world
+x/y of the object to pick and of the place to put it. Scenes come from the sim: seeded layouts,
+the scripted expert stepped with action noise so the arm, the wrist view and a held object vary.
+Both policies of a comparison start from the same grounded MLLM; the head is dropped.
+
+With real Qwen3-VL weights this stage is skipped. The paper is silent on a tiny stand-in; the
+choices here (labels = source and target x/y, MSE on standardised coordinates, last-token head)
+are ours.
+
+Outputs in `out`: the MLLM (`MLLMEncoder.save_pretrained`: safetensors + tokenizer + image
+processor; pass it as `policy.mllm.model_dir` to `mix3d train`), `metrics.json` (held-out error in
+cm against the train-mean baseline), `pretrain_config.json`, and the scene cache `scenes-*.npz`.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from .geometry_pretrain import lr_factor
+
+logger = logging.getLogger(__name__)
+
+# train scenes use sim seeds seed_base + [0, 5e5), held-out ones seed_base + 5e5 + [0, 5e5): both
+# far from the policy data (collect seeds from 0) and the evaluation plan (1,000,000 + 10,000 * task)
+_HELDOUT_OFFSET = 500_000
+_CACHE_VERSION = 1
+
+
+@dataclass(frozen=True)
+class GroundingPretrainConfig:
+    scenes: int = 2400           # training scene instants
+    heldout: int = 240
+    steps: int = 1500
+    batch_size: int = 32
+    lr: float = 1e-3
+    weight_decay: float = 0.01
+    warmup_frac: float = 0.05
+    grad_clip: float = 1.0
+    time_budget_min: float = 0.0  # 0 = none; caps the training loop
+    image_size: int = 112         # the policy's input size (PolicyConfig.image_size)
+    cameras: tuple[str, ...] = ("primary", "wrist")
+    snapshots_per_episode: int = 4
+    snapshot_every: int = 4       # expert steps between snapshots (the first one is at a random step)
+    action_noise: float = 0.3     # expert motion noise, fraction of the step limits
+    seed_base: int = 2_000_000
+    seed: int = 0                 # batch order
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "cameras", tuple(self.cameras))
+        for name in ("scenes", "heldout", "steps", "batch_size", "image_size", "snapshots_per_episode",
+                     "snapshot_every"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"GroundingPretrainConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if not self.lr > 0 or self.weight_decay < 0 or self.grad_clip < 0 or self.time_budget_min < 0:
+            raise ValueError("GroundingPretrainConfig: lr must be > 0; weight_decay, grad_clip, "
+                             "time_budget_min >= 0")
+        if not 0 <= self.warmup_frac < 1 or self.action_noise < 0 or self.seed_base < 0:
+            raise ValueError("GroundingPretrainConfig: warmup_frac in [0, 1), action_noise >= 0, seed_base >= 0")
+        if not self.cameras:
+            raise ValueError("GroundingPretrainConfig.cameras must name at least one camera")
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["cameras"] = list(self.cameras)
+        return d
+
+
+def render_scenes(cfg: GroundingPretrainConfig, num: int, seed_base: int, progress: bool = True) -> dict:
+    """`num` scene instants: images uint8 [N, V, h, w, 3] (resized exactly as the policy's inputs),
+    task index [N], labels float32 [N, 4] = world (x, y) of the source object and of the target."""
+    from sim_bridge.config import SimConfig
+    from sim_bridge.env import SimEnv
+    from sim_bridge.expert import ScriptedExpert
+    from sim_bridge.tasks import TASKS
+
+    from mix3d_core.obs import resize_rgb
+
+    tasks = sorted(TASKS)
+    n_steps = cfg.snapshot_every * cfg.snapshots_per_episode
+    sim_cfg = SimConfig(cameras=cfg.cameras, render_depth=False, terminate_on_success=False,
+                        max_steps=n_steps + cfg.snapshot_every)
+    env = SimEnv(sim_cfg)
+    noise = np.array([sim_cfg.max_delta_pos] * 3 + [sim_cfg.max_delta_rot] * 3) * cfg.action_noise
+    images, task_ids, labels = [], [], []
+    bar = tqdm(total=num, desc=f"scenes (seeds {seed_base}+)", disable=not progress, unit="scene")
+    try:
+        e = 0
+        while len(labels) < num:
+            seed, ti = seed_base + e, e % len(tasks)
+            rng = np.random.default_rng(seed)
+            obs = env.reset(tasks[ti], seed)
+            expert = ScriptedExpert(env)
+            expert.reset()
+            first = int(rng.integers(0, cfg.snapshot_every))
+            for step in range(first + n_steps):
+                if step >= first and (step - first) % cfg.snapshot_every == 0:
+                    images.append(np.stack([resize_rgb(obs.images[c], cfg.image_size) for c in cfg.cameras]))
+                    task = env.task
+                    labels.append(np.concatenate([env.object_position(task.source)[:2],
+                                                  env.object_position(task.target)[:2]]).astype(np.float32))
+                    task_ids.append(ti)
+                    bar.update(1)
+                    if len(labels) == num:
+                        break
+                action = expert.act(obs)
+                action[:6] += rng.normal(0.0, 1.0, 6) * noise
+                obs = env.step(action).observation
+            e += 1
+    finally:
+        bar.close()
+        env.close()
+    return {"images": np.stack(images), "task_ids": np.asarray(task_ids, np.int64), "labels": np.stack(labels)}
+
+
+def load_or_render(cfg: GroundingPretrainConfig, out: Path, split: str, progress: bool = True) -> dict:
+    num = cfg.scenes if split == "train" else cfg.heldout
+    base = cfg.seed_base + (0 if split == "train" else _HELDOUT_OFFSET)
+    spec = json.dumps({"v": _CACHE_VERSION, "num": num, "base": base, "size": cfg.image_size,
+                       "cams": list(cfg.cameras), "snap": [cfg.snapshots_per_episode, cfg.snapshot_every],
+                       "noise": cfg.action_noise}, sort_keys=True)
+    path = out / f"scenes-{split}-{hashlib.sha1(spec.encode()).hexdigest()[:12]}.npz"
+    if path.is_file():
+        with np.load(path, allow_pickle=False) as z:
+            logger.info("loaded %d cached scenes from %s", num, path)
+            return {k: z[k] for k in ("images", "task_ids", "labels")}
+    data = render_scenes(cfg, num, base, progress)
+    tmp = path.with_name(path.stem + ".partial.npz")
+    np.savez_compressed(tmp, **data)
+    tmp.replace(path)
+    return data
+
+
+class GroundingHead(nn.Module):
+    """Last real token's hidden state [B, D] -> standardised (source x, y, target x, y) [B, 4]."""
+
+    def __init__(self, d: int) -> None:
+        super().__init__()
+        self.proj = nn.Linear(d, 4)
+
+    def forward(self, out) -> torch.Tensor:
+        last = out.mask.long().sum(dim=1) - 1                                  # [B]
+        h = out.hidden[torch.arange(out.hidden.shape[0]), last]                # [B, D]
+        return self.proj(h)                                                    # [B, 4]
+
+
+def _batch(data: dict, idx: np.ndarray, instructions: list[str]) -> tuple[torch.Tensor, list[str]]:
+    imgs = torch.from_numpy(data["images"][idx]).permute(0, 1, 4, 2, 3).float().div_(255.0)  # [B, V, 3, h, w]
+    return imgs, [instructions[int(t)] for t in data["task_ids"][idx]]
+
+
+@torch.no_grad()
+def heldout_error_cm(mllm, head, data: dict, instructions: list[str], mean: np.ndarray, std: np.ndarray,
+                     batch_size: int) -> dict:
+    """Mean Euclidean x/y error (cm) for source and target, model vs the train-mean prediction."""
+    mllm.eval()
+    preds = []
+    for i in range(0, len(data["labels"]), batch_size):
+        idx = np.arange(i, min(i + batch_size, len(data["labels"])))
+        imgs, instr = _batch(data, idx, instructions)
+        preds.append(head(mllm.encode(imgs, instr)).numpy() * std + mean)
+    pred, y = np.concatenate(preds), data["labels"]
+
+    def err(p):
+        return {"source_cm": float(100 * np.linalg.norm(p[:, :2] - y[:, :2], axis=1).mean()),
+                "target_cm": float(100 * np.linalg.norm(p[:, 2:] - y[:, 2:], axis=1).mean())}
+
+    return {"model": err(pred), "train_mean": err(np.broadcast_to(mean, y.shape))}
+
+
+def pretrain_grounding(cfg: GroundingPretrainConfig, out: str | Path, progress: bool = True) -> dict:
+    from mix3d_core.models.mllm import MLLMConfig, MLLMEncoder
+    from sim_bridge.tasks import TASKS
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "pretrain_config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
+    instructions = [TASKS[t].instruction for t in sorted(TASKS)]
+    train, held = load_or_render(cfg, out, "train", progress), load_or_render(cfg, out, "heldout", progress)
+    mean, std = train["labels"].mean(0), train["labels"].std(0) + 1e-6               # [4]
+    target = torch.from_numpy((train["labels"] - mean) / std).float()                 # [N, 4]
+    # the same random init a policy built from PolicyConfig.tiny() gets (MLLMConfig.tiny(), seed 0)
+    mllm = MLLMEncoder.from_config(MLLMConfig.tiny())
+    head = GroundingHead(mllm.hidden_size)
+    params = [p for p in [*mllm.parameters(), *head.parameters()] if p.requires_grad]
+    opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay, betas=(0.9, 0.95))
+    before = heldout_error_cm(mllm, head, held, instructions, mean, std, cfg.batch_size)
+    rng = np.random.default_rng(cfg.seed)
+    budget = cfg.time_budget_min * 60.0
+    t0, history, stopped_by, step = time.perf_counter(), [], "steps", 0
+    bar = tqdm(total=cfg.steps, desc="pretrain-mllm", disable=not progress, unit="step")
+    mllm.train()
+    for step in range(1, cfg.steps + 1):
+        elapsed = time.perf_counter() - t0
+        if budget and elapsed > budget:
+            stopped_by, step = "time_budget", step - 1
+            break
+        # with a time budget the schedule follows the wall clock, so the run still ends annealed
+        progress_frac = max((step - 1) / cfg.steps, elapsed / budget if budget else 0.0)
+        for g in opt.param_groups:
+            g["lr"] = cfg.lr * lr_factor(progress_frac, cfg.warmup_frac)
+        idx = rng.integers(0, len(target), cfg.batch_size)
+        imgs, instr = _batch(train, idx, instructions)
+        loss = nn.functional.mse_loss(head(mllm.encode(imgs, instr)), target[idx])
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        if cfg.grad_clip:
+            nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+        opt.step()
+        history.append(loss.item())
+        bar.update(1)
+        bar.set_postfix(loss=f"{np.mean(history[-20:]):.3f}")
+    bar.close()
+    train_s = time.perf_counter() - t0
+    after = heldout_error_cm(mllm, head, held, instructions, mean, std, cfg.batch_size)
+    mllm.eval()
+    mllm.save_pretrained(out)
+    metrics = {"train": {"steps": step, "stopped_by": stopped_by, "seconds": round(train_s, 1),
+                         "loss_first20": float(np.mean(history[:20])) if history else None,
+                         "loss_last20": float(np.mean(history[-20:])) if history else None},
+               "heldout": {"before": before, "after": after, "n": int(len(held["labels"]))},
+               "label_mean": mean.tolist(), "label_std": std.tolist()}
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    logger.info("grounded MLLM -> %s: held-out source error %.1f cm (train-mean %.1f cm)", out,
+                after["model"]["source_cm"], after["train_mean"]["source_cm"])
+    return metrics
