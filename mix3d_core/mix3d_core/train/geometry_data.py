@@ -17,11 +17,13 @@ generation settings differ from the requested ones is re-rendered.
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import logging
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Iterator, Sequence
 
 import numpy as np
 import torch
@@ -128,7 +130,6 @@ def render_set(spec: RenderSpec, progress: bool = True) -> dict[str, np.ndarray]
     """Render `spec.num` multi-view samples in the sim (episode e uses sim seed spec.seed_base + e)."""
     from sim_bridge.config import SimConfig
     from sim_bridge.env import SimEnv
-    from sim_bridge.expert import ScriptedExpert
     from sim_bridge.tasks import TASKS
 
     tasks = spec.tasks or tuple(sorted(TASKS))
@@ -140,31 +141,43 @@ def render_set(spec: RenderSpec, progress: bool = True) -> dict[str, np.ndarray]
                     render_depth=True, terminate_on_success=False, max_steps=n_steps + spec.snapshot_every)
     env = SimEnv(cfg)
     out: dict[str, list] = {k: [] for k in ARRAY_KEYS}
-    noise_scale = np.array([cfg.max_delta_pos] * 3 + [cfg.max_delta_rot] * 3) * spec.action_noise
     bar = tqdm(total=spec.num, desc=f"renders (seeds {spec.seed_base}+)", disable=not progress, unit="scene")
     try:
-        for e in range(spec.episodes):
-            seed = spec.seed_base + e
-            rng = np.random.default_rng(seed)
-            obs = env.reset(tasks[e % len(tasks)], seed)
-            expert = ScriptedExpert(env)
-            expert.reset()
-            first = int(rng.integers(0, spec.snapshot_every))  # snapshot 0 is not always the home pose
-            for step in range(first + n_steps):
-                if step >= first and (step - first) % spec.snapshot_every == 0:
-                    _append(out, obs, spec, seed, step, e % len(tasks))
-                    bar.update(1)
-                    if len(out["seeds"]) == spec.num:
-                        break
-                action = expert.act(obs)
-                action[:6] += rng.normal(0.0, 1.0, 6) * noise_scale
-                obs = env.step(action).observation
-            if len(out["seeds"]) == spec.num:
-                break
+        shots = expert_snapshots(env, tasks, spec.seed_base, spec.snapshots_per_episode, spec.snapshot_every,
+                                 spec.action_noise)
+        for obs, seed, step, task_index in itertools.islice(shots, spec.num):
+            _append(out, obs, spec, seed, step, task_index)
+            bar.update(1)
     finally:
         bar.close()
         env.close()
     return {k: np.stack(v) for k, v in out.items()}
+
+
+def expert_snapshots(env, tasks: Sequence[str], seed_base: int, per_episode: int, every: int,
+                     action_noise: float) -> Iterator[tuple]:
+    """Endless (observation, seed, step, task index) snapshots of noisy scripted-expert episodes:
+    episode e resets task `tasks[e % len(tasks)]` with sim seed seed_base + e and yields
+    `per_episode` observations `every` steps apart, the first at a random step < `every` (so
+    snapshot 0 is not always the home pose). The expert's motion gets Gaussian noise of
+    `action_noise` times the env's step limits. `env` must allow per_episode * every + every steps."""
+    from sim_bridge.expert import ScriptedExpert
+
+    cfg = env.cfg
+    noise_scale = np.array([cfg.max_delta_pos] * 3 + [cfg.max_delta_rot] * 3) * action_noise
+    for e in itertools.count():
+        seed, task_index = seed_base + e, e % len(tasks)
+        rng = np.random.default_rng(seed)
+        obs = env.reset(tasks[task_index], seed)
+        expert = ScriptedExpert(env)
+        expert.reset()
+        first = int(rng.integers(0, every))
+        for step in range(first + every * per_episode):
+            if step >= first and (step - first) % every == 0:
+                yield obs, seed, step, task_index
+            action = expert.act(obs)
+            action[:6] += rng.normal(0.0, 1.0, 6) * noise_scale
+            obs = env.step(action).observation
 
 
 def _append(out: dict[str, list], obs, spec: RenderSpec, seed: int, step: int, task_id: int) -> None:

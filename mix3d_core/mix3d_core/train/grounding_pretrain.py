@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import itertools
 import json
 import logging
 import time
@@ -88,42 +89,28 @@ def render_scenes(cfg: GroundingPretrainConfig, num: int, seed_base: int, progre
     task index [N], labels float32 [N, 4] = world (x, y) of the source object and of the target."""
     from sim_bridge.config import SimConfig
     from sim_bridge.env import SimEnv
-    from sim_bridge.expert import ScriptedExpert
     from sim_bridge.tasks import TASKS
 
     from mix3d_core.obs import resize_rgb
 
+    from .geometry_data import expert_snapshots
+
     tasks = sorted(TASKS)
-    n_steps = cfg.snapshot_every * cfg.snapshots_per_episode
     sim_cfg = SimConfig(cameras=cfg.cameras, render_depth=False, terminate_on_success=False,
-                        max_steps=n_steps + cfg.snapshot_every)
+                        max_steps=cfg.snapshot_every * (cfg.snapshots_per_episode + 1))
     env = SimEnv(sim_cfg)
-    noise = np.array([sim_cfg.max_delta_pos] * 3 + [sim_cfg.max_delta_rot] * 3) * cfg.action_noise
     images, task_ids, labels = [], [], []
     bar = tqdm(total=num, desc=f"scenes (seeds {seed_base}+)", disable=not progress, unit="scene")
     try:
-        e = 0
-        while len(labels) < num:
-            seed, ti = seed_base + e, e % len(tasks)
-            rng = np.random.default_rng(seed)
-            obs = env.reset(tasks[ti], seed)
-            expert = ScriptedExpert(env)
-            expert.reset()
-            first = int(rng.integers(0, cfg.snapshot_every))
-            for step in range(first + n_steps):
-                if step >= first and (step - first) % cfg.snapshot_every == 0:
-                    images.append(np.stack([resize_rgb(obs.images[c], cfg.image_size) for c in cfg.cameras]))
-                    task = env.task
-                    labels.append(np.concatenate([env.object_position(task.source)[:2],
-                                                  env.object_position(task.target)[:2]]).astype(np.float32))
-                    task_ids.append(ti)
-                    bar.update(1)
-                    if len(labels) == num:
-                        break
-                action = expert.act(obs)
-                action[:6] += rng.normal(0.0, 1.0, 6) * noise
-                obs = env.step(action).observation
-            e += 1
+        shots = expert_snapshots(env, tasks, seed_base, cfg.snapshots_per_episode, cfg.snapshot_every,
+                                 cfg.action_noise)
+        for obs, _seed, _step, ti in itertools.islice(shots, num):
+            images.append(np.stack([resize_rgb(obs.images[c], cfg.image_size) for c in cfg.cameras]))
+            task = env.task
+            labels.append(np.concatenate([env.object_position(task.source)[:2],
+                                          env.object_position(task.target)[:2]]).astype(np.float32))
+            task_ids.append(ti)
+            bar.update(1)
     finally:
         bar.close()
         env.close()
