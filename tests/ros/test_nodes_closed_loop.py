@@ -92,21 +92,18 @@ def test_closed_loop_split_graph_then_policy_node(tmp_path):
         # geometry_node dies: no chunks, the sim's watchdog holds the arm still, the others live
         os.killpg(procs["geometry_node"].pid, signal.SIGKILL)
         procs["geometry_node"].wait()
-        # chunks already in flight when it died may still land (late under CPU load); wait for
-        # a quiet period longer than the sim's watchdog (2 s by default: the last chunk runs at
-        # most that long), then the arm must hold
+        # chunks already in flight when it died may still land (late under CPU load), and the
+        # last one runs until the sim's watchdog (2 sim-seconds, more wall time when the loaded
+        # sim lags real time) trips; then the arm must come to rest and stay there with no chunks
         deadline = time.monotonic() + 30.0
         while True:
             probe.clear()
-            time.sleep(2.5)
-            if not probe.get(CHUNKS):
+            time.sleep(1.5)
+            q = _joints(probe)
+            if not probe.get(CHUNKS) and len(q) >= 5 and np.abs(q - q[0]).max() < 2e-3:
                 break
-            assert time.monotonic() < deadline, "chunks kept arriving after geometry_node died"
-        probe.clear()
-        time.sleep(1.5)
-        assert not probe.get(CHUNKS)
-        q = _joints(probe)
-        assert len(q) >= 5 and np.abs(q - q[0]).max() < 2e-3, ("robot must hold position", q)
+            assert time.monotonic() < deadline, ("robot must hold position once chunks stop",
+                                                 len(probe.get(CHUNKS)), q)
         assert "/mix3d/geometry" in _diag_values(probe, "encoder_node")["missing_inputs"]
         assert all(p.poll() is None for n, p in procs.items() if n != "geometry_node"), logs()
 

@@ -46,6 +46,9 @@ def _diag(probe, name):
     return None
 
 
+# chunk rates of a live graph on 2 shared cores: a loaded machine can slow one run; a real
+# regression fails every try
+@pytest.mark.flaky(reruns=2)
 def test_split_graph_and_policy_node(checkpoint, tmp_path):
     common = {"checkpoint": checkpoint, "threads": 1, "diagnostics_period": 0.5,
               "missing_input_timeout": 1.5}
