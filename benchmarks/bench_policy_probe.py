@@ -69,16 +69,15 @@ def perception_scenes(fit: int, test: int) -> tuple[dict, dict]:
 def last_token_features(mllm, scenes: dict, batch: int = 32) -> np.ndarray:
     import torch
 
+    from mix3d_core.train.grounding_pretrain import last_token_state, scene_batch
     from sim_bridge.tasks import TASKS
 
     instr = [TASKS[t].instruction for t in sorted(TASKS)]
     feats = []
     with torch.inference_mode():
         for i in range(0, len(scenes["labels"]), batch):
-            imgs = torch.from_numpy(scenes["images"][i:i + batch]).permute(0, 1, 4, 2, 3).float() / 255.0
-            out = mllm.encode(imgs, [instr[int(t)] for t in scenes["task_ids"][i:i + batch]])
-            last = out.mask.long().sum(dim=1) - 1
-            feats.append(out.hidden[torch.arange(len(last)), last].float().numpy())       # [b, D]
+            imgs, texts = scene_batch(scenes, np.arange(i, min(i + batch, len(scenes["labels"]))), instr)
+            feats.append(last_token_state(mllm.encode(imgs, texts)).float().numpy())    # [b, D]
     return np.concatenate(feats)
 
 

@@ -4,11 +4,13 @@ from __future__ import annotations
 _PROG = "mix3d pretrain-mllm"
 
 
-def register(sub) -> None:
-    from types import SimpleNamespace
+# flag attribute -> GroundingPretrainConfig field; unset flags keep the dataclass defaults (the
+# help texts quote them; the dataclass is not imported here: registering a verb must not load torch)
+_FLAGS = {"scenes": "scenes", "heldout": "heldout", "steps": "steps", "batch_size": "batch_size", "lr": "lr",
+          "time_budget": "time_budget_min", "image_size": "image_size", "seed": "seed"}
 
-    # GroundingPretrainConfig's defaults (not imported here: registering a verb must not load torch)
-    d = SimpleNamespace(scenes=2400, heldout=240, steps=1500, batch_size=32, lr=1e-3, image_size=112, seed=0)
+
+def register(sub) -> None:
     p = sub.add_parser(
         "pretrain-mllm", help="ground the tiny MLLM in sim scenes before policy training (stand-in for "
                               "a pretrained Qwen3-VL)",
@@ -18,15 +20,15 @@ def register(sub) -> None:
                     "target, reports the held-out error against the train-mean baseline, and saves the "
                     "MLLM (no head) to --out. Use it with `mix3d train --set policy.mllm.model_dir=OUT`.")
     p.add_argument("--out", required=True, help="output directory (MLLM, metrics.json, scene cache)")
-    p.add_argument("--scenes", type=int, default=d.scenes, help=f"training scene instants (default {d.scenes})")
-    p.add_argument("--heldout", type=int, default=d.heldout, help=f"held-out scenes (default {d.heldout})")
-    p.add_argument("--steps", type=int, default=d.steps, help=f"optimizer steps (default {d.steps})")
-    p.add_argument("--batch-size", type=int, default=d.batch_size, help=f"default {d.batch_size}")
-    p.add_argument("--lr", type=float, default=d.lr, help=f"peak AdamW LR (default {d.lr})")
-    p.add_argument("--time-budget", type=float, default=0.0, metavar="MINUTES",
+    p.add_argument("--scenes", type=int, help="training scene instants (default 2400)")
+    p.add_argument("--heldout", type=int, help="held-out scenes (default 240)")
+    p.add_argument("--steps", type=int, help="optimizer steps (default 1500)")
+    p.add_argument("--batch-size", type=int, help="scenes per step (default 32)")
+    p.add_argument("--lr", type=float, help="peak AdamW LR (default 1e-3)")
+    p.add_argument("--time-budget", type=float, metavar="MINUTES",
                    help="stop the training loop after this much wall time (the LR schedule follows it)")
-    p.add_argument("--image-size", type=int, default=d.image_size, help="the policy's image size (default 112)")
-    p.add_argument("--seed", type=int, default=d.seed, help="batch-order seed")
+    p.add_argument("--image-size", type=int, help="the policy's image size (default 112)")
+    p.add_argument("--seed", type=int, help="batch-order seed (default 0)")
     p.add_argument("--threads", type=int, help="torch CPU threads")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
@@ -35,9 +37,8 @@ def register(sub) -> None:
 def _build(args):
     from mix3d_core.train.grounding_pretrain import GroundingPretrainConfig
 
-    return GroundingPretrainConfig(scenes=args.scenes, heldout=args.heldout, steps=args.steps,
-                                   batch_size=args.batch_size, lr=args.lr, time_budget_min=args.time_budget,
-                                   image_size=args.image_size, seed=args.seed)
+    return GroundingPretrainConfig(**{key: getattr(args, flag) for flag, key in _FLAGS.items()
+                                      if getattr(args, flag) is not None})
 
 
 def run(args) -> int:

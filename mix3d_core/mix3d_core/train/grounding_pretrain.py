@@ -135,6 +135,12 @@ def load_or_render(cfg: GroundingPretrainConfig, out: Path, split: str, progress
     return data
 
 
+def last_token_state(out) -> torch.Tensor:
+    """An MLLMOutput's last real token (the position the model would answer from) -> [B, D]."""
+    last = out.mask.long().sum(dim=1) - 1                                      # [B]
+    return out.hidden[torch.arange(out.hidden.shape[0]), last]                 # [B, D]
+
+
 class GroundingHead(nn.Module):
     """Last real token's hidden state [B, D] -> standardised (source x, y, target x, y) [B, 4]."""
 
@@ -143,12 +149,12 @@ class GroundingHead(nn.Module):
         self.proj = nn.Linear(d, 4)
 
     def forward(self, out) -> torch.Tensor:
-        last = out.mask.long().sum(dim=1) - 1                                  # [B]
-        h = out.hidden[torch.arange(out.hidden.shape[0]), last]                # [B, D]
-        return self.proj(h)                                                    # [B, 4]
+        return self.proj(last_token_state(out))                                # [B, 4]
 
 
-def _batch(data: dict, idx: np.ndarray, instructions: list[str]) -> tuple[torch.Tensor, list[str]]:
+def scene_batch(data: dict, idx: np.ndarray, instructions: list[str]) -> tuple[torch.Tensor, list[str]]:
+    """Scenes `idx` of a render set as MLLM inputs: images [B, V, 3, h, w] in [0, 1] + instructions
+    (`instructions[task index]`, tasks in sorted order as `render_scenes` numbers them)."""
     imgs = torch.from_numpy(data["images"][idx]).permute(0, 1, 4, 2, 3).float().div_(255.0)  # [B, V, 3, h, w]
     return imgs, [instructions[int(t)] for t in data["task_ids"][idx]]
 
@@ -161,7 +167,7 @@ def heldout_error_cm(mllm, head, data: dict, instructions: list[str], mean: np.n
     preds = []
     for i in range(0, len(data["labels"]), batch_size):
         idx = np.arange(i, min(i + batch_size, len(data["labels"])))
-        imgs, instr = _batch(data, idx, instructions)
+        imgs, instr = scene_batch(data, idx, instructions)
         preds.append(head(mllm.encode(imgs, instr)).numpy() * std + mean)
     pred, y = np.concatenate(preds), data["labels"]
 
@@ -204,7 +210,7 @@ def pretrain_grounding(cfg: GroundingPretrainConfig, out: str | Path, progress: 
         for g in opt.param_groups:
             g["lr"] = cfg.lr * lr_factor(progress_frac, cfg.warmup_frac)
         idx = rng.integers(0, len(target), cfg.batch_size)
-        imgs, instr = _batch(train, idx, instructions)
+        imgs, instr = scene_batch(train, idx, instructions)
         loss = nn.functional.mse_loss(head(mllm.encode(imgs, instr)), target[idx])
         opt.zero_grad(set_to_none=True)
         loss.backward()

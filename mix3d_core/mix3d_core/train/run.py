@@ -36,9 +36,9 @@ def build_policy(cfg: TrainConfig):
                 raise ConfigError(f"policy override {key!r}: only mllm.<field> / vggt.<field> of the "
                                   f"preset's backbone configs can be set this way")
             pcfg = pcfg.replace(**{part: {**sub, field_name: value}})
+    except ConfigError:
+        raise
     except (TypeError, ValueError) as exc:  # an unknown policy.<key> override or a bad value
-        if isinstance(exc, ConfigError):
-            raise
         raise ConfigError(f"policy overrides {sorted(cfg.policy)}: {exc}") from None
     return VLAPolicy(pcfg)
 
