@@ -1,13 +1,14 @@
 preset: tiny
 fusion: none
-data: runs/demos
-out: runs/none
+data: runs/demos_all
+out: runs/b_none
 vggt_checkpoint: runs/vggt_tiny
-policy: {}
+policy:
+  mllm.model_dir: runs/mllm_grounded
 batch_size: 16
-max_steps: 2500
+max_steps: 7000
 schedule_steps: 0
-time_budget_min: 0.0
+time_budget_min: 75.0
 lr_mllm: 0.0003
 lr_expert: 0.001
 weight_decay: 0.01
@@ -20,8 +21,8 @@ min_lr_ratio: 0.1
 grad_clip: 1.0
 precision: auto
 seed: 0
-val_fraction: 0.1
-val_every: 250
+val_fraction: 0.05
+val_every: 500
 val_batches: 8
 log_every: 5
 save_every: 500

@@ -67,17 +67,21 @@ def build_datasets(cfg: TrainConfig, policy_cfg):
 
 def data_provenance(data_dir: str) -> dict[str, Any]:
     """Tasks and seeds of every episode bag under `data_dir` (from metadata.yaml custom_data), so
-    `mix3d eval` can check that its seeds are held out."""
+    `mix3d eval` can check that its seeds are held out. Bags are found exactly as the dataset finds
+    them (`find_bags`), so a folder of symlinked bags is covered (`Path.rglob` skips symlinks)."""
     import yaml
 
+    from mix3d_core.data.dataset import find_bags
+
     episodes = []
-    for meta in sorted(Path(data_dir).rglob("metadata.yaml")):
+    for bag in find_bags(data_dir):
+        meta = bag / "metadata.yaml"
         try:
             info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
             cd = info.get("custom_data") or {}
             episodes.append({"bag": meta.parent.name, "task": cd.get("mix3d.task", ""),
                              "seed": int(cd["mix3d.seed"])})
-        except (KeyError, TypeError, ValueError, yaml.YAMLError):
+        except (OSError, KeyError, TypeError, ValueError, yaml.YAMLError):
             continue  # a bag without episode metadata has no seed to protect
     return {"data": str(data_dir), "episodes": episodes,
             "data_seeds": sorted({e["seed"] for e in episodes})}
