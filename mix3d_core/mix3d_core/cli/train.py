@@ -10,7 +10,8 @@ def register(sub) -> None:
                                    "Under torchrun the same command trains with DDP.")
     p.add_argument("--preset", default="tiny", help="policy + training preset (tiny, full)")
     p.add_argument("--fusion", help="fusion scheme name (default: the preset's, gated)")
-    p.add_argument("--data", help="directory of episode bags")
+    p.add_argument("--data", nargs="+", metavar="DIR",
+                   help="folder(s) of episode bags, or bags; several collections train as one dataset")
     p.add_argument("--out", help="checkpoint directory (written and overwritten during training)")
     p.add_argument("--config", action="append", default=[], metavar="FILE",
                    help="YAML/JSON file of train-config keys (repeatable; later files win)")

@@ -31,7 +31,8 @@ class TrainConfig:
     # what to train
     preset: str = "tiny"                  # policy preset (mix3d_core.policy)
     fusion: str = "gated"                 # fusion scheme name (mix3d_core.fusion registry)
-    data: str = ""                        # directory of episode bags
+    data: tuple[str, ...] = ()            # episode-bag folders (or single bags); one path or a list,
+                                          # so collections recorded apart train together
     out: str = ""                         # checkpoint directory
     vggt_checkpoint: str = ""             # frozen VGGT weights (e.g. from `mix3d pretrain-geometry`)
     policy: dict = field(default_factory=dict)  # extra keyword overrides for the policy preset
@@ -104,6 +105,7 @@ class TrainConfig:
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["betas"] = list(self.betas)
+        d["data"] = list(self.data)
         return d
 
 
@@ -145,6 +147,14 @@ def _coerce(key: str, value: Any, hint: Any, source: str) -> Any:
         if isinstance(value, (dict, list)):
             raise bad("string")
         return str(value)
+    if typing.get_args(hint) == (str, ...):  # a list of paths; one path alone is a list of one
+        if value is None or value == "":
+            return ()
+        if isinstance(value, (str, Path)):
+            return (str(value),)
+        if not isinstance(value, (list, tuple)) or not all(isinstance(v, (str, Path)) for v in value):
+            raise bad("path or list of paths")
+        return tuple(str(v) for v in value)
     if hint is tuple or typing.get_origin(hint) is tuple:
         if isinstance(value, str):
             value = yaml.safe_load(value)

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 import torch
@@ -49,8 +49,9 @@ def build_datasets(cfg: TrainConfig, policy_cfg):
 
     if not cfg.data:
         raise ConfigError("train config: data (a directory of episode bags) is required")
-    if not Path(cfg.data).exists():
-        raise FileNotFoundError(f"training data directory {cfg.data} does not exist")
+    missing = [d for d in cfg.data if not Path(d).exists()]
+    if missing:
+        raise FileNotFoundError(f"training data {', '.join(missing)} does not exist")
     dcfg = DatasetConfig(camera_names=tuple(policy_cfg.camera_names),
                          image_size=(policy_cfg.image_size, policy_cfg.image_size),
                          chunk_len=policy_cfg.expert.horizon)
@@ -58,15 +59,15 @@ def build_datasets(cfg: TrainConfig, policy_cfg):
     for bag, why in ds.skipped:
         logger.warning("skipped bag %s: %s", bag, why)
     if not ds.episodes:
-        raise ValueError(f"no readable episode bags in {cfg.data}")
+        raise ValueError(f"no readable episode bags in {', '.join(cfg.data)}")
     train, val = ds.split(cfg.val_fraction, seed=cfg.seed)
     logger.info("data: %d episodes (%d samples) for training, %d episodes (%d samples) held out",
                 len(train.episodes), len(train), len(val.episodes), len(val))
     return train, val
 
 
-def data_provenance(data_dir: str) -> dict[str, Any]:
-    """Tasks and seeds of every episode bag under `data_dir` (from metadata.yaml custom_data), so
+def data_provenance(data_dirs: str | Sequence[str]) -> dict[str, Any]:
+    """Tasks and seeds of every episode bag under `data_dirs` (from metadata.yaml custom_data), so
     `mix3d eval` can check that its seeds are held out. Bags are found exactly as the dataset finds
     them (`find_bags`), so a folder of symlinked bags is covered (`Path.rglob` skips symlinks)."""
     import yaml
@@ -74,7 +75,8 @@ def data_provenance(data_dir: str) -> dict[str, Any]:
     from mix3d_core.data.dataset import find_bags
 
     episodes = []
-    for bag in find_bags(data_dir):
+    data_dirs = [data_dirs] if isinstance(data_dirs, (str, Path)) else list(data_dirs)
+    for bag in find_bags(data_dirs):
         meta = bag / "metadata.yaml"
         try:
             info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
@@ -83,7 +85,7 @@ def data_provenance(data_dir: str) -> dict[str, Any]:
                              "seed": int(cd["mix3d.seed"])})
         except (OSError, KeyError, TypeError, ValueError, yaml.YAMLError):
             continue  # a bag without episode metadata has no seed to protect
-    return {"data": str(data_dir), "episodes": episodes,
+    return {"data": [str(d) for d in data_dirs], "episodes": episodes,
             "data_seeds": sorted({e["seed"] for e in episodes})}
 
 

@@ -23,3 +23,6 @@ def test_seeds_of_plain_and_symlinked_bags(tmp_path):
     assert prov["data_seeds"] == [3, 4, 7]  # ... so all three seeds are protected from evaluation
     assert [e["bag"] for e in prov["episodes"]] == ["ep3", "ep4", "ep7"]
     assert data_provenance(str(tmp_path / "missing"))["data_seeds"] == []
+    # two collections named directly (`mix3d train --data a b`) are covered the same way
+    both = data_provenance([str(tmp_path / "a"), str(tmp_path / "b")])
+    assert both["data_seeds"] == [3, 4, 7] and both["data"] == [str(tmp_path / "a"), str(tmp_path / "b")]

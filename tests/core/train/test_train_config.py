@@ -57,3 +57,22 @@ def test_cli_reports_bad_key_and_prints_config(capsys):
     assert mix3d(["train", "--print-config", "--max-steps", "9", "--time-budget", "1.5"]) == 0
     out = capsys.readouterr().out
     assert "max_steps: 9" in out and "time_budget_min: 1.5" in out
+
+
+def test_data_is_one_path_or_several(tmp_path, capsys):
+    # one folder (the common case, and every train_config.yaml written before lists existed) ...
+    assert load_config("tiny", overrides={"data": "runs/demos"}).data == ("runs/demos",)
+    # ... or several collections, from a file or --set, trained as one dataset
+    y = tmp_path / "d.yaml"
+    y.write_text("data: [runs/a, runs/b]\n")
+    assert load_config("tiny", files=[y]).data == ("runs/a", "runs/b")
+    assert load_config("tiny", overrides=parse_set(["data=[x, y]"])).data == ("x", "y")
+    with pytest.raises(ConfigError, match="data=.*path or list of paths"):
+        load_config("tiny", overrides=parse_set(["data=[1, 2]"]))
+    # the saved config reads back as the same list
+    from mix3d_core.train.config import save_config
+    cfg = load_config("tiny", overrides={"data": ["a", "b"]})
+    save_config(cfg, tmp_path / "saved.yaml")
+    assert load_config("tiny", files=[tmp_path / "saved.yaml"]).data == ("a", "b")
+    assert mix3d(["train", "--print-config", "--data", "runs/a", "runs/b"]) == 0
+    assert "data:\n- runs/a\n- runs/b\n" in capsys.readouterr().out

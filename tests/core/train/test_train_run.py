@@ -96,3 +96,22 @@ def test_checkpoint_loads_and_reproduces_actions(bags, tmp_path):
         a = policy.sample_actions(obs, noise=noise)
         b = loaded.sample_actions(obs, noise=noise)
     assert torch.allclose(a, b, atol=1e-5)
+
+
+def test_several_data_folders_train_as_one_dataset(bags, tmp_path):
+    from mix3d_core.data.synthetic import write_episode
+    from mix3d_core.policy import PolicyConfig
+    from mix3d_core.train.config import load_config
+    from mix3d_core.train.run import build_datasets
+
+    more = tmp_path / "more"
+    for i in (5, 6):
+        write_episode(more, f"ep{i}", steps=8, hw=(32, 32), seed=i)
+    pcfg = PolicyConfig.tiny()
+    cfg = load_config("tiny", overrides={"data": [str(bags), str(more)], "val_fraction": 0.0})
+    train, _ = build_datasets(cfg, pcfg)
+    assert len(train.episodes) == 7  # five from the first collection, two from the second
+    # a missing folder among several is named, and nothing is trained on the rest silently
+    cfg = load_config("tiny", overrides={"data": [str(bags), str(tmp_path / "nope")]})
+    with pytest.raises(FileNotFoundError, match="nope"):
+        build_datasets(cfg, pcfg)
