@@ -60,6 +60,7 @@ def main() -> int:
     result = {
         "benchmark": "closed-loop evaluation, held-out seeds",
         "episodes_per_task": args.episodes, "seed_base": args.seed_base,
+        "checkpoints": {"3D-Mix (gated)": args.gated, "none (base VLA)": args.none},
         "policies": {label: {k: s[k] for k in ("mean_success_rate", "mean_episode_length", "mean_latency_ms",
                                                "p95_latency_ms", "wall_s", "execution")}
                      | {"tasks": {t: {k: v[k] for k in ("successes", "episodes", "success_rate", "ci95",
