@@ -7,7 +7,8 @@ _PROG = "mix3d pretrain-mllm"
 # flag attribute -> GroundingPretrainConfig field; unset flags keep the dataclass defaults (the
 # help texts quote them; the dataclass is not imported here: registering a verb must not load torch)
 _FLAGS = {"scenes": "scenes", "heldout": "heldout", "steps": "steps", "batch_size": "batch_size", "lr": "lr",
-          "time_budget": "time_budget_min", "image_size": "image_size", "seed": "seed"}
+          "time_budget": "time_budget_min", "image_size": "image_size", "seed": "seed",
+          "mllm_view_size": "mllm_view_size"}
 
 
 def register(sub) -> None:
@@ -28,8 +29,14 @@ def register(sub) -> None:
     p.add_argument("--time-budget", type=float, metavar="MINUTES",
                    help="stop the training loop after this much wall time (the LR schedule follows it)")
     p.add_argument("--image-size", type=int, help="the policy's image size (default 112)")
+    p.add_argument("--mllm-view-size", type=int, metavar="PX",
+                   help="side the MLLM's image processor resizes each view to, a multiple of 32 (default: "
+                        "the tiny preset's 128 px = 16 visual tokens per view; 224 gives 49). Saved with "
+                        "the MLLM, so policies trained from it resize the same way")
     p.add_argument("--seed", type=int, help="batch-order seed (default 0)")
     p.add_argument("--threads", type=int, help="torch CPU threads")
+    p.add_argument("--workers", type=int, default=1,
+                   help="processes that render the scenes (default 1; the scenes are the same for any count)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
 
@@ -37,6 +44,8 @@ def register(sub) -> None:
 def _build(args):
     from mix3d_core.train.grounding_pretrain import GroundingPretrainConfig
 
+    if args.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {args.workers}")
     return GroundingPretrainConfig(**{key: getattr(args, flag) for flag, key in _FLAGS.items()
                                       if getattr(args, flag) is not None})
 
@@ -50,7 +59,7 @@ def run(args) -> int:
     cfg, out = started
     from mix3d_core.train.grounding_pretrain import pretrain_grounding
 
-    m = pretrain_grounding(cfg, out, progress=not args.quiet)
+    m = pretrain_grounding(cfg, out, progress=not args.quiet, workers=args.workers)
     a, b = m["heldout"]["after"], m["heldout"]["before"]
     print(f"held-out x/y error: source {a['model']['source_cm']:.1f} cm, target {a['model']['target_cm']:.1f} cm "
           f"(train-mean baseline {a['train_mean']['source_cm']:.1f} / {a['train_mean']['target_cm']:.1f} cm; "

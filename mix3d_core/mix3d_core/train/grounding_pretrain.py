@@ -57,6 +57,12 @@ class GroundingPretrainConfig:
     grad_clip: float = 1.0
     time_budget_min: float = 0.0  # 0 = none; caps the training loop
     image_size: int = 112         # the policy's input size (PolicyConfig.image_size)
+    # side the MLLM's image processor resizes each view to (its min = max pixels); 0 keeps the tiny
+    # preset's limits (a 112 px view -> 128 px -> 4x4 = 16 visual tokens). 224 upsamples it to 7x7
+    # = 49 tokens: no new pixels, but each 16 px patch then covers 8 source pixels, a finer grid to
+    # say where an object is. The saved processor carries it, so a policy trained from this MLLM
+    # (and its checkpoint) resizes the same way. Our choice: the paper's Qwen3-VL-4B sees 256 px.
+    mllm_view_size: int = 0
     cameras: tuple[str, ...] = ("primary", "wrist")
     snapshots_per_episode: int = 4
     snapshot_every: int = 4       # expert steps between snapshots (the first one is at a random step)
@@ -77,6 +83,9 @@ class GroundingPretrainConfig:
             raise ValueError("GroundingPretrainConfig: warmup_frac in [0, 1), action_noise >= 0, seed_base >= 0")
         if not self.cameras:
             raise ValueError("GroundingPretrainConfig.cameras must name at least one camera")
+        if self.mllm_view_size < 0 or self.mllm_view_size % 32:
+            raise ValueError("GroundingPretrainConfig.mllm_view_size must be 0 or a multiple of 32 (16 px "
+                             f"patches merged 2x2), got {self.mllm_view_size}")
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -117,7 +126,46 @@ def render_scenes(cfg: GroundingPretrainConfig, num: int, seed_base: int, progre
     return {"images": np.stack(images), "task_ids": np.asarray(task_ids, np.int64), "labels": np.stack(labels)}
 
 
-def load_or_render(cfg: GroundingPretrainConfig, out: Path, split: str, progress: bool = True) -> dict:
+def _render_chunk(args: tuple) -> dict:
+    cfg, num, seed_base = args
+    return render_scenes(cfg, num, seed_base, progress=False)
+
+
+def render_scenes_parallel(cfg: GroundingPretrainConfig, num: int, seed_base: int, workers: int,
+                           progress: bool = True) -> dict:
+    """`render_scenes` split over `workers` spawned processes; the same scenes in the same order.
+    Episode e of the stream is seed seed_base + e, task e % len(tasks), independent of the rest, so
+    a chunk that starts at an episode index divisible by the task count, with its seed base moved by
+    that index, continues the stream exactly."""
+    from sim_bridge.tasks import TASKS
+
+    per_block = cfg.snapshots_per_episode * len(TASKS)      # scenes in one round of the tasks
+    blocks = -(-num // per_block)
+    workers = max(1, min(int(workers), blocks))
+    if workers == 1:
+        return render_scenes(cfg, num, seed_base, progress)
+    # chunks of a few rounds each (not one per worker), so the progress bar moves
+    step = max(1, min(8, blocks // workers))
+    chunks = [(cfg, min(step * per_block, num - b * per_block), seed_base + b * len(TASKS))
+              for b in range(0, blocks, step)]
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    logger.info("rendering %d scenes (seeds %d+) in %d processes", num, seed_base, workers)
+    # spawn, not fork: MuJoCo's GL context must not be shared with a forked child
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+        bar = tqdm(total=num, disable=not progress, desc=f"scenes (seeds {seed_base}+, {workers} processes)",
+                   unit="scene")
+        parts = []
+        for part in pool.map(_render_chunk, chunks):   # in order
+            parts.append(part)
+            bar.update(len(part["labels"]))
+        bar.close()
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def load_or_render(cfg: GroundingPretrainConfig, out: Path, split: str, progress: bool = True,
+                   workers: int = 1) -> dict:
     num = cfg.scenes if split == "train" else cfg.heldout
     base = cfg.seed_base + (0 if split == "train" else _HELDOUT_OFFSET)
     spec = json.dumps({"v": _CACHE_VERSION, "num": num, "base": base, "size": cfg.image_size,
@@ -128,7 +176,7 @@ def load_or_render(cfg: GroundingPretrainConfig, out: Path, split: str, progress
         with np.load(path, allow_pickle=False) as z:
             logger.info("loaded %d cached scenes from %s", num, path)
             return {k: z[k] for k in ("images", "task_ids", "labels")}
-    data = render_scenes(cfg, num, base, progress)
+    data = render_scenes_parallel(cfg, num, base, workers, progress)
     tmp = path.with_name(path.stem + ".partial.npz")
     np.savez_compressed(tmp, **data)
     tmp.replace(path)
@@ -178,7 +226,9 @@ def heldout_error_cm(mllm, head, data: dict, instructions: list[str], mean: np.n
     return {"model": err(pred), "train_mean": err(np.broadcast_to(mean, y.shape))}
 
 
-def pretrain_grounding(cfg: GroundingPretrainConfig, out: str | Path, progress: bool = True) -> dict:
+def pretrain_grounding(cfg: GroundingPretrainConfig, out: str | Path, progress: bool = True,
+                       workers: int = 1) -> dict:
+    """`workers`: processes that render the scenes (the scenes do not depend on it)."""
     from mix3d_core.models.mllm import MLLMConfig, MLLMEncoder
     from sim_bridge.tasks import TASKS
 
@@ -186,11 +236,14 @@ def pretrain_grounding(cfg: GroundingPretrainConfig, out: str | Path, progress: 
     out.mkdir(parents=True, exist_ok=True)
     (out / "pretrain_config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
     instructions = [TASKS[t].instruction for t in sorted(TASKS)]
-    train, held = load_or_render(cfg, out, "train", progress), load_or_render(cfg, out, "heldout", progress)
+    train = load_or_render(cfg, out, "train", progress, workers)
+    held = load_or_render(cfg, out, "heldout", progress, workers)
     mean, std = train["labels"].mean(0), train["labels"].std(0) + 1e-6               # [4]
     target = torch.from_numpy((train["labels"] - mean) / std).float()                 # [N, 4]
     # the same random init a policy built from PolicyConfig.tiny() gets (MLLMConfig.tiny(), seed 0)
-    mllm = MLLMEncoder.from_config(MLLMConfig.tiny())
+    side = cfg.mllm_view_size
+    mllm = MLLMEncoder.from_config(MLLMConfig.tiny(**({"min_pixels": side * side, "max_pixels": side * side}
+                                                      if side else {})))
     head = GroundingHead(mllm.hidden_size)
     params = [p for p in [*mllm.parameters(), *head.parameters()] if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay, betas=(0.9, 0.95))

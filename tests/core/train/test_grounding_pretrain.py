@@ -9,8 +9,9 @@ import pytest
 import torch
 
 from mix3d_core.cli.main import main as mix3d
+from mix3d_core.models.mllm import MLLMConfig
 from mix3d_core.train.config import ConfigError, TrainConfig
-from mix3d_core.train.grounding_pretrain import GroundingPretrainConfig, render_scenes
+from mix3d_core.train.grounding_pretrain import GroundingPretrainConfig, render_scenes, render_scenes_parallel
 from mix3d_core.train.run import build_policy
 
 pytestmark = pytest.mark.slow
@@ -63,9 +64,41 @@ def test_grounded_mllm_becomes_the_policys_mllm(grounded):
         build_policy(TrainConfig(preset="tiny", fusion="none", policy={"mllm.no_such_field": 1}))
 
 
+def test_rendering_in_several_processes_gives_the_same_scenes():
+    cfg = GroundingPretrainConfig(snapshots_per_episode=2, snapshot_every=2, image_size=32)
+    # 20 scenes = 2.5 rounds of the four tasks: the chunks split at a round, the last one is short
+    one = render_scenes(cfg, 20, seed_base=77, progress=False)
+    two = render_scenes_parallel(cfg, 20, seed_base=77, workers=2, progress=False)
+    for key in ("images", "task_ids", "labels"):
+        np.testing.assert_array_equal(one[key], two[key], err_msg=key)
+
+
+def test_mllm_view_size_gives_a_finer_token_grid_that_the_policy_keeps(tmp_path):
+    from mix3d_core.models.mllm import MLLMEncoder
+    from mix3d_core.policy.model import VLAPolicy
+
+    out = tmp_path / "g224"
+    assert mix3d(["pretrain-mllm", "--out", str(out), "--scenes", "8", "--heldout", "4", "--steps", "2",
+                  "--batch-size", "4", "--threads", "2", "--quiet", "--mllm-view-size", "224"]) == 0
+    assert json.loads((out / "pretrain_config.json").read_text())["mllm_view_size"] == 224
+    imgs = torch.rand(1, 2, 3, 112, 112)                                      # [B, V, 3, h, w]
+    default = MLLMEncoder.from_config(MLLMConfig.tiny())
+    n_default = int(default.encode(imgs, ["pick"]).mask.sum())
+    policy = build_policy(TrainConfig(preset="tiny", fusion="none", policy={"mllm.model_dir": str(out)}))
+    # two views: 7x7 instead of 4x4 merged tokens each
+    assert int(policy.mllm.encode(imgs, ["pick"]).mask.sum()) - n_default == 2 * (49 - 16)
+    policy.save_pretrained(str(tmp_path / "ckpt"))  # the checkpoint's own MLLM copy resizes the same way
+    again = VLAPolicy.from_pretrained(str(tmp_path / "ckpt"))
+    assert int(again.mllm.encode(imgs, ["pick"]).mask.sum()) - n_default == 2 * (49 - 16)
+
+
 def test_bad_arguments_are_clear_errors(tmp_path, capsys):
     assert mix3d(["pretrain-mllm", "--out", str(tmp_path / "o"), "--steps", "0"]) == 2
     assert "steps must be >= 1" in capsys.readouterr().err
+    assert mix3d(["pretrain-mllm", "--out", str(tmp_path / "o"), "--mllm-view-size", "100"]) == 2
+    assert "multiple of 32" in capsys.readouterr().err
+    assert mix3d(["pretrain-mllm", "--out", str(tmp_path / "o"), "--workers", "0"]) == 2
+    assert "--workers must be >= 1" in capsys.readouterr().err
     afile = tmp_path / "file"
     afile.write_text("x")
     assert mix3d(["pretrain-mllm", "--out", str(afile)]) == 2
