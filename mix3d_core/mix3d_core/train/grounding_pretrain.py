@@ -61,7 +61,8 @@ class GroundingPretrainConfig:
     # preset's limits (a 112 px view -> 128 px -> 4x4 = 16 visual tokens). 224 upsamples it to 7x7
     # = 49 tokens: no new pixels, but each 16 px patch then covers 8 source pixels, a finer grid to
     # say where an object is. The saved processor carries it, so a policy trained from this MLLM
-    # (and its checkpoint) resizes the same way. Our choice: the paper's Qwen3-VL-4B sees 256 px.
+    # (and its checkpoint) resizes the same way. The paper is silent on view size; our full preset
+    # caps Qwen3-VL-4B's views at 256x256 px.
     mllm_view_size: int = 0
     cameras: tuple[str, ...] = ("primary", "wrist")
     snapshots_per_episode: int = 4
