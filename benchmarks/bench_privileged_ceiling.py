@@ -33,6 +33,7 @@ from mix3d_core.eval.rollout import run_episode
 from mix3d_core.eval.stats import wilson_interval
 from mix3d_core.fusion.base import Conditioning
 from mix3d_core.models.action_expert import ActionExpert, ActionExpertConfig
+from mix3d_core.train.optim import build_scheduler
 from mix3d_core.train.run import data_provenance
 from sim_bridge.config import SimConfig
 from sim_bridge.env import SimEnv
@@ -121,8 +122,7 @@ def train(data: dict[str, Tensor], steps: int, batch: int, lr: float, noise_m: f
              "a_sd": a_real.std(0).clamp_min(1e-6), "f_mu": F.mean(0), "f_sd": F.std(0).clamp_min(1e-6)}
     model = PrivilegedExpert(F.shape[1], ActionExpertConfig.tiny(), stats)
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=0.01, betas=(0.9, 0.95))
-    sched = torch.optim.lr_scheduler.LambdaLR(
-        opt, lambda k: min(1.0, (k + 1) / 20) * (0.1 + 0.45 * (1 + np.cos(np.pi * min(k, steps) / steps))))
+    sched = build_scheduler(opt, warmup_steps=20, total_steps=steps, min_ratio=0.1)
     gen, losses = torch.Generator().manual_seed(0), []
     for _ in tqdm(range(steps), desc="train privileged expert", unit="step", mininterval=5):
         i = torch.randint(len(S), (batch,), generator=gen)
