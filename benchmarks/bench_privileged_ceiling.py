@@ -33,6 +33,7 @@ from mix3d_core.eval.rollout import run_episode
 from mix3d_core.eval.stats import wilson_interval
 from mix3d_core.fusion.base import Conditioning
 from mix3d_core.models.action_expert import ActionExpert, ActionExpertConfig
+from mix3d_core.policy.normalization import Normalizer
 from mix3d_core.train.optim import build_scheduler
 from mix3d_core.train.run import data_provenance
 from sim_bridge.config import SimConfig
@@ -57,7 +58,7 @@ def scene_features(env: SimEnv) -> np.ndarray:
 def load_samples(data: list[str], horizon: int) -> dict[str, Tensor]:
     """Every step of every demo: state, the action window a[t:t+T] with its mask, scene features."""
     seeds = {e["bag"]: e["seed"] for e in data_provenance(data)["episodes"]}
-    ds = BagDataset(data, DatasetConfig())
+    ds = BagDataset(data, DatasetConfig(chunk_len=horizon))
     env = SimEnv(SimConfig(render=False))
     S, A, M, F = [], [], [], []
     for e, ep in enumerate(tqdm(ds.episodes, desc="scene layouts", unit="episode")):
@@ -71,25 +72,27 @@ def load_samples(data: list[str], horizon: int) -> dict[str, Tensor]:
 
 
 class PrivilegedExpert(nn.Module):
-    def __init__(self, n_features: int, cfg: ActionExpertConfig, stats: dict[str, Tensor]) -> None:
+    def __init__(self, data: dict[str, Tensor], cfg: ActionExpertConfig) -> None:
         super().__init__()
         self.expert = ActionExpert(cfg)
         d = cfg.cond_dim
-        self.embed = nn.Sequential(nn.Linear(n_features, d), nn.SiLU(), nn.Linear(d, d * NUM_TOKENS))
-        for k, v in stats.items():
-            self.register_buffer(k, v)
+        self.embed = nn.Sequential(nn.Linear(data["F"].shape[1], d), nn.SiLU(), nn.Linear(d, d * NUM_TOKENS))
+        # the policy's own normalisers (z-score; padded action steps left out)
+        self.state_norm = Normalizer(cfg.state_dim).fit(data["S"])
+        self.action_norm = Normalizer(cfg.action_dim).fit(data["A"], data["M"])
+        self.feature_norm = Normalizer(data["F"].shape[1]).fit(data["F"])
 
     def cond(self, f: Tensor) -> Conditioning:
-        tok = self.embed((f - self.f_mu) / self.f_sd).view(f.shape[0], NUM_TOKENS, -1)  # [B, N, D]
+        tok = self.embed(self.feature_norm.normalize(f)).view(f.shape[0], NUM_TOKENS, -1)  # [B, N, D]
         return Conditioning(tokens=[tok], mask=[torch.ones(tok.shape[:2], dtype=torch.bool)])
 
     def loss(self, s: Tensor, a: Tensor, m: Tensor, f: Tensor) -> Tensor:
-        return self.expert.loss((a - self.a_mu) / self.a_sd, (s - self.s_mu) / self.s_sd, self.cond(f), m)
+        return self.expert.loss(self.action_norm.normalize(a), self.state_norm.normalize(s), self.cond(f), m)
 
     @torch.no_grad()
     def sample(self, s: Tensor, f: Tensor, noise: Tensor) -> Tensor:
-        a = self.expert.sample((s - self.s_mu) / self.s_sd, self.cond(f), noise)  # [B, T, d_a]
-        return a * self.a_sd + self.a_mu
+        a = self.expert.sample(self.state_norm.normalize(s), self.cond(f), noise)  # [B, T, d_a]
+        return self.action_norm.unnormalize(a)
 
 
 class PrivilegedChunkPolicy:
@@ -117,10 +120,7 @@ def train(data: dict[str, Tensor], steps: int, batch: int, lr: float, noise_m: f
     """AdamW with the tiny preset's expert LR, 20 warm-up steps and a cosine to 0.1x (as `mix3d train`)."""
     torch.manual_seed(0)
     S, A, M, F = data["S"], data["A"], data["M"], data["F"]
-    a_real = A[M]  # [N, d_a]: padded steps left out, as the policy's normaliser does
-    stats = {"s_mu": S.mean(0), "s_sd": S.std(0).clamp_min(1e-6), "a_mu": a_real.mean(0),
-             "a_sd": a_real.std(0).clamp_min(1e-6), "f_mu": F.mean(0), "f_sd": F.std(0).clamp_min(1e-6)}
-    model = PrivilegedExpert(F.shape[1], ActionExpertConfig.tiny(), stats)
+    model = PrivilegedExpert(data, ActionExpertConfig.tiny())
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=0.01, betas=(0.9, 0.95))
     sched = build_scheduler(opt, warmup_steps=20, total_steps=steps, min_ratio=0.1)
     gen, losses = torch.Generator().manual_seed(0), []
