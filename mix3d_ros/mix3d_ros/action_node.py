@@ -9,20 +9,18 @@ from __future__ import annotations
 import sys
 import time
 
-import numpy as np
-
 from mix3d_ros import policy_io
 from mix3d_ros import transport as tr
 from mix3d_ros.gating import StampMatcher
 from mix3d_ros.params import Param
-from mix3d_ros.policy_stage import CONDITIONING_TOPIC, NOISE_PARAMS, PolicyStage, internal_qos
+from mix3d_ros.policy_stage import CONDITIONING_TOPIC, JOINT_PARAMS, NOISE_PARAMS, PolicyStage, internal_qos
 from mix3d_ros.stage import POLICY_PARAMS, run_stage
 
 
 class ActionNode(PolicyStage):
     NAME = "action_node"
     STAGE = "action"
-    PARAMS = POLICY_PARAMS + NOISE_PARAMS + (
+    PARAMS = POLICY_PARAMS + JOINT_PARAMS + NOISE_PARAMS + (
         Param("conditioning_topic", str, CONDITIONING_TOPIC, "input conditioning (mix3d_msgs/TensorBundle)"),
     )
 
@@ -36,8 +34,8 @@ class ActionNode(PolicyStage):
 
     def _on_obs(self, msg) -> None:
         stamp = tr.stamp_ns(msg.header.stamp)
-        self.gate.observe(stamp)
-        state = self.state_tensor(np.asarray(msg.joint_state.position, dtype=np.float64))  # [1, d_s]
+        state = self.state_tensor(self.joint_state(msg))  # [1, d_s], policy joint order
+        self.observe_stamp(stamp)
         self._offer("obs", stamp, state, time.monotonic())
 
     def _on_cond(self, msg) -> None:

@@ -10,6 +10,14 @@ Sources (parameter `source`):
 
 Every view is converted to RGB and resized to `image_size` x `image_size`; the latest
 `/joint_states` is attached. Output: mix3d_msgs/Observation on `observation_topic`.
+
+Stamps cannot latch the node. Observations are published in stamp order, but a frame stamped
+more than `future_tolerance` ahead of this node's clock is dropped (and counted) before it can
+become "the newest"; a reference frame more than `clock_jump` behind the last published stamp
+means the source restarted or its clock was reset, so the node resynchronises on the new clock.
+Frames a little behind (out of order) are dropped as stale, reference frames given up on because
+no partner view came within `sync_tolerance` are counted as skew; both make /diagnostics WARN
+and log a throttled line saying why.
 """
 from __future__ import annotations
 
@@ -38,6 +46,10 @@ class CameraNode(Stage):
         Param("wait_for_subscriber", bool, False, "opencv: read no frame until the output has a subscriber "
               "(plays a video file from its first frame to a late listener)"),
         Param("joint_states_topic", str, "/joint_states", "robot joint states attached to observations"),
+        Param("future_tolerance", float, 0.5, "topics: drop frames stamped more than this (s) ahead of the "
+              "node clock", min=0.0),
+        Param("clock_jump", float, 1.0, "topics: a reference frame this much (s) older than the last "
+              "published observation resets the stamp order (source restarted)", min=0.0),
     )
 
     def monitored_inputs(self):
@@ -72,6 +84,8 @@ class CameraNode(Stage):
     def _prepare(self, rgb: np.ndarray) -> np.ndarray:
         import cv2
 
+        if rgb.ndim != 3 or rgb.shape[0] == 0 or rgb.shape[1] == 0:
+            raise ValueError(f"zero-size view {rgb.shape}")
         size = self.p["image_size"]
         if size and rgb.shape[:2] != (size, size):
             rgb = cv2.resize(np.ascontiguousarray(rgb), (size, size), interpolation=cv2.INTER_AREA)
@@ -80,11 +94,11 @@ class CameraNode(Stage):
     def _publish(self, views: dict[str, np.ndarray], stamp_ns: int, t_start: float) -> None:
         import time
 
+        self.last_published_ns = stamp_ns  # first: a view that fails to convert is not retried forever
         names, pos, jstamp = self.joint if self.joint else ([], np.zeros(0), None)
         msg = tr.observation_msg({n: self._prepare(v) for n, v in views.items()}, stamp_ns,
                                  joint_names=names, joint_positions=pos, joint_stamp_ns=jstamp)
         self.pub.publish(msg)
-        self.last_published_ns = stamp_ns
         self.monitor.published(self.p["observation_topic"], time.monotonic() - t_start)
 
     # ----------------------------------------------------------------------------- topics
@@ -93,7 +107,10 @@ class CameraNode(Stage):
         if len(topics) != len(names):
             raise ParamError(f"parameter 'image_topics' has {len(topics)} entries for {len(names)} cameras")
         self.frames: dict[str, deque] = {n: deque(maxlen=10) for n in names}
+        self.open_refs: dict[int, None] = {}  # reference stamps still waiting for partner views
         self.tol_ns = int(round(self.p["sync_tolerance"] * 1e9))
+        self.future_ns = int(round(self.p["future_tolerance"] * 1e9))
+        self.jump_ns = int(round(self.p["clock_jump"] * 1e9))
         for name, topic in zip(names, topics):
             self.subscribe(tr.IMAGE, topic, lambda msg, n=name: self._on_image(n, msg), tr.qos_sensor())
 
@@ -101,27 +118,66 @@ class CameraNode(Stage):
         import time
 
         t0 = time.monotonic()
-        self.frames[name].append((tr.stamp_ns(msg.header.stamp), msg))
+        stamp = tr.stamp_ns(msg.header.stamp)
+        ahead = stamp - self.now_ns()
+        if ahead > self.future_ns:
+            self.reject("future", f"{name} frame stamped {ahead / 1e9:.3f} s ahead of this node's clock "
+                        f"(tolerance {self.p['future_tolerance']} s): camera clock wrong or not synchronised",
+                        error=False)
+            return
+        img = tr.image_array(msg, self.p["max_image_pixels"])  # Rejected (counted) if malformed
         ref_name = self.p["camera_names"][0]
-        for ref_stamp, ref_msg in reversed(self.frames[ref_name]):
+        if name == ref_name and 0 <= self.last_published_ns and stamp <= self.last_published_ns:
+            behind = self.last_published_ns - stamp
+            if behind <= self.jump_ns:
+                self.reject("stale", f"{name} frame {behind / 1e9:.3f} s older than the last published "
+                            "observation (out of order or repeated)", error=False)
+                return
+            self.reject("clock_jump", f"{name} stamps went back by {behind / 1e9:.3f} s (source restarted "
+                        "or clock reset): resynchronising on the new clock", error=False)
+            for f in self.frames.values():
+                f.clear()
+            self.open_refs.clear()
+            self.last_published_ns = -1
+        self.frames[name].append((stamp, img))
+        if name == ref_name:
+            self.open_refs[stamp] = None
+        self._try_publish(t0)
+        self._give_up_unpaired()
+
+    def _nearest(self, other: str, stamp: int):
+        return min(self.frames[other], key=lambda f: abs(f[0] - stamp), default=None)
+
+    def _try_publish(self, t0: float) -> None:
+        ref_name = self.p["camera_names"][0]
+        for ref_stamp, ref_img in reversed(self.frames[ref_name]):
             if ref_stamp <= self.last_published_ns:
-                break
-            chosen = {ref_name: ref_msg}
+                return
+            chosen = {ref_name: ref_img}
             for other in self.p["camera_names"][1:]:
-                best = min(self.frames[other], key=lambda f: abs(f[0] - ref_stamp), default=None)
+                best = self._nearest(other, ref_stamp)
                 if best is None or abs(best[0] - ref_stamp) > self.tol_ns:
                     break
                 chosen[other] = best[1]
             if len(chosen) == len(self.frames):
-                try:
-                    views = {n: tr.image_array(m) for n, m in chosen.items()}
-                except ValueError as exc:
-                    self.monitor.dropped("bad_message", str(exc))
-                    self.log.error(f"dropping observation {ref_stamp}: {exc}", throttle_duration_sec=2.0)
-                    self.last_published_ns = ref_stamp
-                    return
-                self._publish(views, ref_stamp, t0)
+                self.open_refs.pop(ref_stamp, None)
+                self._publish(chosen, ref_stamp, t0)
                 return
+
+    def _give_up_unpaired(self) -> None:
+        """Count reference frames that can no longer be paired: a newer one was published, or every
+        other view already has frames past the tolerance window (views arrive in stamp order)."""
+        names = self.p["camera_names"]
+        kept = {s for s, _ in self.frames[names[0]]}
+        for s in list(self.open_refs):
+            past = all(self.frames[o] and self.frames[o][-1][0] > s + self.tol_ns for o in names[1:])
+            if s not in kept or s <= self.last_published_ns or past:
+                del self.open_refs[s]
+                gaps = [(o, self._nearest(o, s)) for o in names[1:]]
+                why = ", ".join(f"{o} nearest {'none' if b is None else f'{abs(b[0] - s) / 1e6:.1f} ms'}"
+                                for o, b in gaps)
+                self.reject("skew", f"{names[0]} frame {s} has no partner view within sync_tolerance "
+                            f"{self.p['sync_tolerance'] * 1e3:.1f} ms ({why})", error=False)
 
     # ----------------------------------------------------------------------------- opencv
     def _setup_opencv(self, names: list[str]) -> None:

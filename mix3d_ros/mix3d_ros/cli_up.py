@@ -13,6 +13,9 @@ def register(sub) -> None:
     p.add_argument("--list", action="store_true", help="list the available profiles")
     p.add_argument("--dry-run", action="store_true", help="print the commands instead of running them")
     p.add_argument("--log-dir", help="write each process's output to <log-dir>/<name>.log")
+    p.add_argument("--cores", type=int, default=None,
+                   help="cores the CPU budget shares among the torch stages (default: the profile's "
+                        "'cores', else this machine's usable cores); a node's 'threads' set with --set wins")
     p.set_defaults(func=run)
 
 
@@ -26,12 +29,13 @@ def run(args) -> int:
             print(f"{name}: {load_profile(name).description}")
         return 0 if args.list else 2
     try:
-        profile = load_profile(args.profile, args.checkpoint, args.overrides)
+        profile = load_profile(args.profile, args.checkpoint, args.overrides, cores=args.cores)
     except (FileNotFoundError, ValueError) as exc:
         print(f"mix3d up: {exc}")
         return 2
     launcher = Launcher(profile, log_dir=args.log_dir)
     if args.dry_run:
+        print(profile.budget_line())
         for name, cmd in launcher.commands().items():
             print(f"{name}: {shlex.join(cmd)}")
         return 0

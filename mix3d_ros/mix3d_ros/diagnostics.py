@@ -14,8 +14,16 @@ import numpy as np
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
 DIAGNOSTICS_TOPIC = "/diagnostics"
 
-# Why an input was dropped (counted separately; "stale" and "mismatch" come from the stamp gate).
-DROP_REASONS = ("stale", "mismatch", "bad_message", "error")
+# Why an input (or an output) was dropped, each counted separately: "stale" and "mismatch" come
+# from the stamp gate; "future", "skew" and "clock_jump" from camera stamps; the rest from
+# mix3d_ros.input_guard. "instruction_capped" counts inputs that were used, cut to their cap.
+DROP_REASONS = ("stale", "mismatch", "bad_message", "error", "future", "skew", "clock_jump",
+                "joint_names", "nonfinite_input", "out_of_limits", "nonfinite_output", "bad_image",
+                "oversize", "instruction_capped")
+# Causes that mean the inputs themselves are wrong (not a node's own failure): WARN while recent.
+_TIMING = ("stale", "mismatch", "future", "skew", "clock_jump")
+_FAILED = ("error", "bad_message", "joint_names", "nonfinite_input", "out_of_limits",
+           "nonfinite_output", "bad_image", "oversize")
 
 
 class _Window:
@@ -64,6 +72,7 @@ class StageMonitor:
         self._out: dict[str, _Window] = {}
         self._latency = _Window(window_s)
         self.drops: Counter[str] = Counter()
+        self._last_drop: dict[str, float] = {}
         self.last_error = ""
 
     def expect(self, topic: str, timeout_s: float) -> None:
@@ -86,6 +95,7 @@ class StageMonitor:
         if reason not in DROP_REASONS:
             raise ValueError(f"unknown drop reason {reason!r}; one of {DROP_REASONS}")
         self.drops[reason] += 1
+        self._last_drop[reason] = self.clock()
         if detail:
             self.last_error = f"{reason}: {detail}"
 
@@ -129,8 +139,13 @@ class StageMonitor:
             parts = [f"{t} ({'never received' if a == float('inf') else f'{a:.1f} s ago'})"
                      for t, a in sorted(missing.items())]
             return WARN, "missing input: " + ", ".join(parts), values
-        if self.drops["error"] or self.drops["bad_message"]:
-            return WARN, f"running; {self.drops['error'] + self.drops['bad_message']} inputs failed", values
+        failed = sum(self.drops[r] for r in _FAILED)
+        recent = [r for r in _TIMING + ("instruction_capped",)
+                  if now - self._last_drop.get(r, -float("inf")) <= self.window_s]
+        parts = [f"{failed} inputs failed"] if failed else []
+        parts += [f"{r} inputs ({self.drops[r]} in all)" for r in recent]
+        if parts:
+            return WARN, "running; " + ", ".join(parts), values
         return OK, "running", values
 
     def to_msg(self, t_ns: int, hardware_id: str = "mix3d"):

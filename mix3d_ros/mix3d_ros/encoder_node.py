@@ -16,15 +16,15 @@ from mix3d_ros import policy_io
 from mix3d_ros import transport as tr
 from mix3d_ros.gating import StampMatcher
 from mix3d_ros.params import Param
-from mix3d_ros.policy_stage import (CONDITIONING_TOPIC, GEOMETRY_TOPIC, INSTRUCTION_PARAMS, PolicyStage,
-                                    internal_qos)
+from mix3d_ros.policy_stage import (CONDITIONING_TOPIC, GEOMETRY_TOPIC, INSTRUCTION_PARAMS, JOINT_PARAMS,
+                                    PolicyStage, internal_qos)
 from mix3d_ros.stage import POLICY_PARAMS, run_stage
 
 
 class EncoderNode(PolicyStage):
     NAME = "encoder_node"
     STAGE = "encoder"
-    PARAMS = POLICY_PARAMS + INSTRUCTION_PARAMS + (
+    PARAMS = POLICY_PARAMS + JOINT_PARAMS + INSTRUCTION_PARAMS + (
         Param("geometry_topic", str, GEOMETRY_TOPIC, "input geometry tokens (mix3d_msgs/Tensor)"),
         Param("conditioning_topic", str, CONDITIONING_TOPIC, "output conditioning (mix3d_msgs/TensorBundle)"),
     )

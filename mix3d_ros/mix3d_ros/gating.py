@@ -15,15 +15,30 @@ from typing import Any
 class StampGate:
     """Reject stamps older than ``max_age_s`` relative to the newest observation seen."""
 
-    def __init__(self, max_age_s: float):
+    def __init__(self, max_age_s: float, jump_s: float | None = None):
         if not max_age_s > 0:
             raise ValueError(f"max_age_s must be > 0, got {max_age_s}")
         self.max_age_ns = int(round(max_age_s * 1e9))
+        # further back than this is a new clock, not a late observation (see observe)
+        self.jump_ns = int(round((jump_s if jump_s is not None else max(2 * max_age_s, 2.0)) * 1e9))
         self.newest_ns: int | None = None
+        self.epoch = 0  # bumped when the clock jumps back, so matchers forget the old clock
 
-    def observe(self, stamp_ns: int) -> None:
+    def observe(self, stamp_ns: int) -> int:
+        """Track the newest observation; returns how far (ns) the clock jumped back, else 0.
+
+        Observations older than the newest by more than ``jump_s`` are not late work: their source
+        restarted (a respawned sim restarts its clock at 0) or its clock was reset. Following the
+        new clock is the only way not to call everything after it stale, forever.
+        """
+        stamp_ns = int(stamp_ns)
         if self.newest_ns is None or stamp_ns > self.newest_ns:
-            self.newest_ns = int(stamp_ns)
+            self.newest_ns = stamp_ns
+        elif self.newest_ns - stamp_ns > self.jump_ns:
+            jumped, self.newest_ns = self.newest_ns - stamp_ns, stamp_ns
+            self.epoch += 1
+            return jumped
+        return 0
 
     def age_ns(self, stamp_ns: int) -> int:
         return 0 if self.newest_ns is None else self.newest_ns - int(stamp_ns)
@@ -58,12 +73,18 @@ class StampMatcher:
         self.quiet = set(keep_unmatched)
         self.buf: dict[str, OrderedDict[int, Any]] = {s: OrderedDict() for s in streams}
         self.newest: dict[str, int | None] = dict.fromkeys(streams)
+        self._epoch = gate.epoch
 
     def add(self, stream: str, stamp_ns: int, item: Any) -> tuple[dict[str, Any] | None, list[tuple[str, int, str]]]:
         if stream not in self.buf:
             raise KeyError(f"unknown stream {stream!r}; streams are {self.streams}")
         stamp_ns = int(stamp_ns)
         drops: list[tuple[str, int, str]] = []
+        if self._epoch != self.gate.epoch:  # the clock jumped back: nothing buffered can match now
+            self._epoch = self.gate.epoch
+            for b in self.buf.values():
+                b.clear()
+            self.newest = dict.fromkeys(self.streams)
         if self.gate.is_stale(stamp_ns):
             if stream not in self.quiet:
                 drops.append((stream, stamp_ns, "stale"))

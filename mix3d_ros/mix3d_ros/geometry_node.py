@@ -11,14 +11,14 @@ import time
 from mix3d_ros import policy_io
 from mix3d_ros import transport as tr
 from mix3d_ros.params import Param
-from mix3d_ros.policy_stage import GEOMETRY_TOPIC, PolicyStage, internal_qos
+from mix3d_ros.policy_stage import GEOMETRY_TOPIC, JOINT_PARAMS, PolicyStage, internal_qos
 from mix3d_ros.stage import POLICY_PARAMS, run_stage
 
 
 class GeometryNode(PolicyStage):
     NAME = "geometry_node"
     STAGE = "geometry"
-    PARAMS = POLICY_PARAMS + (
+    PARAMS = POLICY_PARAMS + JOINT_PARAMS + (
         Param("geometry_topic", str, GEOMETRY_TOPIC, "output geometry tokens (mix3d_msgs/Tensor)"),
     )
 

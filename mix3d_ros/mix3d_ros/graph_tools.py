@@ -171,9 +171,13 @@ def fake_observation(stamp_ns: int, seed: int, size: int = 112, views=("primary"
     """A deterministic random Observation message (rosbags) for feeding the graph directly."""
     import numpy as np
 
+    from mix3d_ros.input_guard import WX250S_JOINTS, WX250S_LOWER, WX250S_UPPER
+
     rng = np.random.default_rng(seed)
     imgs = {v: rng.integers(0, 256, (size, size, 3), dtype=np.uint8) for v in views}
-    names = ["waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate",
-             "left_finger", "right_finger"][:dof]
+    names = list(WX250S_JOINTS[:dof])
+    # arm joints around zero, fingers inside their (centimetre) range: a state the nodes accept
+    lo = np.maximum(np.asarray(WX250S_LOWER[:dof]), -0.5)
+    hi = np.minimum(np.asarray(WX250S_UPPER[:dof]), 0.5)
     return tr.observation_msg(imgs, stamp_ns, joint_names=names,
-                              joint_positions=rng.uniform(-0.5, 0.5, dof))
+                              joint_positions=lo + (hi - lo) * rng.uniform(0.0, 1.0, dof))

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 _TYPES = {bool: "PARAMETER_BOOL", int: "PARAMETER_INTEGER", float: "PARAMETER_DOUBLE",
-          str: "PARAMETER_STRING", "str[]": "PARAMETER_STRING_ARRAY"}
+          str: "PARAMETER_STRING", "str[]": "PARAMETER_STRING_ARRAY", "float[]": "PARAMETER_DOUBLE_ARRAY"}
 
 
 class ParamError(ValueError):
@@ -22,7 +22,7 @@ class ParamError(ValueError):
 @dataclass(frozen=True)
 class Param:
     name: str
-    type: Any                      # bool, int, float, str or "str[]"
+    type: Any                      # bool, int, float, str, "str[]" or "float[]"
     default: Any
     description: str
     min: float | None = None
@@ -40,6 +40,11 @@ class Param:
             value = list(value or [])
             if not all(isinstance(v, str) for v in value):
                 raise ParamError(f"parameter '{self.name}' must be a list of strings, got {value!r}")
+        elif self.type == "float[]":
+            value = list(value if value is not None else [])
+            if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+                raise ParamError(f"parameter '{self.name}' must be a list of numbers, got {value!r}")
+            value = [float(v) for v in value]
         elif self.type is float and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
         elif not isinstance(value, self.type) or (self.type is int and isinstance(value, bool)):

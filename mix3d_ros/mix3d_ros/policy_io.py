@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from mix3d_ros.input_guard import check_finite
 from mix3d_ros.transport import from_torch, to_torch
 
 logger = logging.getLogger(__name__)
@@ -20,6 +21,12 @@ STAGES = ("geometry", "encoder", "action", "all")
 # submodules each stage needs; the rest is freed after loading (matters at the full preset)
 _KEEP = {"geometry": {"vggt", "fusion"}, "encoder": {"mllm", "fusion"}, "action": {"expert"},
          "all": {"vggt", "mllm", "fusion", "expert"}}
+
+
+def torch_threads() -> int:
+    import torch
+
+    return torch.get_num_threads()
 
 
 def load_stage_policy(checkpoint: str, stage: str, device: str = "cpu", threads: int = 0):
@@ -34,6 +41,10 @@ def load_stage_policy(checkpoint: str, stage: str, device: str = "cpu", threads:
         raise FileNotFoundError(f"checkpoint directory '{checkpoint}' does not exist")
     if threads > 0:
         torch.set_num_threads(threads)
+        try:  # inter-op pool too: it only matters for parallel graph ops, and each thread costs a core
+            torch.set_num_interop_threads(threads)
+        except RuntimeError:  # already set (a second stage in this process)
+            pass
     policy = VLAPolicy.from_pretrained(checkpoint, map_location=device).eval()
     for name in ("vggt", "mllm", "fusion", "expert"):
         if name not in _KEEP[stage]:
@@ -121,5 +132,6 @@ def chunk_msg(policy, actions, stamp_ns: int):
     from mix3d_core.data.messages import action_chunk_msg
 
     cfg = policy.config
-    return action_chunk_msg(actions[0].detach().cpu().numpy(), stamp_ns, dt=cfg.control_dt,
-                            names=cfg.action_names)
+    arr = actions[0].detach().float().cpu().numpy()  # [T, d_a]
+    check_finite(arr)  # the robot boundary: a NaN chunk is never published, whatever made it
+    return action_chunk_msg(arr, stamp_ns, dt=cfg.control_dt, names=cfg.action_names)

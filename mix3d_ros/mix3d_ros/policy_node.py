@@ -12,14 +12,14 @@ import time
 
 from mix3d_ros import policy_io
 from mix3d_ros import transport as tr
-from mix3d_ros.policy_stage import INSTRUCTION_PARAMS, NOISE_PARAMS, PolicyStage
+from mix3d_ros.policy_stage import INSTRUCTION_PARAMS, JOINT_PARAMS, NOISE_PARAMS, PolicyStage
 from mix3d_ros.stage import POLICY_PARAMS, run_stage
 
 
 class PolicyNode(PolicyStage):
     NAME = "policy_node"
     STAGE = "all"
-    PARAMS = POLICY_PARAMS + INSTRUCTION_PARAMS + NOISE_PARAMS
+    PARAMS = POLICY_PARAMS + JOINT_PARAMS + INSTRUCTION_PARAMS + NOISE_PARAMS
 
     def setup_stage(self) -> None:
         self.subscribe_instruction()

@@ -17,6 +17,7 @@ from collections.abc import Callable
 from typing import Any
 
 from mix3d_ros.diagnostics import DIAGNOSTICS_TOPIC, StageMonitor
+from mix3d_ros.input_guard import LogThrottle, Rejected
 from mix3d_ros.params import Param, ParamError, declare_params
 from mix3d_ros import transport as tr
 
@@ -27,6 +28,10 @@ COMMON_PARAMS = (
     Param("missing_input_timeout", float, 2.0, "an input silent for this long (s) is reported missing",
           min=0.05),
     Param("diagnostics_period", float, 1.0, "seconds between /diagnostics messages", min=0.05),
+    # 8 MP (4K UHD): far above any policy input, far below what stalls a node on one frame
+    Param("max_image_pixels", int, 3840 * 2160, "images with more pixels are dropped (0 = no cap)", min=0),
+    Param("log_throttle", float, 2.0, "seconds between two log lines of one cause of dropped input",
+          min=0.0),
 )
 POLICY_PARAMS = (
     Param("checkpoint", str, "", "policy checkpoint directory (VLAPolicy.save_pretrained)", required=True,
@@ -46,6 +51,7 @@ class Stage(abc.ABC):
         self.node = rclpy.create_node(self.NAME, cli_args=args)
         self.log = self.node.get_logger()
         self.p: dict[str, Any] = declare_params(self.node, COMMON_PARAMS + self.PARAMS)
+        self.throttle = LogThrottle(self.p["log_throttle"])
         self.monitor = StageMonitor(self.NAME, self.monitored_inputs())
         self.diag_pub = tr.RawPublisher(self.node, tr.DIAGNOSTIC_ARRAY, DIAGNOSTICS_TOPIC, tr.qos_reliable(10))
         self.setup()
@@ -66,15 +72,50 @@ class Stage(abc.ABC):
 
     def publish_diagnostics(self) -> None:
         self.diag_pub.publish(self.monitor.to_msg(self.now_ns()))
+        for topic, age in self.monitor.missing_inputs().items():
+            self._explain_missing(topic, age)
+
+    def _explain_missing(self, topic: str, age: float) -> None:
+        # Publishers but no data: the transport (not the source) is losing the messages. The
+        # usual reasons are a message too large for it (a huge image is dropped by DDS without a
+        # word to either side) or incompatible QoS (reliable reader, best-effort writer).
+        try:
+            n = self.node.count_publishers(topic)
+        except Exception:  # noqa: BLE001 - graph queries fail while shutting down
+            return
+        # (3x the timeout: a publisher that is still starting up is not worth a warning)
+        if n and age > 3 * self.p["missing_input_timeout"]:
+            since = "ever" if age == float("inf") else f"for {age:.1f} s"
+            self.warn("no_data " + topic, f"{topic} has {n} publisher(s) but no message arrived {since}: "
+                      "either they publish nothing (still starting, or their own input is missing) or "
+                      "the messages are lost in transport: too large for it (e.g. an oversized image) "
+                      "or a QoS mismatch (reliability / durability) between publisher and subscriber")
+
+    def warn(self, cause: str, message: str, error: bool = False) -> None:
+        """Log ``message`` at most once per ``log_throttle`` s for this cause."""
+        line = self.throttle(cause, message)
+        if line is None:
+            return
+        # two call sites: rclpy refuses one call site logging at two severities
+        if error:
+            self.log.error(line)
+        else:
+            self.log.warn(line)
+
+    def reject(self, cause: str, message: str, error: bool = True) -> None:
+        """Count a dropped input on /diagnostics under ``cause`` and log it (throttled per cause)."""
+        self.monitor.dropped(cause, message)
+        self.warn(cause, f"dropped: {message}", error=error)
 
     def safe(self, fn: Callable[..., Any]) -> Callable[..., Any]:
         def wrapped(*a, **kw):
             try:
                 return fn(*a, **kw)
+            except Rejected as exc:
+                self.reject(exc.cause, str(exc))
             except Exception as exc:  # noqa: BLE001 - log, count, drop; the node keeps running
-                self.monitor.dropped("error", f"{type(exc).__name__}: {exc}")
-                self.log.error(f"{getattr(fn, '__name__', 'callback')} failed: {type(exc).__name__}: {exc}")
-                return None
+                self.reject("error", f"{getattr(fn, '__name__', 'callback')} failed: {type(exc).__name__}: {exc}")
+            return None
         return wrapped
 
     def subscribe(self, typename: str, topic: str, callback: Callable[[Any], None], qos,
@@ -88,16 +129,13 @@ class Stage(abc.ABC):
             safe_cb(msg)
 
         def on_error(exc, raw):
-            self.monitor.dropped("bad_message", f"{topic}: {exc}")
-            self.log.error(f"dropping unparsable message on {topic}: {exc}")
+            self.reject("bad_message", f"unparsable message on {topic}: {exc}")
 
         return tr.raw_subscription(self.node, typename, topic, on_msg, qos, on_error=on_error)
 
     def count_drops(self, drops: list[tuple[str, int, str]]) -> None:
         for stream, stamp, reason in drops:
-            self.monitor.dropped(reason, f"{stream} stamp {stamp}")
-            if reason == "stale":
-                self.log.warn(f"dropped stale {stream} (stamp {stamp})", throttle_duration_sec=2.0)
+            self.reject(reason, f"{reason} {stream} (stamp {stamp})", error=False)
 
     def destroy(self) -> None:
         self.node.destroy_node()

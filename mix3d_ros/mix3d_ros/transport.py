@@ -25,6 +25,8 @@ import numpy as np
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
+from mix3d_ros.input_guard import BAD_IMAGE, Rejected, check_image
+
 logger = logging.getLogger(__name__)
 
 TENSOR = "mix3d_msgs/msg/Tensor"
@@ -189,15 +191,19 @@ def image_msg(rgb: np.ndarray, t_ns: int, frame_id: str = ""):
 _CHANNELS = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1}
 
 
-def image_array(msg: Any) -> np.ndarray:
-    """sensor_msgs/Image -> uint8 [H, W, 3] RGB; rgb8 without row padding is a zero-copy view."""
+def image_array(msg: Any, max_pixels: int = 0) -> np.ndarray:
+    """sensor_msgs/Image -> uint8 [H, W, 3] RGB; rgb8 without row padding is a zero-copy view.
+
+    Raises `input_guard.Rejected` (a ValueError) unless the header describes exactly the bytes
+    (no zero size, no crop of a larger buffer) and the image has at most ``max_pixels`` pixels.
+    """
     channels = _CHANNELS.get(msg.encoding)
     if channels is None:
-        raise ValueError(f"unsupported image encoding {msg.encoding!r} (want one of {sorted(_CHANNELS)})")
+        raise Rejected(BAD_IMAGE, f"unsupported image encoding {msg.encoding!r} (want one of "
+                                  f"{sorted(_CHANNELS)})")
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
     buf = np.asarray(msg.data, dtype=np.uint8)
-    if step < w * channels or buf.size < h * step:
-        raise ValueError(f"image {w}x{h} {msg.encoding}: step {step} and {buf.size} bytes are too small")
+    check_image(w, h, step, channels, buf.size, max_pixels)
     img = buf[: h * step].reshape(h, step)[:, : w * channels].reshape(h, w, channels)
     if channels == 1:
         return np.repeat(img, 3, axis=2)
@@ -218,11 +224,11 @@ def observation_msg(views: Mapping[str, np.ndarray], t_ns: int, joint_names: Seq
                           joint_state=js)
 
 
-def observation_arrays(msg: Any) -> tuple[np.ndarray, list[str], np.ndarray]:
+def observation_arrays(msg: Any, max_pixels: int = 0) -> tuple[np.ndarray, list[str], np.ndarray]:
     """mix3d_msgs/Observation -> (images uint8 [V, H, W, 3], view names, joint positions float64)."""
     if len(msg.view_names) != len(msg.images) or not msg.images:
         raise ValueError(f"observation has {len(msg.view_names)} view names and {len(msg.images)} images")
-    imgs = [image_array(i) for i in msg.images]
+    imgs = [image_array(i, max_pixels) for i in msg.images]
     if len({i.shape for i in imgs}) != 1:
         raise ValueError(f"observation views differ in size: {[i.shape for i in imgs]}")
     return np.stack(imgs), list(msg.view_names), np.asarray(msg.joint_state.position, dtype=np.float64)

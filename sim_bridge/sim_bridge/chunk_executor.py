@@ -5,10 +5,17 @@ meant to start right after it is accepted. Each control tick of length `period` 
 that fall inside that tick's window: end-effector deltas inside a window add up (so a chunk's motion
 is kept whatever its dt), the gripper (absolute) takes the window's last value; for absolute
 joint-position chunks every dimension takes the window's last value.
+
+The blind horizon: a live graph replans every control period, so a chunk that is still being
+executed `max_blind_steps` ticks after it arrived means the policy stopped (a stage died, the
+network broke). The executor then holds instead of playing the rest of an old plan open-loop,
+which after a stage crash meant ~2 s of motion nobody was watching. 0 (no cap) is for callers
+that execute k steps per plan by design (lockstep evaluation).
 """
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,16 +45,22 @@ class ExecutorStats:
     dropped_stale: int = 0
     rejected: int = 0  # malformed chunks
     watchdog_trips: int = 0
+    blind_holds: int = 0  # chunks stopped at the blind horizon (no newer chunk in time)
     ticks_executed: int = 0
     ticks_held: int = 0
 
 
 class ChunkExecutor:
     def __init__(self, period: float, *, stale_threshold: float, watchdog_timeout: float,
-                 delta_dims: int = 6) -> None:
-        if period <= 0 or stale_threshold < 0 or watchdog_timeout <= 0:
-            raise ValueError("ChunkExecutor: period and watchdog_timeout must be > 0, stale_threshold >= 0")
+                 delta_dims: int = 6, max_blind_steps: int = 0,
+                 warn: Callable[[str, str], None] | None = None) -> None:
+        """warn(cause, message): where warnings go (sim_node: its ROS logger, throttled per cause)."""
+        if period <= 0 or stale_threshold < 0 or watchdog_timeout <= 0 or max_blind_steps < 0:
+            raise ValueError("ChunkExecutor: period and watchdog_timeout must be > 0, stale_threshold and "
+                             "max_blind_steps >= 0")
         self.period, self.stale_threshold, self.watchdog_timeout = period, stale_threshold, watchdog_timeout
+        self.max_blind_steps = int(max_blind_steps)
+        self.warn = warn or (lambda cause, message: log.warning("%s", message))
         self.delta_dims = delta_dims  # leading dims that are per-step deltas (6 for EE, 0 for joints)
         self.stats = ExecutorStats()
         self._chunk: ActionChunk | None = None
@@ -63,8 +76,9 @@ class ChunkExecutor:
         """Accept a chunk (replacing the rest of the current one) unless it is stale; returns accepted."""
         if chunk.stamp < newest_obs_stamp - self.stale_threshold:
             self.stats.dropped_stale += 1
-            log.warning("dropped stale action chunk: stamp %.3f is %.3f s older than the newest observation %.3f",
-                        chunk.stamp, newest_obs_stamp - chunk.stamp, newest_obs_stamp)
+            self.warn("stale_chunk", f"dropped stale action chunk: stamp {chunk.stamp:.3f} is "
+                      f"{newest_obs_stamp - chunk.stamp:.3f} s older than the newest observation "
+                      f"{newest_obs_stamp:.3f} (stale_threshold {self.stale_threshold} s)")
             return False
         if self._chunk is not None and self._remaining() > 0:
             self.stats.replaced += 1
@@ -91,7 +105,16 @@ class ChunkExecutor:
             if not self._tripped:
                 self._tripped = True
                 self.stats.watchdog_trips += 1
-                log.warning("watchdog: no action chunk for %.2f s, holding position", now - self._received_at)
+                self.warn("watchdog", f"watchdog: no action chunk for {now - self._received_at:.2f} s, "
+                          "holding position")
+            self.stats.ticks_held += 1
+            return None
+        if self.max_blind_steps and self._ticks >= self.max_blind_steps:
+            if not self._tripped:
+                self._tripped = True
+                self.stats.blind_holds += 1
+                self.warn("blind", f"no new action chunk after {self._ticks} control periods "
+                          f"(max_blind_steps {self.max_blind_steps}): holding position")
             self.stats.ticks_held += 1
             return None
         c = self._chunk

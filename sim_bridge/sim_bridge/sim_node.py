@@ -61,6 +61,9 @@ _PARAMS = {  # name: (default, description)
     "execute_steps": (0, "lockstep: control steps of each chunk executed before waiting for the next "
                          "(open-loop k); 0 = the whole chunk"),
     "resend_period": (1.0, "lockstep: re-publish the waiting observation every this many wall seconds"),
+    "max_blind_steps": (2, "hold when the current chunk has been executed this many control periods without "
+                           "a newer one (the policy replans every period; 0 = execute chunks to their end). "
+                           "Lockstep ignores it: it executes execute_steps of each chunk by design"),
 }
 
 
@@ -86,9 +89,14 @@ class SimNode(Node):
             raise ValueError(f"SimNode: execute_steps must be >= 0 and resend_period > 0, got "
                              f"{self.execute_steps} and {self.resend_period}")
         self._last_obs, self._last_publish = None, 0.0
+        if int(p["max_blind_steps"]) < 0:
+            raise ValueError(f"SimNode: max_blind_steps must be >= 0, got {p['max_blind_steps']}")
+        self._cause_loggers: dict = {}
         self.executor_ = ChunkExecutor(self.cfg.control_dt, stale_threshold=float(p["stale_threshold"]),
                                        watchdog_timeout=float("inf") if self.lockstep else float(p["watchdog_timeout"]),
-                                       delta_dims=6 if self.cfg.control_mode == "ee_delta" else 0)
+                                       delta_dims=6 if self.cfg.control_mode == "ee_delta" else 0,
+                                       max_blind_steps=0 if self.lockstep else int(p["max_blind_steps"]),
+                                       warn=self._warn)
         self.action_names = EE_ACTION_NAMES if self.cfg.control_mode == "ee_delta" else (*ARM_JOINT_NAMES, "gripper")
         self._lock = threading.RLock()
         self._time_offset = 0.0  # sim clock = offset + env time, so the clock never runs backwards
@@ -118,6 +126,17 @@ class SimNode(Node):
         self._ready.wait()
         if self._init_error is not None:
             raise RuntimeError(f"sim_node could not start the simulation: {self._init_error}") from self._init_error
+
+    def _warn(self, cause: str, message: str, error: bool = False) -> None:
+        """ROS log, throttled per cause: rclpy throttles per logger and call site, so each cause
+        gets its own child logger and a flood of one cause cannot hide another."""
+        logger = self._cause_loggers.get(cause)
+        if logger is None:
+            logger = self._cause_loggers[cause] = self.get_logger().get_child(cause)
+        if error:
+            logger.error(message, throttle_duration_sec=2.0)
+        else:
+            logger.warning(message, throttle_duration_sec=2.0)
 
     # episode control --------------------------------------------------------------------------
     @property
@@ -209,7 +228,7 @@ class SimNode(Node):
                 chunk = chunk_from_msg(msg, self.action_names, self.cfg.control_dt)
             except ValueError as err:
                 self.executor_.stats.rejected += 1
-                self.get_logger().error(f"rejected action chunk: {err}")
+                self._warn("rejected_chunk", f"rejected action chunk: {err}", error=True)
             else:
                 if self.lockstep:
                     chunk = self._lockstep_chunk(chunk)

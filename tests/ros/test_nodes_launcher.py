@@ -167,3 +167,53 @@ def test_launch_files_start_the_profile_processes(monkeypatch):
         expected = load_profile(prof, checkpoint="/ckpt").processes
         assert [(n.kw["package"], n.kw["executable"]) for n in nodes] == [(p.package, p.executable) for p in expected]
         assert [n.kw["parameters"] for n in nodes] == [[p.params] for p in expected]
+
+
+def test_cpu_budget_shares_the_cores_among_torch_stages():
+    """Issue 22 (defect 1): on 2 cores each split stage gets 1 thread, not torch's default 2."""
+    from mix3d_ros.cpu_budget import thread_budget
+
+    two = load_profile("sim_split", checkpoint="/ckpt", cores=2)
+    assert two.budget == {"geometry_node": 1, "encoder_node": 1, "action_node": 1}
+    by = {p.name: p for p in two.processes}
+    assert by["action_node"].params["threads"] == 1 and by["action_node"].env["OMP_NUM_THREADS"] == "1"
+    assert "threads" not in by["sim_node"].params and "2 cores" in two.budget_line()
+    assert load_profile("sim_split", cores=16).budget["encoder_node"] == 5  # (16 - 1 robot side) // 3
+    assert load_profile("sim_policy", cores=8).budget == {"policy_node": 7}
+    # an explicit setting wins and counts against the rest
+    prof = load_profile("sim_split", cores=8, overrides=["encoder_node.threads=4"])
+    assert prof.budget == {"geometry_node": 1, "encoder_node": 4, "action_node": 1}
+    assert thread_budget([("a", "policy_node", {})], cores=1) == {"a": 1}
+
+
+def test_a_dead_child_is_respawned_with_back_off(tmp_path):
+    """Issue 22 (defect 6): `mix3d up` restarts a node that died; exit code 2 is not retried."""
+    path = tmp_path / "respawn.yaml"
+    path.write_text(yaml.safe_dump({
+        "description": "one camera node, one with a bad parameter",
+        "respawn": {"delay_s": 0.2, "max_delay_s": 1.0},
+        "processes": [{"package": "mix3d_ros", "executable": "camera_node", "name": "cam_a"},
+                      {"package": "mix3d_ros", "executable": "camera_node", "name": "cam_bad"}],
+        "parameters": {"cam_a": {"observation_topic": "/up_test/r"},
+                       "cam_bad": {"camera_names": ["a", "a"]}}}))
+    up = _up([str(path)])
+    try:
+        first = _wait_children(up.pid, 1)
+        time.sleep(6.0)  # cam_bad exits 2 (duplicate camera names); cam_a is up
+        kids = _children(up.pid)
+        assert len(kids) == 1
+        os.kill(kids[0], signal.SIGKILL)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not [k for k in _children(up.pid) if k != kids[0] and _alive(k)]:
+            time.sleep(0.1)
+        again = [k for k in _children(up.pid) if k != kids[0] and _alive(k)]
+        assert again, "the killed node was not respawned"
+        time.sleep(1.0)
+        os.killpg(up.pid, signal.SIGINT)
+        out, _ = up.communicate(timeout=15)
+        assert "cam_bad exited with code 2; not respawned" in out, out
+        assert "cam_a exited with code -9" in out and "respawning in 0.2 s" in out, out
+        assert first
+    finally:
+        if up.poll() is None:
+            os.killpg(up.pid, signal.SIGKILL)

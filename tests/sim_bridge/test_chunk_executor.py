@@ -49,6 +49,35 @@ def test_watchdog_stops_a_long_chunk():
     assert not ex.active
 
 
+def test_blind_horizon_holds_when_the_stream_stops():
+    """Issue 22 (defect 6): a live graph replans every period; a chunk still playing after
+    max_blind_steps periods means the policy is gone, so the robot holds."""
+    warned = []
+    ex = ChunkExecutor(0.2, stale_threshold=0.5, watchdog_timeout=5.0, max_blind_steps=2,
+                       warn=lambda cause, msg: warned.append(cause))
+    ex.submit(_chunk(16, 0.2), 0.0, 0.0)
+    outs = [ex.next_action(0.2 * k) for k in range(6)]
+    assert [o is not None for o in outs] == [True, True, False, False, False, False]
+    assert ex.stats.blind_holds == 1 and not ex.active and warned == ["blind"]
+    # chunks every period: each is replaced before the horizon, nothing is held
+    ex.submit(_chunk(16, 0.2, stamp=2.0), 2.0, 2.0)
+    for k in range(10):
+        assert ex.next_action(2.0 + 0.2 * k) is not None
+        ex.submit(_chunk(16, 0.2, stamp=2.0 + 0.2 * (k + 1)), 2.0 + 0.2 * (k + 1), 2.0 + 0.2 * (k + 1))
+    assert ex.stats.blind_holds == 1
+    # 0 = no cap (lockstep evaluation executes k steps per plan by design)
+    ex0 = ChunkExecutor(0.2, stale_threshold=0.5, watchdog_timeout=5.0)
+    ex0.submit(_chunk(16, 0.2), 0.0, 0.0)
+    assert all(ex0.next_action(0.2 * k) is not None for k in range(16))
+
+
+def test_warnings_go_to_the_given_logger():
+    warned = []
+    ex = ChunkExecutor(0.2, stale_threshold=0.5, watchdog_timeout=5.0, warn=lambda c, m: warned.append((c, m)))
+    assert not ex.submit(_chunk(3, 0.2, stamp=1.0), now=2.0, newest_obs_stamp=1.6)
+    assert warned and warned[0][0] == "stale_chunk" and "0.600 s older" in warned[0][1]
+
+
 def test_bad_chunks_raise():
     with pytest.raises(ValueError, match=r"\[T>0, 7\]"):
         ActionChunk(stamp=0.0, dt=0.2, actions=np.zeros((3, 6)))

@@ -14,6 +14,7 @@ from mix3d_msgs.msg import EpisodeEvent  # noqa: E402
 from mix3d_msgs.srv import GetEpisodeStatus, ResetEpisode  # noqa: E402
 from rclpy.executors import MultiThreadedExecutor  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy, DurabilityPolicy, qos_profile_sensor_data  # noqa: E402
+from rcl_interfaces.msg import Log  # noqa: E402
 from sensor_msgs.msg import Image, JointState  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 
@@ -49,6 +50,8 @@ class Probe:
         node.create_subscription(JointState, "/joint_states", self._add(self.joints), qos_profile_sensor_data)
         latched = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         node.create_subscription(EpisodeEvent, "/mix3d/episode", self._add(self.events), latched)
+        self.rosout: list[Log] = []
+        node.create_subscription(Log, "/rosout", self._add(self.rosout), latched)
         self.chunks = node.create_publisher(JointTrajectory, "/mix3d/action_chunk",
                                             QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
         self.reset_cli = node.create_client(ResetEpisode, "/sim_node/reset")
@@ -81,7 +84,7 @@ def graph():
     rclpy.init(context=ctx)
     # executing happens on the sim clock; 2x real time keeps the test short on a loaded 2-core box
     sim = SimNode(context=ctx, task="stack_blocks", seed=3, image_size=64, real_time_factor=2.0,
-                  stale_threshold=1.0, watchdog_timeout=1.5, max_steps=100000)
+                  stale_threshold=1.0, watchdog_timeout=1.5, max_steps=100000, max_blind_steps=0)
     probe_node = rclpy.create_node("sim_probe", context=ctx)
     probe = Probe(probe_node)
     executor = MultiThreadedExecutor(num_threads=3, context=ctx)
@@ -150,6 +153,9 @@ def test_drops_stale_chunk(graph):
     actions = np.tile([0.03, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], (5, 1))
     probe.chunks.publish(chunk_msg(actions, DT, t0, EE_ACTION_NAMES))
     wait_for(lambda: sim.executor_.stats.dropped_stale > dropped, what="stale chunk counted")
+    # the warning is in the ROS log (/rosout), under its own cause (issue 22, defect 7)
+    wait_for(lambda: any(m.name == "sim_node.stale_chunk" and "stale action chunk" in m.msg
+                         for m in list(probe.rosout)), what="stale-chunk warning on /rosout")
     later = probe.joints_after(from_time(newest.header.stamp) + 6 * DT)
     assert np.linalg.norm(_ee(twin, later) - _ee(twin, newest)) < 0.004
 
@@ -167,3 +173,27 @@ def test_holds_position_after_watchdog(graph):
     moved = _ee(twin, held)[0] - _ee(twin, before)[0]
     assert 0.04 <= moved <= 0.11, f"moved {moved:.3f} m: expected only the ticks before the watchdog"
     assert np.linalg.norm(_ee(twin, later) - _ee(twin, held)) < 0.003, "arm must hold after the watchdog"
+
+
+def test_blind_horizon_stops_an_old_plan(graph):
+    """Issue 22 (defect 6): when the chunk stream stops, the arm moves at most max_blind_steps
+    control periods (the live default is 2), not the rest of a 16-step plan."""
+    from sim_bridge.sim_node import _PARAMS
+
+    assert _PARAMS["max_blind_steps"][0] == 2
+    sim, probe, twin = graph
+    _reset(probe, "stack_blocks", 3)
+    sim.executor_.max_blind_steps = 2
+    try:
+        before = probe.joints_after(from_time(probe.latest_joints().header.stamp) + DT)
+        holds = sim.executor_.stats.blind_holds
+        actions = np.tile([0.02, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], (16, 1))
+        probe.chunks.publish(chunk_msg(actions, DT, from_time(before.header.stamp), EE_ACTION_NAMES))
+        wait_for(lambda: sim.executor_.stats.blind_holds > holds, what="blind hold")
+        held = probe.joints_after(from_time(probe.latest_joints().header.stamp) + 2 * DT)
+        later = probe.joints_after(from_time(held.header.stamp) + 4 * DT)
+        moved = _ee(twin, held)[0] - _ee(twin, before)[0]
+        assert 0.02 <= moved <= 0.055, f"moved {moved:.3f} m: expected 2 ticks of 0.02 m"
+        assert np.linalg.norm(_ee(twin, later) - _ee(twin, held)) < 0.003, "arm must hold"
+    finally:
+        sim.executor_.max_blind_steps = 0

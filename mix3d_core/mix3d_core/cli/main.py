@@ -20,6 +20,7 @@ CORE_VERBS: dict[str, str] = {
     "export-lerobot": "mix3d_core.cli.export_lerobot:register",
     "import-lerobot": "mix3d_core.cli.import_lerobot:register",
     "train": "mix3d_core.cli.train:register",
+    "cache-features": "mix3d_core.cli.cache_features:register",
     "collect": "mix3d_core.cli.collect:register",
     "eval": "mix3d_core.cli.eval:register",
     "pretrain-geometry": "mix3d_core.cli.pretrain_geometry:register",

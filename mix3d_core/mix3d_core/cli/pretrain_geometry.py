@@ -1,4 +1,5 @@
-"""`mix3d pretrain-geometry`: train the tiny VGGT on multi-view sim renders (VGGT's own losses)."""
+"""`mix3d pretrain-geometry`: train the tiny VGGT on multi-view sim renders (VGGT's own losses plus an
+object-centric head on the last-layer patch tokens)."""
 from __future__ import annotations
 
 import json
@@ -8,16 +9,19 @@ from pathlib import Path
 _PROG = "mix3d pretrain-geometry"
 # flag attribute -> GeometryPretrainConfig field
 _FLAGS = {"renders": "renders", "heldout": "heldout", "steps": "steps", "batch_size": "batch_size",
-          "lr": "lr", "time_budget": "time_budget_min", "seed": "seed"}
+          "lr": "lr", "time_budget": "time_budget_min", "seed": "seed", "precision": "precision"}
 
 
 def register(sub) -> None:
     p = sub.add_parser(
         "pretrain-geometry", help="train the tiny VGGT on sim renders (checkpoint for the policy's frozen VGGT)",
         description="Renders multi-view scenes in the MuJoCo sim (cached as .npz in --out), trains VGGT with "
-                    "camera / depth / point-map supervision, evaluates depth on held-out seeds against "
-                    "mean-depth baselines, and writes model.safetensors + config.json (load_vggt(OUT)), "
-                    "metrics.json and depth_predictions.png. Precedence: defaults < --config < flags.")
+                    "camera / depth / point-map supervision plus an object-centric head (per-patch masks and "
+                    "centre heatmaps of every sim object, from MuJoCo's segmentation render), evaluates depth "
+                    "and object localisation on held-out seeds against trivial baselines, and writes "
+                    "model.safetensors + config.json (load_vggt(OUT)), object_head.safetensors + "
+                    "object_head.json, metrics.json and depth_predictions.png. "
+                    "Precedence: defaults < --config < flags.")
     p.add_argument("--out", required=True, help="output directory (checkpoint, metrics, render cache)")
     p.add_argument("--config", metavar="FILE", help="JSON object of GeometryPretrainConfig fields")
     p.add_argument("--renders", type=int, help="training samples (scene instants; default 256)")
@@ -29,6 +33,12 @@ def register(sub) -> None:
                    help="stop training after this much wall time; the LR schedule follows the budget")
     p.add_argument("--seed", type=int, help="seed of the model init, batches and sim scenes (default 0)")
     p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's choice)")
+    p.add_argument("--object-weight", type=float, metavar="W",
+                   help="weight of the object-centric head's loss (per-patch object masks + centre heatmaps "
+                        "on the last-layer patch tokens; default 1.0); 0 trains no object head")
+    p.add_argument("--precision", choices=("fp32", "bf16"),
+                   help="fp32 (default) or bf16 autocast of the forward (losses in fp32; ~2.6x faster "
+                        "on CPUs with AMX)")
     p.add_argument("--no-png", action="store_true", help="skip depth_predictions.png")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
@@ -52,6 +62,8 @@ def build_config(args):
     for flag, key in _FLAGS.items():
         if getattr(args, flag) is not None:
             data[key] = getattr(args, flag)
+    if args.object_weight is not None:
+        data["loss"] = {**data.get("loss", {}), "object": args.object_weight}
     if args.no_png:
         data["png_samples"] = 0
     return config_from_dict(data) if data else GeometryPretrainConfig.tiny()
@@ -91,5 +103,15 @@ def run(args) -> int:
           f"{d['per_image_mean']['abs_rel']:.4f}, train mean {d['train_mean']['abs_rel']:.4f}, "
           f"train mean map {d['train_mean_map']['abs_rel']:.4f}); RMSE {d['model']['rmse_m']:.4f} m; "
           f"{metrics['train']['steps']} steps ({metrics['train']['stopped_by']})")
+    obj = metrics["heldout"].get("objects")
+    if obj is not None:
+        xy, iou = obj["centre_xy_err_cm"], obj["mask_soft_iou"]
+        if xy["model"]["count"]:
+            print(f"held-out object centre x/y error {xy['model']['mean']:.2f} cm (baseline: train-mean x/y "
+                  f"{xy['train_mean_xy']['mean']:.2f} cm) over {xy['model']['count']} objects in view "
+                  f"{obj['view']}; patch-mask soft IoU {iou['model']['mean']:.3f} (train-mean map "
+                  f"{iou['train_mean_map']['mean']:.3f})")
+        else:
+            print("held-out object metrics: no object present in the evaluated view")
     print(f"checkpoint: {out} (load_vggt); metrics: {out / 'metrics.json'}")
     return 0

@@ -28,10 +28,10 @@ def register(sub) -> None:
     p.add_argument("--lr", type=float, help="peak AdamW LR (default 1e-3)")
     p.add_argument("--time-budget", type=float, metavar="MINUTES",
                    help="stop the training loop after this much wall time (the LR schedule follows it)")
-    p.add_argument("--image-size", type=int, help="the policy's image size (default 112)")
+    p.add_argument("--image-size", type=int, help="the policy's image size (default 224)")
     p.add_argument("--mllm-view-size", type=int, metavar="PX",
                    help="side the MLLM's image processor resizes each view to, a multiple of 32 (default: "
-                        "the tiny preset's 128 px = 16 visual tokens per view; 224 gives 49). Saved with "
+                        "the tiny preset's limit of 224 px = 49 visual tokens per 224 px view). Saved with "
                         "the MLLM, so policies trained from it resize the same way")
     p.add_argument("--seed", type=int, help="batch-order seed (default 0)")
     p.add_argument("--threads", type=int, help="torch CPU threads")

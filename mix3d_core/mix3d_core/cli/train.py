@@ -8,38 +8,51 @@ def register(sub) -> None:
     p = sub.add_parser("train", help="train a VLA policy on episode bags (resumable; torchrun = DDP)",
                        description="Config precedence: preset file < --config files < --set < flags. "
                                    "Under torchrun the same command trains with DDP.")
-    p.add_argument("--preset", default="tiny", help="policy + training preset (tiny, full)")
-    p.add_argument("--fusion", help="fusion scheme name (default: the preset's, gated)")
-    p.add_argument("--data", nargs="+", metavar="DIR",
-                   help="folder(s) of episode bags, or bags; several collections train as one dataset")
+    add_config_args(p)
     p.add_argument("--out", help="checkpoint directory (written and overwritten during training)")
-    p.add_argument("--config", action="append", default=[], metavar="FILE",
-                   help="YAML/JSON file of train-config keys (repeatable; later files win)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
-                   help="override one config key, e.g. --set lr_expert=3e-4 --set policy.style=pi")
     p.add_argument("--max-steps", type=int, help="stop after this many optimizer steps")
     p.add_argument("--time-budget", type=float, metavar="MINUTES",
                    help="stop (and checkpoint) after this much wall time")
-    p.add_argument("--vggt", dest="vggt_checkpoint", help="frozen VGGT checkpoint directory")
     p.add_argument("--resume", action="store_true", help="continue the checkpoint in --out")
     p.add_argument("--print-config", action="store_true", help="print the merged config and exit")
     p.set_defaults(func=run)
 
 
+def add_config_args(p) -> None:
+    """The arguments that make a TrainConfig (shared with `mix3d cache-features`)."""
+    p.add_argument("--preset", default="tiny", help="policy + training preset (tiny, full)")
+    p.add_argument("--fusion", help="fusion scheme name (default: the preset's, gated)")
+    p.add_argument("--data", nargs="+", metavar="DIR",
+                   help="folder(s) of episode bags, or bags; several collections train as one dataset")
+    p.add_argument("--config", action="append", default=[], metavar="FILE",
+                   help="YAML/JSON file of train-config keys (repeatable; later files win)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
+                   help="override one config key, e.g. --set lr_expert=3e-4 --set policy.style=pi "
+                        "(frozen features: --set freeze_mllm=true --set feature_cache=true)")
+    p.add_argument("--vggt", dest="vggt_checkpoint", help="frozen VGGT checkpoint directory")
+
+
+def config_from_args(args):
+    """TrainConfig from `add_config_args` arguments (+ train's own flags when present)."""
+    from mix3d_core.train.config import load_config, parse_set
+
+    overrides = parse_set(args.overrides)
+    for flag, key in (("fusion", "fusion"), ("data", "data"), ("out", "out"),
+                      ("max_steps", "max_steps"), ("time_budget", "time_budget_min"),
+                      ("vggt_checkpoint", "vggt_checkpoint")):
+        if getattr(args, flag, None) is not None:
+            overrides[key] = getattr(args, flag)
+    return load_config(args.preset, files=args.config, overrides=overrides,
+                       overrides_source="command line")
+
+
 def run(args) -> int:
     import yaml
 
-    from mix3d_core.train.config import ConfigError, load_config, parse_set
+    from mix3d_core.train.config import ConfigError
 
     try:
-        overrides = parse_set(args.overrides)
-        for flag, key in (("fusion", "fusion"), ("data", "data"), ("out", "out"),
-                          ("max_steps", "max_steps"), ("time_budget", "time_budget_min"),
-                          ("vggt_checkpoint", "vggt_checkpoint")):
-            if getattr(args, flag) is not None:
-                overrides[key] = getattr(args, flag)
-        cfg = load_config(args.preset, files=args.config, overrides=overrides,
-                          overrides_source="command line")
+        cfg = config_from_args(args)
     except ConfigError as exc:
         print(f"mix3d train: {exc}", file=sys.stderr)
         return 2

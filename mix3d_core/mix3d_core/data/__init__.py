@@ -14,6 +14,10 @@ _EXPORTS = {
     "BagWriterConfig": "bag_writer", "EpisodeBagWriter": "bag_writer",
     "BagDataset": "dataset", "DatasetConfig": "dataset", "Stats": "dataset", "collate": "dataset",
     "find_bags": "dataset",
+    "FeatureCacheError": "feature_cache", "feature_hash": "feature_cache",
+    "build_feature_cache": "feature_cache_build",
+    "CachedFeatureDataset": "feature_cache_data", "collate_cached": "feature_cache_data",
+    "open_feature_cache": "feature_cache_data",
 }
 
 __all__ = sorted(_EXPORTS)

@@ -94,6 +94,10 @@ def find_bags(paths: str | Path | Sequence[str | Path]) -> list[Path]:
 
 
 class BagDataset(torch.utils.data.Dataset):
+    # False when the frozen features the images would feed are cached (data.feature_cache_data):
+    # samples then carry no "images" and nothing is decoded
+    load_images: bool = True
+
     def __init__(self, bags: str | Path | Sequence[str | Path], cfg: DatasetConfig | None = None,
                  *, _episodes: list[EpisodeIndex] | None = None) -> None:
         self.cfg = cfg or DatasetConfig()
@@ -161,10 +165,8 @@ class BagDataset(torch.utils.data.Dataset):
     def __getitem__(self, i: int) -> dict:
         e, t = self.locate(i)
         ep = self.episodes[e]
-        views = np.stack([self.frame(e, v, t) for v in range(len(self.cfg.camera_names))])  # [V, H, W, 3]
         actions, mask = self.action_window(e, t)
-        return {
-            "images": torch.from_numpy(views).permute(0, 3, 1, 2).float().div_(255.0),  # [V, 3, H, W]
+        sample = {
             "state": torch.from_numpy(ep.state[t].copy()),                            # [d_s]
             "actions": torch.from_numpy(actions.copy()),                              # [T, d_a]
             "action_mask": torch.from_numpy(mask),                                    # [T]
@@ -172,6 +174,10 @@ class BagDataset(torch.utils.data.Dataset):
             "episode_index": e,
             "frame_index": t,
         }
+        if self.load_images:
+            views = np.stack([self.frame(e, v, t) for v in range(len(self.cfg.camera_names))])  # [V, H, W, 3]
+            sample["images"] = torch.from_numpy(views).permute(0, 3, 1, 2).float().div_(255.0)  # [V, 3, H, W]
+        return sample
 
     # -- corpus-level ---------------------------------------------------------------------------
     def stats(self) -> dict[str, Stats]:
@@ -205,10 +211,12 @@ def collate(samples: Sequence[dict]) -> dict:
     """List of samples -> the policy batch (docs/interfaces.md)."""
     if not samples:
         raise ValueError("collate got an empty list")
-    return {
-        "images": torch.stack([s["images"] for s in samples]),            # [B, V, 3, H, W]
+    batch = {
         "instruction": [s["instruction"] for s in samples],
         "state": torch.stack([s["state"] for s in samples]),              # [B, d_s]
         "actions": torch.stack([s["actions"] for s in samples]),          # [B, T, d_a]
         "action_mask": torch.stack([s["action_mask"] for s in samples]),  # [B, T]
     }
+    if "images" in samples[0]:  # absent when the frozen features are cached (load_images False)
+        batch["images"] = torch.stack([s["images"] for s in samples])    # [B, V, 3, H, W]
+    return batch

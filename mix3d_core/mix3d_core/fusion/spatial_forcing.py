@@ -24,21 +24,10 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from mix3d_core.models.token_positions import sincos_2d
+
 from ._mllm_hooks import MLLMHookScheme, output_hidden
 from .base import Conditioning, FusionConfig, register_fusion
-
-
-def sincos_2d(rows: int, cols: int, dim: int, device=None) -> Tensor:
-    """-> [rows*cols, dim] row-major; half the channels encode the row, half the column."""
-    if dim % 4:
-        raise ValueError(f"sincos_2d needs dim divisible by 4, got {dim}")
-    q = dim // 4
-    freq = torch.exp(-math.log(10000.0) * torch.arange(q, device=device, dtype=torch.float32) / q)  # [q]
-    r = torch.arange(rows, device=device, dtype=torch.float32)[:, None] * freq  # [rows, q]
-    c = torch.arange(cols, device=device, dtype=torch.float32)[:, None] * freq  # [cols, q]
-    er = torch.cat([r.sin(), r.cos()], dim=-1)[:, None].expand(rows, cols, 2 * q)
-    ec = torch.cat([c.sin(), c.cos()], dim=-1)[None].expand(rows, cols, 2 * q)
-    return torch.cat([er, ec], dim=-1).reshape(rows * cols, dim)  # [rows*cols, dim]
 
 
 def geo_on_visual_grid(geo: Tensor, num_views: int, grid: tuple[int, int]) -> Tensor:

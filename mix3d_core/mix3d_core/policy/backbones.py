@@ -35,9 +35,12 @@ class GeometryEncoder(nn.Module):
     def out_dim(self) -> int:
         return self.config.feature_dim
 
+    def grid_side(self, image_size: int) -> int:
+        """Patches per side of a square view of `image_size` px (after the resize in forward)."""
+        return self._side(image_size) // self.config.patch_size
+
     def tokens_per_view(self, image_size: int) -> int:
-        side = self._side(image_size)
-        return (side // self.config.patch_size) ** 2
+        return self.grid_side(image_size) ** 2
 
     def _side(self, n: int) -> int:
         p = self.config.patch_size

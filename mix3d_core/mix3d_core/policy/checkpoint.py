@@ -66,9 +66,45 @@ def load_config(path: str | Path) -> PolicyConfig:
     if ver != VERSION:
         raise ValueError(f"'{root / CONFIG_FILE}' has version {ver}, this mix3d reads {VERSION}")
     try:
+        check_config_fields(raw)
         return PolicyConfig.from_dict(raw)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"invalid policy config in '{root / CONFIG_FILE}': {exc}") from exc
+
+
+# JSON value types per annotation of PolicyConfig / ActionExpertConfig fields (postponed
+# annotations are strings); fields not listed are checked by the configs themselves.
+_JSON_TYPES = {"int": (int,), "float": (int, float), "bool": (bool,), "str": (str,),
+               "int | None": (int, type(None)), "str | None": (str, type(None)),
+               "tuple[str, ...]": (list, tuple), "dict[str, Any]": (dict,)}
+# sections a saved checkpoint always has: without them a config silently means "defaults"
+_REQUIRED = ("expert", "fusion", "vggt", "mllm", "camera_names", "action_names")
+
+
+def check_config_fields(raw: dict) -> None:
+    """Type-check a checkpoint's config dict field by field, naming the field: a wrong type used
+    to surface deep inside the model as e.g. "'<' not supported between 'str' and 'int'"."""
+    import dataclasses
+
+    from mix3d_core.models.action_expert import ActionExpertConfig
+
+    missing = [k for k in _REQUIRED if k not in raw]
+    if missing:
+        raise ValueError(f"config lacks the section(s) {missing} (a checkpoint saved by mix3d has them)")
+    if not isinstance(raw["expert"], dict):
+        raise ValueError(f'"expert" must be an object, got {raw["expert"]!r}')
+    for cls, d, prefix in ((PolicyConfig, raw, ""), (ActionExpertConfig, raw["expert"], "expert.")):
+        fields = {f.name: f.type for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - set(fields))
+        if unknown:
+            raise ValueError(f"unknown field(s) {[prefix + k for k in unknown]}")
+        for name, value in d.items():
+            want = _JSON_TYPES.get(str(fields[name]))
+            if want is None:
+                continue
+            bad_bool = isinstance(value, bool) and bool not in want  # JSON true is not a number here
+            if bad_bool or not isinstance(value, want):
+                raise ValueError(f'"{prefix}{name}": expected {fields[name]}, got {json.dumps(value)}')
 
 
 def load_policy(path: str | Path, map_location: str | torch.device = "cpu"):

@@ -1,7 +1,7 @@
 """PolicyConfig: one frozen, validated dataclass for the whole VLA policy, with presets.
 
 Presets:
-- `tiny`: tiny VGGT + tiny Qwen3-VL + 4-block DiT, 2 views at 112x112, whole policy < 10 M
+- `tiny`: tiny VGGT + tiny Qwen3-VL + 4-block DiT, 2 views at 224x224, whole policy < 10 M
   parameters, trains and runs on CPU. VGGT weights from `vggt_path` (a geometry-pretrained tiny
   VGGT checkpoint) or random init with a warning when None.
 - `full`: VGGT-1B (weights via `load_vggt(vggt_path)`) + Qwen3-VL-4B (`mllm_path`) + DiT as in
@@ -17,6 +17,7 @@ from mix3d_core.fusion.base import FusionConfig
 from mix3d_core.fusion.corruption import CORRUPTIONS
 from mix3d_core.models.action_expert import ActionExpertConfig
 from mix3d_core.models.mllm.config import MLLMConfig
+from mix3d_core.models.token_positions import POSITION_CODES
 from mix3d_core.models.vggt.vggt import VGGTConfig
 
 from .normalization import MODES
@@ -39,6 +40,10 @@ class PolicyConfig:
     vggt_trainable: fine-tune VGGT (paper ablation (a)); default frozen and in eval mode.
     geo_corruption: inference-time VGGT corruption (`none`, `zero`, `noise`; ablation (b)).
     norm_mode: state/action normalisation (`mean_std` or `min_max`, see policy.normalization).
+    geo_position: position code added to the VGGT tokens before fusion (`none`, or `sincos`:
+        fixed 2D sin-cos of patch row / column + a learned view embedding; see
+        `mix3d_core.models.token_positions` for why the tiny VGGT needs it and VGGT-1B does not).
+        The field's default is `none` so checkpoints saved before it existed load unchanged.
     """
 
     expert: ActionExpertConfig = field(default_factory=ActionExpertConfig.tiny)
@@ -58,6 +63,7 @@ class PolicyConfig:
     control_dt: float = 0.2
     geo_corruption: str = "none"
     norm_mode: str = "mean_std"
+    geo_position: str = "none"
     preset: str = "custom"
 
     def __post_init__(self) -> None:
@@ -69,6 +75,8 @@ class PolicyConfig:
             raise ValueError(f"PolicyConfig.style must be one of {STYLES}, got '{self.style}'")
         if self.geo_corruption not in CORRUPTIONS:
             raise ValueError(f"PolicyConfig.geo_corruption must be one of {CORRUPTIONS}, got '{self.geo_corruption}'")
+        if self.geo_position not in POSITION_CODES:
+            raise ValueError(f"PolicyConfig.geo_position must be one of {POSITION_CODES}, got '{self.geo_position}'")
         if self.norm_mode not in MODES:
             raise ValueError(f"PolicyConfig.norm_mode must be one of {MODES}, got '{self.norm_mode}'")
         if self.sparse_k < 0:
@@ -141,7 +149,7 @@ class PolicyConfig:
             expert_kw.setdefault("extra_cross_attn", True)
         base = dict(
             expert=ActionExpertConfig.tiny(**expert_kw), vggt=VGGTConfig.tiny().to_dict(),
-            mllm=MLLMConfig.tiny().to_dict(), image_size=112, preset="tiny",
+            mllm=MLLMConfig.tiny().to_dict(), image_size=224, geo_position="sincos", preset="tiny",
         )
         base.update(kw)
         return cls(**base)

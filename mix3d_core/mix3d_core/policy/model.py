@@ -19,6 +19,8 @@ from torch import Tensor, nn
 
 from mix3d_core.fusion import Conditioning, FusionScheme, build_fusion, corrupt_geometry
 from mix3d_core.models.action_expert import ActionExpert
+from mix3d_core.models.mllm.encoder import MLLMOutput
+from mix3d_core.models.token_positions import GeoPositionCode
 
 from .backbones import GeometryEncoder, build_mllm
 from .config import PolicyConfig
@@ -56,6 +58,12 @@ class VLAPolicy(nn.Module):
             raise ValueError(
                 f"fusion '{config.fusion}' feeds a second context: set expert.extra_cross_attn=True"
             )
+        # fixed row / column code + learned view embedding on the VGGT tokens (tiny preset; the
+        # why is in models/token_positions.py); applied in _condition, after any cached or
+        # node-computed `geometry()` output, so caches and the geometry stage hold raw tokens
+        self.geo_position = (GeoPositionCode(config.num_views, self.vggt.grid_side(config.image_size),
+                                             self.vggt.out_dim)
+                             if config.geo_position == "sincos" else None)
         self.expert = ActionExpert(config.expert)
         self.action_norm = Normalizer(config.expert.action_dim, config.norm_mode)
         self.state_norm = Normalizer(config.expert.state_dim, config.norm_mode)
@@ -98,9 +106,14 @@ class VLAPolicy(nn.Module):
         return next(self.expert.parameters()).device
 
     def _check_obs(self, obs: dict[str, Any]) -> None:
-        for key in ("images", "instruction", "state"):
+        # a training batch from the feature cache (mix3d_core.data.feature_cache) may carry the
+        # frozen features instead of the images they come from
+        cached = "mllm_layers" in obs and ("geo" in obs or not self.needs_geometry())
+        for key in ("instruction", "state") if cached else ("images", "instruction", "state"):
             if key not in obs:
                 raise KeyError(f"observation is missing '{key}' (has {sorted(obs)})")
+        if "images" not in obs:
+            return
         imgs = obs["images"]
         if imgs.dim() != 5 or imgs.shape[1] != self.config.num_views or imgs.shape[2] != 3:
             raise ValueError(
@@ -126,10 +139,28 @@ class VLAPolicy(nn.Module):
         with torch.no_grad():
             return self.vggt(images)
 
-    def _condition(self, obs: dict[str, Any], geo: Tensor | None) -> Conditioning:
+    def _condition(self, obs: dict[str, Any], geo: Tensor | None,
+                   mllm_out: MLLMOutput | None = None) -> Conditioning:
+        if geo is not None and self.geo_position is not None:
+            geo = self.geo_position(geo)  # [B, V*P, 2C]
         self.fusion.begin(geo)
-        out = self.mllm.encode(obs["images"], list(obs["instruction"]), num_layers=self.config.cond_layers)
+        out = mllm_out if mllm_out is not None else self.mllm.encode(
+            obs["images"], list(obs["instruction"]), num_layers=self.config.cond_layers)
         return self.fusion.fuse(out, geo)
+
+    def _cached_mllm(self, batch: dict[str, Any]) -> MLLMOutput | None:
+        """The frozen MLLM's output rebuilt from a feature-cache batch (None if not cached)."""
+        if "mllm_layers" not in batch:
+            return None
+        dtype = next(self.mllm.parameters()).dtype  # the states the live MLLM would hand fuse()
+        layers = batch["mllm_layers"].to(dtype)  # [B, N, L, D]
+        if layers.shape[1] != self.config.cond_layers:
+            raise ValueError(f"cached MLLM states hold {layers.shape[1]} layers, the policy "
+                             f"conditions on {self.config.cond_layers}")
+        stack = list(layers.unbind(1))  # N x [B, L, D]
+        return MLLMOutput(stack[-1], stack, batch["mllm_mask"], batch["mllm_visual_mask"],
+                          batch["mllm_inserted_mask"], int(batch["mllm_num_views"]),
+                          tuple(batch["mllm_visual_grid"]))
 
     @torch.no_grad()
     def encode(self, obs: dict[str, Any], geo: Tensor | None = None) -> Conditioning:
@@ -167,12 +198,18 @@ class VLAPolicy(nn.Module):
                      tau: Tensor | None = None) -> Tensor:
         """Flow-matching action loss + the scheme's weighted aux losses (scalar). The parts are
         in `self.last_losses` ({"action", <aux names>, "total"}). `noise` [B, T, d_a] / `tau` [B]
-        fix the flow sample (default: fresh N(0, I) noise and tau ~ Beta)."""
+        fix the flow sample (default: fresh N(0, I) noise and tau ~ Beta). A batch from the
+        feature cache may carry ``geo`` (raw VGGT tokens) and ``mllm_layers`` + masks (frozen
+        MLLM states): they stand in for running those backbones on ``images``."""
         self._check_obs(batch)
         for key in ("actions",):
             if key not in batch:
                 raise KeyError(f"training batch is missing '{key}'")
-        cond = self._condition(batch, self.geometry(batch["images"]))
+        if batch.get("geo") is not None and self.needs_geometry():
+            geo = batch["geo"].float()  # [B, V*P, 2C] cached raw tokens, stored fp16
+        else:
+            geo = self.geometry(batch["images"]) if "images" in batch else None  # _check_obs: unused
+        cond = self._condition(batch, geo, self._cached_mllm(batch))
         actions = self.action_norm.normalize(batch["actions"].float())
         state = self.state_norm.normalize(batch["state"].float())
         action_loss = self.expert.loss(actions, state, cond, batch.get("action_mask"), noise=noise, tau=tau)

@@ -61,6 +61,12 @@ class TrainConfig:
     # input pipeline
     num_workers: int = 2
     prefetch_factor: int = 4
+    # frozen features (docs/training.md, "Frozen-feature cache")
+    freeze_mllm: bool = False             # GR00T N1.5-style frozen VLM: MLLM weights fixed, eval mode
+    feature_cache: bool = False           # read VGGT tokens (and the MLLM states if freeze_mllm)
+                                          # from <data>/.mix3d_features, building missing shards
+    rebuild_feature_cache: bool = False   # recompute this policy's cache; without it a cache of
+                                          # another VGGT / MLLM / preprocessing hash is refused
     # multi-process
     distributed: str = "auto"             # auto = DDP iff launched by torchrun with WORLD_SIZE > 1
     deepspeed_config: str = ""            # ZeRO-2 JSON (docs/deepspeed_zero2.json)
@@ -91,6 +97,8 @@ class TrainConfig:
         if self.distributed not in DISTRIBUTED:
             raise ConfigError(
                 f"train config: distributed must be one of {DISTRIBUTED}, got {self.distributed!r}")
+        if self.rebuild_feature_cache and not self.feature_cache:
+            raise ConfigError("train config: rebuild_feature_cache=true needs feature_cache=true")
         if self.distributed == "deepspeed" and not self.deepspeed_config:
             raise ConfigError("train config: distributed=deepspeed needs deepspeed_config (a JSON path)")
 

@@ -11,6 +11,12 @@ Ground truth follows VGGT's training convention:
   centre, and depth, point maps and camera translations are divided by it;
 - pose encoding "absT_quaR_FoV": [t (3), quaternion xyzw with w >= 0 (4), fov_h, fov_w].
 
+Object ground truth (for the object-centric head, `object_targets`): MuJoCo's segmentation
+render as one uint8 object label per pixel (`sim_bridge.cameras`: i + 1 = `object_names[i]`,
+0 = none; 1 byte a pixel instead of a float mask per object), the world position of every object
+body (NaN for objects parked off the table) and the cameras' world poses, so that object centres
+can be projected into any view and predictions lifted back to world x/y.
+
 Renders are cached as `.npz` (plain arrays, loaded with allow_pickle=False); a cache whose stored
 generation settings differ from the requested ones is re-rendered.
 """
@@ -32,11 +38,14 @@ from tqdm import tqdm
 
 logger = logging.getLogger(__name__)
 
-CACHE_VERSION = 1
-# Arrays of a render set (one .npz), N samples x S cameras: images uint8 [N, S, H, W, 3], depth
-# float32 [N, S, H, W] metres, K [N, S, 3, 3], T_first_cam [N, S, 4, 4] (camera -> first camera,
-# metres), pose_enc [N, S, 9] (normalised), scale [N] metres, seeds / steps / task_ids [N].
-ARRAY_KEYS = ("images", "depth", "K", "T_first_cam", "pose_enc", "scale", "seeds", "steps", "task_ids")
+CACHE_VERSION = 2  # 2: segmentation, object positions and world camera poses
+# Arrays of a render set (one .npz), N samples x S cameras, O objects: images uint8 [N, S, H, W, 3],
+# depth float32 [N, S, H, W] metres, K [N, S, 3, 3], T_first_cam [N, S, 4, 4] (camera -> first
+# camera, metres), pose_enc [N, S, 9] (normalised), scale [N] metres, seeds / steps / task_ids [N],
+# seg uint8 [N, S, H, W] (object label), T_world_cam [N, S, 4, 4] (camera -> world), obj_world
+# float32 [N, O, 3] (body origins in the world frame, NaN = parked), object_names str [O].
+ARRAY_KEYS = ("images", "depth", "K", "T_first_cam", "pose_enc", "scale", "seeds", "steps", "task_ids",
+              "seg", "T_world_cam", "obj_world", "object_names")
 
 
 @dataclass(frozen=True)
@@ -128,6 +137,7 @@ def camera_targets(depth: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray,
 
 def render_set(spec: RenderSpec, progress: bool = True) -> dict[str, np.ndarray]:
     """Render `spec.num` multi-view samples in the sim (episode e uses sim seed spec.seed_base + e)."""
+    from sim_bridge.cameras import OBJECT_LABELS, CameraRig
     from sim_bridge.config import SimConfig
     from sim_bridge.env import SimEnv
     from sim_bridge.tasks import TASKS
@@ -137,21 +147,32 @@ def render_set(spec: RenderSpec, progress: bool = True) -> dict[str, np.ndarray]
     if unknown:
         raise ValueError(f"RenderSpec.tasks: unknown tasks {unknown}; choose from {sorted(TASKS)}")
     n_steps = spec.snapshot_every * spec.snapshots_per_episode
+    # The env renders nothing (the expert reads only the end-effector pose): a rig of our own renders
+    # RGB, depth and labels at the snapshots alone, not at every expert step (4x fewer renders at
+    # snapshot_every=4; rendering dominates at 224 px). The expert generator is paused at each
+    # yield, so env.data is the snapshot's instant, the one SimEnv would have rendered.
     cfg = SimConfig(image_width=spec.img_size, image_height=spec.img_size, cameras=spec.cameras,
-                    render_depth=True, terminate_on_success=False, max_steps=n_steps + spec.snapshot_every)
+                    render=False, terminate_on_success=False, max_steps=n_steps + spec.snapshot_every)
     env = SimEnv(cfg)
-    out: dict[str, list] = {k: [] for k in ARRAY_KEYS}
+    rig = CameraRig(env.model, env.index.camera_ids, spec.cameras, spec.img_size, spec.img_size,
+                    depth=True, shadows=cfg.shadows, segmentation=True)
+    out: dict[str, list] = {k: [] for k in ARRAY_KEYS if k != "object_names"}
     bar = tqdm(total=spec.num, desc=f"renders (seeds {spec.seed_base}+)", disable=not progress, unit="scene")
     try:
         shots = expert_snapshots(env, tasks, spec.seed_base, spec.snapshots_per_episode, spec.snapshot_every,
                                  spec.action_noise)
-        for obs, seed, step, task_index in itertools.islice(shots, spec.num):
-            _append(out, obs, spec, seed, step, task_index)
+        for _, seed, step, task_index in itertools.islice(shots, spec.num):
+            images, depth = rig.render(env.data)
+            _append(out, images, depth, rig.camera_models(env.data), rig.render_segmentation(env.data), spec,
+                    seed, step, task_index)
+            out["obj_world"].append(np.array([env.object_position(n) if n in env.active_objects
+                                              else np.full(3, np.nan) for n in OBJECT_LABELS], np.float32))
             bar.update(1)
     finally:
         bar.close()
+        rig.close()
         env.close()
-    return {k: np.stack(v) for k, v in out.items()}
+    return {**{k: np.stack(v) for k, v in out.items()}, "object_names": np.array(OBJECT_LABELS)}
 
 
 def expert_snapshots(env, tasks: Sequence[str], seed_base: int, per_episode: int, every: int,
@@ -180,15 +201,18 @@ def expert_snapshots(env, tasks: Sequence[str], seed_base: int, per_episode: int
             obs = env.step(action).observation
 
 
-def _append(out: dict[str, list], obs, spec: RenderSpec, seed: int, step: int, task_id: int) -> None:
+def _append(out: dict[str, list], images: dict, depths: dict, cameras: dict, seg: dict, spec: RenderSpec,
+            seed: int, step: int, task_id: int) -> None:
     names = spec.cameras
-    depth = np.stack([obs.depth[n] for n in names]).astype(np.float32)  # [S, H, W]
-    K = np.stack([obs.cameras[n].K for n in names])  # [S, 3, 3]
-    T = np.stack([obs.cameras[n].T_world_cam for n in names])  # [S, 4, 4]
+    depth = np.stack([depths[n] for n in names]).astype(np.float32)  # [S, H, W]
+    K = np.stack([cameras[n].K for n in names])  # [S, 3, 3]
+    T = np.stack([cameras[n].T_world_cam for n in names])  # [S, 4, 4]
     T_first, pose, scale = camera_targets(depth, K, T, spec.max_depth)
-    out["images"].append(np.stack([obs.images[n] for n in names]))  # [S, H, W, 3] uint8
+    out["images"].append(np.stack([images[n] for n in names]))  # [S, H, W, 3] uint8
+    out["seg"].append(np.stack([seg[n] for n in names]))  # [S, H, W] uint8
     out["depth"].append(depth)
     out["K"].append(K.astype(np.float32))
+    out["T_world_cam"].append(T.astype(np.float32))
     out["T_first_cam"].append(T_first)
     out["pose_enc"].append(pose)
     out["scale"].append(np.float32(scale))

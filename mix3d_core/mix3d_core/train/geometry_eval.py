@@ -9,6 +9,14 @@ prediction and ground truth by the sample's scene scale (abs-rel is unchanged by
 - `train_mean_map`: the per-pixel mean training depth map of that camera (the layout prior).
 Camera poses are compared with the training-set mean pose encoding of each camera, point maps
 with the per-pixel training mean point map.
+
+Objects (`evaluate_objects`, the object head of `object_targets`), on one view (the primary):
+- centre error in cm of world x/y: the heatmap's soft-argmax pixel, lifted to the world by
+  intersecting its camera ray with the horizontal plane at the object's true centre height (so
+  the error is the image localisation alone, not a height guess), against the true body x/y;
+  baseline `train_mean_xy`: the object's mean training x/y (where that object is on average);
+- per-patch mask soft IoU (sum min / sum max of predicted and true covered fractions, per object
+  class, then averaged over classes) against `train_mean_map`, the per-patch training mean mask.
 """
 from __future__ import annotations
 
@@ -23,6 +31,7 @@ from mix3d_core.models.vggt import VGGT
 
 from .geometry_data import make_batch
 from .geometry_losses import DepthErrorMeter, quat_angle_deg
+from .object_targets import ObjectHead, forward_with_tokens, object_targets, pixel_to_plane_xy, soft_argmax
 
 
 def _chunks(n: int, size: int):
@@ -84,15 +93,16 @@ def evaluate(model: VGGT, train: dict[str, np.ndarray], heldout: dict[str, np.nd
         b = make_batch(heldout, idx, max_depth)
         pred = model(b["images"])
         gt, m, sc = b["depth"], b["mask"], b["scale"]
-        pd = pred["depth"][..., 0]  # [B, S, H, W]
         mf = m.float()
         img_mean = (gt * mf).sum((2, 3)) / mf.sum((2, 3)).clamp(min=1)  # [B, S]
-        depth["model"].update(pd, gt, m, sc)
+        if "depth" in pred:  # (a config without a depth head still gets its baselines)
+            pd = pred["depth"][..., 0]  # [B, S, H, W]
+            depth["model"].update(pd, gt, m, sc)
+            for v in range(s):
+                by_cam[v].update(pd[:, v:v + 1], gt[:, v:v + 1], m[:, v:v + 1], sc)
         depth["per_image_mean"].update(img_mean[..., None, None].expand_as(gt), gt, m, sc)
         depth["train_mean"].update(stats["depth"][None, :, None, None].expand_as(gt), gt, m, sc)
         depth["train_mean_map"].update(stats["depth_map"][None].expand_as(gt), gt, m, sc)
-        for v in range(s):
-            by_cam[v].update(pd[:, v:v + 1], gt[:, v:v + 1], m[:, v:v + 1], sc)
         if "pose_enc" in pred:
             pose["model"].update(pred["pose_enc"], b["pose_enc"])
         pose["train_mean"].update(stats["pose_enc"][None].expand_as(b["pose_enc"]), b["pose_enc"])
@@ -103,10 +113,75 @@ def evaluate(model: VGGT, train: dict[str, np.ndarray], heldout: dict[str, np.nd
         pts["train_mean_map"][1] += int(m.sum())
     cams = [str(c) for c in range(s)]
     return {
-        "depth": {k: v.result() for k, v in depth.items()},
-        "depth_model_by_camera": {c: mtr.result() for c, mtr in zip(cams, by_cam)},
+        "depth": {k: v.result() for k, v in depth.items() if v.n},
+        "depth_model_by_camera": {c: mtr.result() for c, mtr in zip(cams, by_cam) if mtr.n},
         "camera": {k: v.result() for k, v in pose.items() if v.n},
         "points_l2_normalised": {k: v[0] / v[1] for k, v in pts.items() if v[1]},
+    }
+
+
+def _per_object(total: Tensor, count: Tensor, names: list[str]) -> dict[str, Any]:
+    """Sums / counts [O] over (sample, object) pairs -> pooled mean, count and per-object means."""
+    n = int(count.sum())
+    return {"mean": float(total.sum() / n) if n else None, "count": n,
+            "by_object": {name: float(t / c) for name, t, c in zip(names, total, count) if c > 0}}
+
+
+@torch.no_grad()
+def evaluate_objects(model: VGGT, head: ObjectHead, train: dict[str, np.ndarray], heldout: dict[str, np.ndarray],
+                     view: int, patch: int, sigma: float, min_pixels: int, batch_size: int = 4) -> dict[str, Any]:
+    """Object-head errors on view `view` of render set `heldout` against training-set baselines
+    (module doc); an object counts where it is present in that view (`object_targets`)."""
+    model.eval()
+    head.eval()
+    names = [str(x) for x in heldout["object_names"]]
+    o = len(names)
+    xy_sum, xy_n = torch.zeros(o, 2, dtype=torch.float64), torch.zeros(o, dtype=torch.float64)
+    frac_sum = None
+    for idx in _chunks(len(train["seeds"]), 16):
+        t = object_targets(train, idx, patch, sigma, min_pixels)
+        pres = t["present"][:, view]  # [B, O]
+        xy_sum += (torch.nan_to_num(t["obj_world"][..., :2]) * pres[..., None]).sum(0).double()
+        xy_n += pres.sum(0).double()
+        f = t["frac"][:, view].sum(0).double()  # [P, O]
+        frac_sum = f if frac_sum is None else frac_sum + f
+    mean_xy = (xy_sum / xy_n.clamp(min=1)[:, None]).float()  # [O, 2]
+    mean_frac = (frac_sum / len(train["seeds"])).float()  # [P, O]
+    err = {k: torch.zeros(o, dtype=torch.float64) for k in ("model", "train_mean_xy", "px", "n")}
+    iou = {k: torch.zeros(2, o, dtype=torch.float64) for k in ("model", "train_mean_map")}  # (min, max) sums
+    h, w = heldout["seg"].shape[-2:]
+    for idx in _chunks(len(heldout["seeds"]), batch_size):
+        b = make_batch(heldout, idx, max_depth=float("inf"))
+        _, tokens = forward_with_tokens(model, b["images"])
+        mask_logits, centre_logits = head(tokens[:, view])  # [B, P, O]
+        t = object_targets(heldout, idx, patch, sigma, min_pixels)
+        pres = t["present"][:, view] & (xy_n > 0)[None]  # an object never seen in training has no baseline
+        uv = soft_argmax(centre_logits, h, w, patch)  # [B, O, 2]
+        K = torch.from_numpy(heldout["K"][idx, view]).float()[:, None].expand(-1, o, -1, -1)
+        T = torch.from_numpy(heldout["T_world_cam"][idx, view]).float()[:, None].expand(-1, o, -1, -1)
+        world = torch.nan_to_num(t["obj_world"])  # [B, O, 3]
+        pred_xy = pixel_to_plane_xy(uv, K, T, world[..., 2])
+        pf = pres.double()
+        err["model"] += ((pred_xy - world[..., :2]).norm(dim=-1).nan_to_num(1e3) * 100 * pf).sum(0)
+        err["train_mean_xy"] += ((mean_xy[None] - world[..., :2]).norm(dim=-1) * 100 * pf).sum(0)
+        err["px"] += ((uv - t["centre_px"][:, view]).norm(dim=-1).nan_to_num(0.0) * pf).sum(0)
+        err["n"] += pf.sum(0)
+        f = t["frac"][:, view]  # [B, P, O]
+        for key, pred in (("model", mask_logits.sigmoid()), ("train_mean_map", mean_frac[None].expand_as(f))):
+            iou[key][0] += torch.minimum(pred, f).sum((0, 1)).double()
+            iou[key][1] += torch.maximum(pred, f).sum((0, 1)).double()
+
+    def soft_iou(key: str) -> dict[str, Any]:
+        inter, union = iou[key]
+        by = {name: float(i / u) for name, i, u in zip(names, inter, union) if u > 0}
+        return {"mean": float(np.mean(list(by.values()))) if by else None, "by_object": by}
+
+    return {
+        "view": view, "object_names": names, "patch_size": patch,
+        "centre_xy_err_cm": {"model": _per_object(err["model"], err["n"], names),
+                             "train_mean_xy": _per_object(err["train_mean_xy"], err["n"], names)},
+        "centre_px_err_model": _per_object(err["px"], err["n"], names),
+        "mask_soft_iou": {"model": soft_iou("model"), "train_mean_map": soft_iou("train_mean_map")},
     }
 
 

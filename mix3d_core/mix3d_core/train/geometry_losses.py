@@ -10,6 +10,7 @@ Objective (VGGT paper section 3.3 / the official `training/loss.py`):
   (1 - valid_range) share of per-pixel errors as outliers;
 - L_grad: confidence-weighted L1 of spatial gradients of the error, over 3 scales (the official
   depth "grad" loss; used for the point map too instead of the official normal loss).
+The object-centric auxiliary loss (not VGGT's) is in `object_targets`; its weights live here.
 """
 from __future__ import annotations
 
@@ -30,9 +31,13 @@ class LossWeights:
     huber_delta: float = 0.1  # near-L1 like the official code, but smooth at 0 as the paper's Huber
     valid_range: float = 0.98  # quantile of per-pixel errors kept
     grad_scales: int = 3  # 0 disables the gradient loss
+    # object-centric head (`object_targets`): weight of its (centre + object_mask * mask) loss;
+    # 0 trains no object head
+    object: float = 1.0
+    object_mask: float = 1.0
 
     def __post_init__(self) -> None:
-        for name in ("camera", "depth", "point", "alpha"):
+        for name in ("camera", "depth", "point", "alpha", "object", "object_mask"):
             if getattr(self, name) < 0:
                 raise ValueError(f"LossWeights.{name} must be >= 0, got {getattr(self, name)}")
         if not 0 < self.pose_gamma <= 1 or self.huber_delta <= 0:

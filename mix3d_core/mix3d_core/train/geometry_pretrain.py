@@ -5,14 +5,23 @@ checkpoint instead: VGGT trained with its own supervision (camera pose encoding,
 maps with aleatoric confidence; `geometry_losses`) on renders of the sim's two cameras
 (`geometry_data`). With real weights this step is skipped and `load_vggt` is used directly.
 
+Jointly, an object-centric head (`object_targets`) on the aggregator's last-layer patch tokens,
+the tokens the policy reads, learns per-patch masks and centre heatmaps of every sim object from
+MuJoCo's segmentation render (`loss.object` weights it; 0 trains none): geometry alone does not
+make the tokens say where the task objects are.
+
 Outputs in `out`: `model.safetensors` + `config.json` (`save_vggt`, loadable by `load_vggt(out)`),
-`metrics.json` (loss curve, held-out errors against trivial baselines), `pretrain_config.json`,
+`object_head.safetensors` + `object_head.json` (`load_object_head(out)`; unknown to `load_vggt`),
+`metrics.json` (loss curve, held-out depth / camera / point-map errors and object centre / mask
+errors against trivial baselines, `geometry_eval`), `pretrain_config.json`,
 `depth_predictions.png`, and the render caches `renders-*.npz`.
 
 The defaults (tiny VGGT, 256 training renders, batch 4, 1500 steps, AdamW 1e-3 warm-up + cosine)
-are the checkpoint recipe for the shipped tiny policy: ~930 CPU-seconds of training (one thread;
-about 10 minutes on 2 free cores) plus ~1 minute of rendering, reaching held-out depth abs-rel
-0.089 against 0.84 for the per-image mean depth and 0.127 for the per-camera mean depth map.
+were the checkpoint recipe at 112 px: ~930 CPU-seconds of training (one thread), held-out depth
+abs-rel 0.089 against 0.84 for the per-image mean depth and 0.127 for the per-camera mean depth
+map. At the tiny config's 224 px a step costs ~4x that (~1.1-1.4 CPU-seconds, batch 4, two views,
+object head included; the full-resolution DPT heads dominate), so a full run is budgeted in time
+(`--time-budget`; the LR schedule follows it) over more renders (docs/training.md).
 On a machine shared with other jobs, `--threads 1` is faster than 2 contended threads.
 """
 from __future__ import annotations
@@ -33,8 +42,10 @@ from tqdm import tqdm
 from mix3d_core.models.vggt import VGGT, VGGTConfig, save_vggt
 
 from .geometry_data import RenderSpec, load_or_render, make_batch
-from .geometry_eval import evaluate, write_depth_png
+from .geometry_eval import evaluate, evaluate_objects, write_depth_png
 from .geometry_losses import LossWeights, vggt_loss
+from .object_targets import (HEAD_CONFIG, HEAD_WEIGHTS, ObjectHead, forward_with_tokens, object_loss, object_targets,
+                             save_object_head)
 
 logger = logging.getLogger(__name__)
 
@@ -68,6 +79,12 @@ class GeometryPretrainConfig:
     log_every: int = 10
     eval_batch_size: int = 4
     png_samples: int = 3  # held-out samples drawn in depth_predictions.png; 0 = no PNG
+    # object head targets (`object_targets`; its loss weights are loss.object / loss.object_mask)
+    object_sigma: float = 1.0  # centre heatmap Gaussian sigma, in patches
+    object_min_pixels: int = 4  # an object with fewer labelled pixels in a view is absent from it
+    # "bf16": forward under CPU/CUDA bf16 autocast (losses in fp32). On CPUs with AMX (Sapphire
+    # Rapids) a 224 px tiny-VGGT step is ~2.6x faster than fp32; weights and optimizer stay fp32.
+    precision: str = "fp32"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "cameras", tuple(self.cameras))
@@ -79,7 +96,10 @@ class GeometryPretrainConfig:
         except (TypeError, ValueError) as err:
             raise ValueError(f"GeometryPretrainConfig.vggt: {err}") from err
         object.__setattr__(self, "vggt", vcfg.to_dict())
-        for name in ("lr", "weight_decay", "warmup_frac", "grad_clip", "action_noise", "max_depth"):
+        if self.precision not in ("fp32", "bf16"):
+            raise ValueError(f"GeometryPretrainConfig.precision must be 'fp32' or 'bf16', got {self.precision!r}")
+        for name in ("lr", "weight_decay", "warmup_frac", "grad_clip", "action_noise", "max_depth",
+                     "object_sigma"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise ValueError(f"GeometryPretrainConfig.{name} must be a number, got {value!r}")
@@ -96,6 +116,9 @@ class GeometryPretrainConfig:
             raise ValueError(f"GeometryPretrainConfig.time_budget_min must be > 0 minutes, got {self.time_budget_min}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"GeometryPretrainConfig.seed must be >= 0, got {self.seed}")
+        if self.object_sigma <= 0 or isinstance(self.object_min_pixels, bool) or \
+                not isinstance(self.object_min_pixels, int) or self.object_min_pixels < 1:
+            raise ValueError("GeometryPretrainConfig: object_sigma must be > 0 and object_min_pixels an int >= 1")
         if self.png_samples < 0:
             raise ValueError(f"GeometryPretrainConfig.png_samples must be >= 0, got {self.png_samples}")
         for name in ("renders", "heldout"):
@@ -105,7 +128,7 @@ class GeometryPretrainConfig:
 
     @classmethod
     def tiny(cls, **overrides) -> "GeometryPretrainConfig":
-        """Tiny VGGT at 112x112 on CPU; the defaults are the shipped-checkpoint recipe (module doc)."""
+        """Tiny VGGT (`VGGTConfig.tiny()`, 224 px) on CPU, with the module doc's default recipe."""
         return cls(**overrides)
 
     @classmethod
@@ -118,6 +141,11 @@ class GeometryPretrainConfig:
     @property
     def vggt_config(self) -> VGGTConfig:
         return VGGTConfig.from_dict(self.vggt)
+
+    @property
+    def primary_view(self) -> int:
+        """Index in `cameras` of the view the object metrics are reported for."""
+        return self.cameras.index("primary") if "primary" in self.cameras else 0
 
     def render_spec(self, split: str) -> RenderSpec:
         if split not in ("train", "heldout"):
@@ -161,25 +189,39 @@ def lr_factor(progress: float, warmup_frac: float) -> float:
     return 0.5 * (1.0 + math.cos(math.pi * (p - warmup_frac) / (1.0 - warmup_frac)))
 
 
-def _optimizer(model: torch.nn.Module, cfg: GeometryPretrainConfig) -> torch.optim.AdamW:
+def _optimizer(params: list[torch.nn.Parameter], cfg: GeometryPretrainConfig) -> torch.optim.AdamW:
     # No decay on norms, biases, tokens and embeddings-as-vectors: the usual ViT recipe.
-    decay = [p for p in model.parameters() if p.requires_grad and p.ndim >= 2]
-    rest = [p for p in model.parameters() if p.requires_grad and p.ndim < 2]
+    decay = [p for p in params if p.requires_grad and p.ndim >= 2]
+    rest = [p for p in params if p.requires_grad and p.ndim < 2]
     return torch.optim.AdamW([{"params": decay, "weight_decay": cfg.weight_decay},
                               {"params": rest, "weight_decay": 0.0}], lr=cfg.lr)
 
 
+def _fp32(tree):
+    """Floating tensors of a (dict / tuple of) model output(s) cast to fp32."""
+    if isinstance(tree, dict):
+        return {k: _fp32(v) for k, v in tree.items()}
+    if isinstance(tree, (tuple, list)):
+        return type(tree)(_fp32(v) for v in tree)
+    return tree.float() if torch.is_tensor(tree) and tree.is_floating_point() else tree
+
+
 def train_geometry(model: VGGT, train: dict[str, np.ndarray], cfg: GeometryPretrainConfig,
-                   progress: bool = True) -> dict[str, Any]:
-    """Optimise `model` in place on render set `train`; returns the loss curve and run facts."""
+                   progress: bool = True, head: ObjectHead | None = None) -> dict[str, Any]:
+    """Optimise `model` (and the object `head`, if given, jointly: its gradients shape the
+    aggregator's tokens) in place on render set `train`; returns the loss curve and run facts."""
     n = len(train["seeds"])
     rng = np.random.default_rng(cfg.seed)
-    opt = _optimizer(model, cfg)
+    params = list(model.parameters()) + (list(head.parameters()) if head is not None else [])
+    opt = _optimizer(params, cfg)
+    patch = cfg.vggt_config.patch_size
     budget_s = cfg.time_budget_min * 60.0 if cfg.time_budget_min else None
     curve: list[dict[str, float]] = []
     acc: dict[str, float] = {}
     acc_n = 0
     model.train()
+    if head is not None:
+        head.train()
     start, cpu_start = time.perf_counter(), time.process_time()
     stopped_by, step, lr = "steps", 0, cfg.lr
     bar = tqdm(total=cfg.steps, desc="pretrain-geometry", disable=not progress, unit="step")
@@ -195,13 +237,27 @@ def train_geometry(model: VGGT, train: dict[str, np.ndarray], cfg: GeometryPretr
                 g["lr"] = lr
             idx = rng.choice(n, size=cfg.batch_size, replace=n < cfg.batch_size)
             batch = make_batch(train, idx, cfg.max_depth)
-            losses = vggt_loss(model(batch["images"]), batch, cfg.loss)
+            with torch.autocast(batch["images"].device.type, dtype=torch.bfloat16,
+                                enabled=cfg.precision == "bf16"):
+                if head is None:
+                    pred, tokens = model(batch["images"]), None
+                else:
+                    pred, tokens = forward_with_tokens(model, batch["images"])
+                    logits = head(tokens)
+            pred = _fp32(pred)  # the losses (logs, exps of confidences) run in fp32
+            losses = vggt_loss(pred, batch, cfg.loss)
+            if head is not None:
+                targets = object_targets(train, idx, patch, cfg.object_sigma, cfg.object_min_pixels)
+                obj = object_loss(*_fp32(logits), targets)
+                losses["object_centre"], losses["object_mask"] = obj["centre"], obj["mask"]
+                obj_total = obj["centre"] + cfg.loss.object_mask * obj["mask"]
+                losses["total"] = losses["total"] + cfg.loss.object * obj_total
             if not torch.isfinite(losses["total"]):
                 raise FloatingPointError(f"pretrain-geometry: non-finite loss at step {step}: "
                                          f"{ {k: float(v) for k, v in losses.items()} }")
             opt.zero_grad(set_to_none=True)
             losses["total"].backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+            torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
             opt.step()
             for k, v in losses.items():
                 acc[k] = acc.get(k, 0.0) + float(v.detach())
@@ -219,6 +275,8 @@ def train_geometry(model: VGGT, train: dict[str, np.ndarray], cfg: GeometryPretr
     if acc_n:  # the partial interval before a time-budget stop
         curve.append({"step": step, "lr": lr, "seconds": round(seconds, 3), **{k: v / acc_n for k, v in acc.items()}})
     model.eval()
+    if head is not None:
+        head.eval()
     # cpu_seconds (all threads of this process) tells a run's cost on a machine shared with others
     return {"steps": step, "stopped_by": stopped_by, "seconds": seconds,
             "cpu_seconds": time.process_time() - cpu_start,
@@ -229,6 +287,7 @@ def train_geometry(model: VGGT, train: dict[str, np.ndarray], cfg: GeometryPretr
 class GeometryPretrainResult:
     model: VGGT  # the trained model, in eval mode (the same weights as `out/model.safetensors`)
     metrics: dict[str, Any]  # what `out/metrics.json` holds
+    object_head: ObjectHead | None = None  # `out/object_head.safetensors`; None when loss.object == 0
 
 
 def pretrain_geometry(cfg: GeometryPretrainConfig, out: str | Path, progress: bool = True) -> GeometryPretrainResult:
@@ -245,10 +304,21 @@ def pretrain_geometry(cfg: GeometryPretrainConfig, out: str | Path, progress: bo
     render_s = time.perf_counter() - t0
 
     torch.manual_seed(cfg.seed)
-    model = VGGT(cfg.vggt_config)
-    run = train_geometry(model, train, cfg, progress)
+    vcfg = cfg.vggt_config
+    model = VGGT(vcfg)
+    names = [str(n) for n in train["object_names"]]
+    head = ObjectHead(vcfg.feature_dim, len(names)) if cfg.loss.object > 0 else None
+    run = train_geometry(model, train, cfg, progress, head)
     weights = save_vggt(model, out)
+    if head is not None:
+        save_object_head(head, out, names, vcfg.patch_size, cfg.object_sigma)
+    else:  # a head left by an earlier run in `out` would not match these weights
+        for f in (HEAD_WEIGHTS, HEAD_CONFIG):
+            (out / f).unlink(missing_ok=True)
     results = evaluate(model, train, heldout, cfg.max_depth, cfg.eval_batch_size)
+    if head is not None:
+        results["objects"] = evaluate_objects(model, head, train, heldout, cfg.primary_view, vcfg.patch_size,
+                                              cfg.object_sigma, cfg.object_min_pixels, cfg.eval_batch_size)
     depth = results["depth"]
     metrics = {
         "checkpoint": str(out),
@@ -266,12 +336,22 @@ def pretrain_geometry(cfg: GeometryPretrainConfig, out: str | Path, progress: bo
             "abs_rel_model_over_per_image_mean": depth["model"]["abs_rel"] / depth["per_image_mean"]["abs_rel"],
             "abs_rel_model_over_train_mean": depth["model"]["abs_rel"] / depth["train_mean"]["abs_rel"],
             "rmse_model_over_per_image_mean": depth["model"]["rmse_m"] / depth["per_image_mean"]["rmse_m"],
-        },
+        } if "model" in depth else {},
     }
-    if cfg.png_samples:
+    if head is not None:
+        xy = results["objects"]["centre_xy_err_cm"]
+        iou = results["objects"]["mask_soft_iou"]
+        metrics["ratios"]["object_xy_err_model_over_train_mean"] = (
+            xy["model"]["mean"] / xy["train_mean_xy"]["mean"] if xy["train_mean_xy"]["mean"] else None)
+        logger.info("held-out object centre error %.2f cm (train-mean x/y baseline %.2f cm, %d objects); "
+                    "patch-mask soft IoU %.3f (train-mean map %.3f)", xy["model"]["mean"],
+                    xy["train_mean_xy"]["mean"], xy["model"]["count"], iou["model"]["mean"],
+                    iou["train_mean_map"]["mean"])
+    if cfg.png_samples and vcfg.enable_depth:
         metrics["png"] = str(write_depth_png(model, heldout, out / "depth_predictions.png",
                                              cfg.png_samples, cfg.max_depth))
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-    logger.info("held-out depth abs-rel %.4f (per-image mean baseline %.4f, train mean %.4f); checkpoint %s",
-                depth["model"]["abs_rel"], depth["per_image_mean"]["abs_rel"], depth["train_mean"]["abs_rel"], out)
-    return GeometryPretrainResult(model=model, metrics=metrics)
+    if "model" in depth:
+        logger.info("held-out depth abs-rel %.4f (per-image mean baseline %.4f, train mean %.4f); checkpoint %s",
+                    depth["model"]["abs_rel"], depth["per_image_mean"]["abs_rel"], depth["train_mean"]["abs_rel"], out)
+    return GeometryPretrainResult(model=model, metrics=metrics, object_head=head)

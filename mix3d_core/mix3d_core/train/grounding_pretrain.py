@@ -56,13 +56,12 @@ class GroundingPretrainConfig:
     warmup_frac: float = 0.05
     grad_clip: float = 1.0
     time_budget_min: float = 0.0  # 0 = none; caps the training loop
-    image_size: int = 112         # the policy's input size (PolicyConfig.image_size)
+    image_size: int = 224         # the policy's input size (PolicyConfig.image_size)
     # side the MLLM's image processor resizes each view to (its min = max pixels); 0 keeps the tiny
-    # preset's limits (a 112 px view -> 128 px -> 4x4 = 16 visual tokens). 224 upsamples it to 7x7
-    # = 49 tokens: no new pixels, but each 16 px patch then covers 8 source pixels, a finer grid to
-    # say where an object is. The saved processor carries it, so a policy trained from this MLLM
-    # (and its checkpoint) resizes the same way. The paper is silent on view size; our full preset
-    # caps Qwen3-VL-4B's views at 256x256 px.
+    # preset's limits (up to 224 x 224 pixels: a 224 px view stays 224 px -> 7x7 = 49 visual
+    # tokens; a 112 px view -> 128 px -> 4x4 = 16). The saved processor carries it, so a policy
+    # trained from this MLLM (and its checkpoint) resizes the same way. The paper is silent on
+    # view size; our full preset caps Qwen3-VL-4B's views at 256x256 px.
     mllm_view_size: int = 0
     cameras: tuple[str, ...] = ("primary", "wrist")
     snapshots_per_episode: int = 4
@@ -96,7 +95,8 @@ class GroundingPretrainConfig:
 
 def render_scenes(cfg: GroundingPretrainConfig, num: int, seed_base: int, progress: bool = True) -> dict:
     """`num` scene instants: images uint8 [N, V, h, w, 3] (resized exactly as the policy's inputs),
-    task index [N], labels float32 [N, 4] = world (x, y) of the source object and of the target."""
+    task index [N], labels float32 [N, 4] = world (x, y) of the source object and of the target,
+    state float32 [N, d_s] = the arm's joint positions at that instant (the policy's state input)."""
     from sim_bridge.config import SimConfig
     from sim_bridge.env import SimEnv
     from sim_bridge.tasks import TASKS
@@ -109,7 +109,7 @@ def render_scenes(cfg: GroundingPretrainConfig, num: int, seed_base: int, progre
     sim_cfg = SimConfig(cameras=cfg.cameras, render_depth=False, terminate_on_success=False,
                         max_steps=cfg.snapshot_every * (cfg.snapshots_per_episode + 1))
     env = SimEnv(sim_cfg)
-    images, task_ids, labels = [], [], []
+    images, task_ids, labels, states = [], [], [], []
     bar = tqdm(total=num, desc=f"scenes (seeds {seed_base}+)", disable=not progress, unit="scene")
     try:
         shots = expert_snapshots(env, tasks, seed_base, cfg.snapshots_per_episode, cfg.snapshot_every,
@@ -120,11 +120,13 @@ def render_scenes(cfg: GroundingPretrainConfig, num: int, seed_base: int, progre
             labels.append(np.concatenate([env.object_position(task.source)[:2],
                                           env.object_position(task.target)[:2]]).astype(np.float32))
             task_ids.append(ti)
+            states.append(np.asarray(obs.joint_positions, np.float32))
             bar.update(1)
     finally:
         bar.close()
         env.close()
-    return {"images": np.stack(images), "task_ids": np.asarray(task_ids, np.int64), "labels": np.stack(labels)}
+    return {"images": np.stack(images), "task_ids": np.asarray(task_ids, np.int64), "labels": np.stack(labels),
+            "state": np.stack(states)}
 
 
 def _render_chunk(args: tuple) -> dict:

@@ -102,7 +102,7 @@ def _check_resume_compatible(cfg: TrainConfig, info: dict[str, Any], ckpt: Path)
         if key in old and old[key] != getattr(cfg, key):
             logger.warning("resuming %s with %s=%r (checkpoint was trained with %r)",
                            ckpt, key, getattr(cfg, key), old[key])
-    for key in ("preset", "fusion"):
+    for key in ("preset", "fusion", "freeze_mllm"):  # freezing changes the optimizer's groups
         if key in old and old[key] != getattr(cfg, key):
             raise ConfigError(f"cannot resume {ckpt}: it was trained with {key}={old[key]!r}, "
                               f"not {getattr(cfg, key)!r}")
@@ -136,7 +136,15 @@ def run_training(cfg: TrainConfig, *, resume: bool = False) -> TrainResult:
             fit_normalizers(policy, train_ds)
         from mix3d_core.data import collate
 
-        trainer = Trainer(cfg, policy, train_ds, val_ds, collate_fn=collate, dist_info=info,
+        collate_fn = collate
+        if cfg.feature_cache:
+            from mix3d_core.data.feature_cache_data import collate_cached, open_feature_cache
+
+            train_ds, val_ds = open_feature_cache(
+                policy, train_ds, val_ds, freeze_mllm=cfg.freeze_mllm, rebuild=cfg.rebuild_feature_cache,
+                rank=info.rank, world_size=info.world_size, device=info.device)
+            collate_fn = collate_cached
+        trainer = Trainer(cfg, policy, train_ds, val_ds, collate_fn=collate_fn, dist_info=info,
                           resume_state=resume_state, provenance=data_provenance(cfg.data))
         result = trainer.fit()
         if info.is_main:

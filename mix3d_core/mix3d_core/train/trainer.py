@@ -86,6 +86,11 @@ class Trainer:
         self.history: list[dict[str, float]] = []
         self.val_history: list[dict[str, float]] = []
         self.amp_dtype = autocast_dtype(cfg.precision, self.dist.device)
+        mllm = getattr(policy, "mllm", None)
+        if cfg.freeze_mllm and isinstance(mllm, nn.Module):
+            # GR00T N1.5's frozen VLM: no gradients, no optimizer state, inference behaviour
+            mllm.requires_grad_(False)
+            mllm.eval()
         self.optimizer = build_optimizer(policy, lr_mllm=cfg.lr_mllm, lr_expert=cfg.lr_expert,
                                          weight_decay=cfg.weight_decay, betas=cfg.betas, eps=cfg.eps)
         total = cfg.schedule_steps or cfg.max_steps
@@ -165,6 +170,11 @@ class Trainer:
             num_workers=cfg.num_workers, collate_fn=self.collate_fn,
             pin_memory=self.dist.device.type == "cuda", **extra)
 
+    def _train_mode(self) -> None:
+        self.policy.train()
+        if self.cfg.freeze_mllm and isinstance(getattr(self.policy, "mllm", None), nn.Module):
+            self.policy.mllm.eval()  # train() would switch the frozen MLLM's dropout back on
+
     def _autocast(self):
         if self.amp_dtype is None:
             return contextlib.nullcontext()
@@ -198,7 +208,7 @@ class Trainer:
                 for k, v in self.policy.last_losses.items():
                     sums[k] = sums.get(k, 0.0) + v * len(samples)
                 count += len(samples)
-        self.policy.train()
+        self._train_mode()
         sums["_count"] = float(count)
         totals = D.all_reduce_sum(sums, self.dist)
         n = max(totals.pop("_count"), 1.0)
@@ -234,7 +244,7 @@ class Trainer:
             return TrainResult(self.step, "max_steps", self.history, self.val_history, checkpoint=str(self.out))
         if self.step == 0 and not self.val_history:  # the untrained baseline for the curve
             self._record_val()
-        self.policy.train()
+        self._train_mode()
         loader_iter = iter(self._loader())
         t_start = time.monotonic()
         wait_total = step_total = 0.0

@@ -39,6 +39,6 @@
           contype="0" conaffinity="0"/>
     <body name="workspace_center" pos="0.32 0 0.0"/>
     <frame name="robot_mount" pos="0 0 0"/>
-    <camera name="primary" pos="-0.25 -0.35 0.6" mode="targetbody" target="workspace_center" fovy="58"/>
+    <camera name="primary" pos="-0.08 -0.28 0.48" mode="targetbody" target="workspace_center" fovy="50"/>
   </worldbody>
 </mujoco>

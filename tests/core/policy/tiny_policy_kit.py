@@ -1,4 +1,5 @@
-"""Shared tiny-policy helpers: the real tiny VGGT and tiny Qwen3-VL, 2 views at 112x112."""
+"""Shared tiny-policy helpers: the real tiny VGGT and tiny Qwen3-VL, 2 views at 112x112 (the
+tiny preset runs 224 px; 112 keeps these CPU tests fast and exercises a non-default size)."""
 from __future__ import annotations
 
 import torch
@@ -12,6 +13,7 @@ INSTR = ["pick up the red cube", "open the top drawer"]
 def make_policy(fusion: str = "gated", seed: int = 0, **kw) -> VLAPolicy:
     torch.manual_seed(seed)
     expert_kw = {"horizon": H, **kw.pop("expert_kw", {})}
+    kw.setdefault("image_size", 112)
     return VLAPolicy(PolicyConfig.tiny(fusion=fusion, expert_kw=expert_kw, **kw))
 
 

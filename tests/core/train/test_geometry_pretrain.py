@@ -115,10 +115,26 @@ def test_config_round_trips_through_its_json_dict():
     ({"vggt": {"img_size": 100}}, "img_size"),
     ({"batch": 4}, "unknown keys ['batch']"),
     ({"loss": {"camera_weight": 1.0}}, "camera_weight"),
+    ({"loss": {"object": -1.0}}, "object"),
+    ({"object_sigma": 0}, "object_sigma"),
+    ({"object_min_pixels": 0}, "object_min_pixels"),
 ])
 def test_bad_config_values_are_errors_naming_them(overrides, needle):
     with pytest.raises(ValueError, match=needle.replace("[", r"\[").replace("]", r"\]")):
         config_from_dict(overrides)
+
+
+def test_cli_object_weight_flag_sets_the_loss_weight(tmp_path):
+    from mix3d_core.cli.main import build_parser
+    from mix3d_core.cli.pretrain_geometry import build_config
+
+    cfg_file = tmp_path / "cfg.json"
+    cfg_file.write_text(json.dumps({"loss": {"camera": 2.0}}))
+    args = build_parser().parse_args(["pretrain-geometry", "--out", str(tmp_path / "o"), "--config", str(cfg_file),
+                                      "--object-weight", "0"])
+    cfg = build_config(args)
+    assert cfg.loss.object == 0.0 and cfg.loss.camera == 2.0  # the flag keeps --config's other weights
+    assert GeometryPretrainConfig.tiny().loss.object > 0  # the object head is on by default
 
 
 def test_cli_bad_arguments_fail_with_a_clear_message(tmp_path, capsys):
@@ -157,6 +173,10 @@ def test_short_pretraining_beats_mean_depth_and_checkpoint_round_trips(tmp_path,
     assert set(m["renders"]["train_seeds"]).isdisjoint(range(m["renders"]["heldout_seeds"][0],
                                                             m["renders"]["heldout_seeds"][1] + 1))
     assert (out / "depth_predictions.png").stat().st_size > 0
+    objects = m["heldout"]["objects"]  # trained jointly by default; its files sit beside the checkpoint
+    assert objects["view"] == 0 and set(objects["mask_soft_iou"]) == {"model", "train_mean_map"}
+    assert (out / "object_head.safetensors").is_file() and (out / "object_head.json").is_file()
+    assert "object_centre" in curve[-1] and "object_mask" in curve[-1]
 
     loaded = load_vggt(out)
     assert loaded.config == result.model.config
@@ -172,5 +192,9 @@ def test_short_pretraining_beats_mean_depth_and_checkpoint_round_trips(tmp_path,
         raise AssertionError("renders should come from the cache")
 
     monkeypatch.setattr(geometry_data, "render_set", no_sim)
-    again = pretrain_geometry(config_from_dict({"steps": 2, "png_samples": 0}, base=cfg), out, progress=False)
+    again = pretrain_geometry(config_from_dict({"steps": 2, "png_samples": 0, "loss": {"object": 0.0}}, base=cfg),
+                              out, progress=False)
     assert again.metrics["renders"]["train"] == 12 and again.metrics["train"]["steps"] == 2
+    # without an object head no stale one is left beside the new weights
+    assert again.object_head is None and "objects" not in again.metrics["heldout"]
+    assert not (out / "object_head.safetensors").exists()

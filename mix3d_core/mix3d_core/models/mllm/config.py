@@ -122,9 +122,10 @@ class MLLMConfig:
 
     @classmethod
     def tiny(cls, arch: str = "qwen3_vl", **overrides: Any) -> "MLLMConfig":
-        """2 text layers, D = 128, 2-layer vision tower. Qwen3-VL: 16 px patches -> a 128x128 view
-        gives 8x8 patches, merged 2x2 -> 16 visual tokens. Qwen2.5-VL: 14 px patches -> a
-        128x128 view is resized to 112x112 -> 16 visual tokens."""
+        """2 text layers, D = 128, 2-layer vision tower. Qwen3-VL: 16 px patches -> a 224x224 view
+        gives 14x14 patches, merged 2x2 -> 7x7 = 49 visual tokens per view (a 112 px view is
+        resized to 128 px -> 16 tokens); a 14x14 learned position grid. Qwen2.5-VL: 14 px patches
+        -> a 128x128 view is resized to 112x112 -> 16 visual tokens."""
         if arch == "qwen2_5_vl":
             base = dict(
                 arch=arch, patch_size=14, deepstack_visual_indexes=(),
@@ -132,7 +133,9 @@ class MLLMConfig:
                 image_std=(0.26862954, 0.26130258, 0.27577711),
             )
         else:
-            base = dict(arch=arch)
+            # 224 px views (the tiny policy's size): at most 224 x 224 pixels, so the processor
+            # keeps the view's own resolution instead of shrinking it to 128 px (4x4 tokens)
+            base = dict(arch=arch, max_pixels=224 * 224, num_position_embeddings=196)
         return cls(**{**base, **overrides})
 
     @classmethod

@@ -92,9 +92,13 @@ class VGGTConfig:
 
     @classmethod
     def tiny(cls) -> "VGGTConfig":
-        """~1.3 M parameters, 112x112 images (8x8 patches); runs on a laptop CPU in milliseconds."""
+        """~1.3 M parameters, 224x224 images (16x16 patches of 14 px); runs on a CPU in tens of ms.
+
+        224 px, not 112: in the sim's workspace-framed primary view a patch then spans ~3 cm of
+        table, and the object-centric pretraining (`mix3d pretrain-geometry`) localises objects
+        within a patch; at 112 px (8x8 patches) a carrot was ~8x3 pixels, under one patch."""
         return cls(
-            img_size=112,
+            img_size=224,
             embed_dim=64,
             depth=2,
             num_heads=4,
