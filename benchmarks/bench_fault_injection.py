@@ -1,18 +1,22 @@
-"""Fault injection against the live `mix3d up sim_split` graph (issue 22), first version.
+"""Fault injection against the live `mix3d up sim_split` graph (issue 22).
 
 Starts the default sim_split profile (CPU budget and respawn as shipped) with a checkpoint, waits
-until sim_node accepts chunks, then runs each case in turn: inject the fault for a few seconds,
-stop, and measure. Per case (JSON):
+until sim_node accepts chunks, then runs each case of `fault_cases.py` in turn (the issue's cases,
+then faults likely on a real robot): inject the fault for `--seconds`, stop, and measure. Chunks
+the bench publishes itself carry frame_id "fault_injection" and are excluded from the boundary
+check and from recovery. Per case (JSON):
 - node_deaths: children that exited other than the one a case kills on purpose (goal 0),
 - nonfinite_on_boundary: action chunks on /mix3d/action_chunk with a NaN/inf value (goal 0),
 - recovery_s: end of the fault (or the kill) -> first chunk computed after it (goal <= 2 s for
   bad input, <= 10 s for a killed stage),
-- counted: the diagnostics counter / launcher log line that records the case; logged+counted.
+- counted / logged_and_counted: the counter that records the case (a /diagnostics drop counter,
+  sim_node's /sim_node/stats, or the launcher's respawn log line) and whether it went up; "not
+  applicable" for valid or benign inputs.
 Kill cases also report the respawn timeline (process start, model loaded, first chunk) and the
 joint motion after the kill (blind motion, goal <= 2 control periods).
 
     OMP_NUM_THREADS=1 python benchmarks/bench_fault_injection.py --ckpt checkpoints/mix3d_tiny_gated \
-        --out benchmarks/results_fault_injection.json
+        --out benchmarks/results_fault_injection_DATE.json --note "..."
 """
 from __future__ import annotations
 
@@ -29,11 +33,14 @@ from pathlib import Path
 
 import numpy as np
 
+from fault_cases import INSTRUCTION, cases, kill_evidence
 from mix3d_ros import transport as tr
+from mix3d_ros.cpu_budget import thread_env
 from mix3d_ros.diagnostics import status_values
 from mix3d_ros.graph_tools import Probe, save_tiny_checkpoint
 
-CHUNKS, JOINTS, DIAG = "/mix3d/action_chunk", "/joint_states", "/diagnostics"
+CHUNKS, JOINTS, DIAG, STATS = "/mix3d/action_chunk", "/joint_states", "/diagnostics", "/sim_node/stats"
+INJECTED = "fault_injection"  # frame_id of the chunks the bench publishes itself
 S = 1_000_000_000
 DT = 0.2
 
@@ -53,68 +60,96 @@ def children(pid: int) -> dict[str, int]:
 
 
 class Bench:
-    def __init__(self, probe: Probe, up: subprocess.Popen, logs: Path):
-        self.probe, self.up, self.logs = probe, up, logs
+    def __init__(self, probe: Probe, up: subprocess.Popen, work: Path, ckpt: str):
+        self.probe, self.up, self.work, self.logs, self.ckpt = probe, up, work, work / "logs", ckpt
         self.nonfinite = 0
+        self.kill_stamp_ns = -1
         probe.listen(tr.TRAJECTORY, CHUNKS, tr.qos_reliable(10), on_msg=self._check_chunk)
         probe.listen(tr.JOINT_STATE, JOINTS, tr.qos_sensor())
         probe.listen(tr.DIAGNOSTIC_ARRAY, DIAG, tr.qos_reliable(50))
+        probe.listen(tr.STRING, STATS, tr.qos_reliable(1, latched=True))
+        probe.listen("rosgraph_msgs/msg/Clock", "/clock", tr.qos_reliable(10))
         self.js_pub = probe.publisher(tr.JOINT_STATE, JOINTS, tr.qos_sensor())
         self.img_pub = probe.publisher(tr.IMAGE, "/camera/primary/image_raw", tr.qos_sensor())
+        self.wrist_pub = probe.publisher(tr.IMAGE, "/camera/wrist/image_raw", tr.qos_sensor())
         self.instr_pub = probe.publisher(tr.STRING, "/mix3d/instruction", tr.qos_reliable(10, latched=True))
+        self.chunk_pub = probe.publisher(tr.TRAJECTORY, CHUNKS, tr.qos_reliable(10))
 
     def _check_chunk(self, msg) -> None:
-        if not all(np.all(np.isfinite(p.positions)) for p in msg.points):
+        # the bench's own (deliberately bad) chunks are the fault, not the graph's output
+        if msg.header.frame_id != INJECTED and not all(np.all(np.isfinite(p.positions)) for p in msg.points):
             self.nonfinite += 1
 
-    def drops(self, node: str, cause: str) -> int:
-        for msg in reversed(self.probe.get(DIAG)):
-            got = status_values(msg, node)
-            if got:
-                return int(got[2].get(f"drops_{cause}", 0))
-        return 0
+    def evidence(self, spec) -> int:
+        """The current value of a case's evidence counter (see fault_cases)."""
+        kind = spec[0]
+        if kind == "none":  # a fault nothing in the stack detects yet: reported as not counted
+            return 0
+        if kind == "diag":  # spec[2] may name several causes, "a|b": their sum
+            for msg in reversed(self.probe.get(DIAG)):
+                got = status_values(msg, spec[1])
+                if got:
+                    return sum(int(got[2].get(f"drops_{c}", 0)) for c in spec[2].split("|"))
+            return 0
+        if kind == "stats":
+            msgs = self.probe.get(STATS)
+            return int(json.loads(msgs[-1].data).get(spec[1], 0)) if msgs else 0
+        return len(re.findall(spec[1], (self.work / "up.log").read_text()))  # "uplog"
+
+    def sim_ns(self, offset_s: float = 0.0) -> int:
+        """The sim's clock (its stamps are sim time, not wall time) plus ``offset_s``, >= 0."""
+        clocks = self.probe.get("/clock")
+        now = tr.stamp_ns(clocks[-1].clock) if clocks else 0
+        return max(0, now + int(offset_s * S))
+
+    def graph_names(self) -> list[str]:
+        return next(list(m.joint_names) for m in reversed(self.probe.get(CHUNKS)) if m.header.frame_id != INJECTED)
 
     def first_chunk_after(self, t: float, timeout: float, min_stamp_ns: int = -1) -> float | None:
-        """Seconds from ``t`` to the first chunk received after it, planned on an observation
+        """Seconds from ``t`` to the first graph chunk received after it, planned on an observation
         stamped after ``min_stamp_ns`` (so chunks still in flight at a kill do not count)."""
         def first():
             return next((ts for ts, m in self.probe.timed(CHUNKS)
-                         if ts > t and tr.stamp_ns(m.header.stamp) > min_stamp_ns), None)
+                         if ts > t and m.header.frame_id != INJECTED
+                         and tr.stamp_ns(m.header.stamp) > min_stamp_ns), None)
         ok = self.probe.wait_for(lambda: first() is not None, timeout)
         return first() - t if ok else None
 
-    def run_case(self, name: str, inject, seconds: float, counted: tuple[str, str] | None,
-                 kill: str | None = None) -> dict:
+    def run_case(self, name: str, inject, seconds: float, spec: tuple | None, kill: str | None = None) -> dict:
         kids0, nf0 = children(self.up.pid), self.nonfinite
-        before = self.drops(*counted) if counted else 0
+        before = self.evidence(spec) if spec else 0
         t_end = inject(seconds)
         recovery = self.first_chunk_after(t_end, 60.0 if kill else 20.0,
                                           self.kill_stamp_ns + int(2 * DT * S) if kill else -1)
-        time.sleep(1.5)  # diagnostics are published every second
+        time.sleep(1.2)  # diagnostics are published every second
         kids1 = children(self.up.pid)
         deaths = [n for n in kids0 if n != kill and kids1.get(n) != kids0[n]]
         row = {"case": name, "node_deaths": len(deaths), "died": deaths,
                "nonfinite_on_boundary": self.nonfinite - nf0,
                "recovery_s": None if recovery is None else round(recovery, 2)}
-        if counted:
-            row["counted"] = f"{counted[0]} drops_{counted[1]} +{self.drops(*counted) - before}"
-            row["logged_and_counted"] = self.drops(*counted) > before
+        if spec:
+            got = self.evidence(spec) - before
+            row["counted"] = {"none": "nothing detects it", "uplog": f"launcher log +{got}"}.get(
+                spec[0], f"{' '.join(map(str, spec[1:]))} +{got}")
+            row["logged_and_counted"] = got > 0
+        else:
+            row["logged_and_counted"] = "not applicable (valid or benign input)"
         print(json.dumps(row), flush=True)
         return row
 
     # --- injections: each returns the wall (monotonic) time the fault ended ---------------
-    def flood_joints(self, make):
+    def flood_joints(self, make, stamp=lambda: 0, velocity=None, period: float = 0.01):
         def inject(seconds):
-            end = time.monotonic() + seconds
-            k = 0
+            end, k = time.monotonic() + seconds, 0
             while time.monotonic() < end:
                 names, pos = make(k)
-                # stamped like the sim's newest state, so camera_node attaches it to observations
-                self.js_pub.publish(tr.T(tr.JOINT_STATE)(header=tr.header_msg(0), name=list(names),
-                                                         position=np.asarray(pos, float), velocity=np.zeros(0),
+                vel = np.zeros(0) if velocity is None else velocity
+                # camera_node attaches the newest joint state to observations, whatever its stamp
+                self.js_pub.publish(tr.T(tr.JOINT_STATE)(header=tr.header_msg(stamp()), name=list(names),
+                                                         position=np.asarray(pos, float), velocity=vel,
                                                          effort=np.zeros(0)))
                 k += 1
-                time.sleep(0.01)
+                time.sleep(period)
             return time.monotonic()
         return inject
 
@@ -127,11 +162,94 @@ class Bench:
             return time.monotonic()
         return inject
 
+    def image_pairs(self, skew_s: float):
+        """Both views, each pair `skew_s` apart (beyond camera_node's sync_tolerance)."""
+        def inject(seconds):
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                t = self.sim_ns()
+                self.img_pub.publish(tr.image_msg(np.zeros((224, 224, 3), np.uint8), t))
+                self.wrist_pub.publish(tr.image_msg(np.zeros((224, 224, 3), np.uint8), t + int(skew_s * S)))
+                time.sleep(0.05)
+            return time.monotonic()
+        return inject
+
     def instruction(self, text):
         def inject(seconds):
             self.instr_pub.publish(tr.T(tr.STRING)(data=text))
             time.sleep(seconds)
-            self.instr_pub.publish(tr.T(tr.STRING)(data="put carrot on plate"))
+            self.instr_pub.publish(tr.T(tr.STRING)(data=INSTRUCTION))
+            return time.monotonic()
+        return inject
+
+    def instruction_changes(self, period: float):
+        texts = ("put eggplant in basket", "stack the cubes", INSTRUCTION)
+
+        def inject(seconds):
+            end, k = time.monotonic() + seconds, 0
+            while time.monotonic() < end:
+                self.instr_pub.publish(tr.T(tr.STRING)(data=texts[k % len(texts)]))
+                k += 1
+                time.sleep(period)
+            self.instr_pub.publish(tr.T(tr.STRING)(data=INSTRUCTION))
+            return time.monotonic()
+        return inject
+
+    def chunks(self, make, names=None, period: float = 0.1, age_s: float = 0.0):
+        """Chunks published by the bench itself (frame_id INJECTED), as a faulty second publisher."""
+        from mix3d_core.data.messages import action_chunk_msg
+
+        def inject(seconds):
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                actions = np.asarray(make(0), float)
+                stamp = self.sim_ns(-age_s)
+                if len(actions):
+                    msg = action_chunk_msg(actions, stamp, dt=DT, names=names or self.graph_names())
+                else:  # action_chunk_msg needs a point; a chunk with none is the fault here
+                    msg = action_chunk_msg(np.zeros((1, 7)), stamp, dt=DT, names=names or self.graph_names())
+                    msg.points = []
+                msg.joint_names = list(names or self.graph_names())
+                msg.header.frame_id = INJECTED
+                self.chunk_pub.publish(msg)
+                time.sleep(period)
+            return time.monotonic()
+        return inject
+
+    def freeze(self, node: str):
+        def inject(seconds):
+            pid = children(self.up.pid)[node]
+            os.kill(pid, signal.SIGSTOP)
+            time.sleep(min(seconds, 2.0))
+            os.kill(pid, signal.SIGCONT)
+            return time.monotonic()
+        return inject
+
+    def cpu_hog(self):
+        def inject(seconds):
+            hog = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+            time.sleep(seconds)
+            hog.kill()
+            hog.wait()
+            return time.monotonic()
+        return inject
+
+    def extra_node(self, name: str):
+        """A second action_node (same checkpoint) named `name`, publishing on the same chunk topic
+        while it runs; it is stopped `seconds` after it has started."""
+        def inject(seconds):
+            log = open(self.logs / f"extra_{name}.log", "w")
+            proc = subprocess.Popen([sys.executable, "-m", "mix3d_ros.action_node", "--ros-args", "-r",
+                                     f"__node:={name}", "-p", f"checkpoint:={self.ckpt}", "-p", "threads:=1"],
+                                    stdout=log, stderr=subprocess.STDOUT, env={**os.environ, **thread_env(1)})
+            text = lambda: (self.logs / f"extra_{name}.log").read_text()  # noqa: E731
+            self.probe.wait_for(lambda: " started" in text() or proc.poll() is not None, 60.0)
+            time.sleep(seconds)
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
             return time.monotonic()
         return inject
 
@@ -166,47 +284,35 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None, help="write the JSON report here")
     ap.add_argument("--kill", default="geometry_node,encoder_node,action_node,camera_node",
                     help="stages to SIGKILL, comma-separated")
+    ap.add_argument("--seconds", type=float, default=1.5, help="how long each fault is injected")
+    ap.add_argument("--only", default="", help="comma-separated: run only the cases whose name contains one")
+    ap.add_argument("--note", default="", help="free text stored in the report (machine load, purpose)")
     args = ap.parse_args(argv)
+    only = [w for w in args.only.split(",") if w] or [""]
+    wanted = lambda name: any(w in name for w in only)  # noqa: E731
     work = Path(tempfile.mkdtemp(prefix="bench_faults_"))
     ckpt = args.ckpt or save_tiny_checkpoint(str(work / "ckpt"), seed=2, action_scale=0.02)
-    logs = work / "logs"
-    logs.mkdir()
+    (work / "logs").mkdir()
     up = subprocess.Popen([sys.executable, "-m", "mix3d_ros.cli_up", "sim_split", "--checkpoint", ckpt,
-                           "--set", "sim_node.max_steps=100000", "--log-dir", str(logs)],
+                           "--set", "sim_node.max_steps=100000", "--log-dir", str(work / "logs")],
                           stdout=open(work / "up.log", "w"), stderr=subprocess.STDOUT, start_new_session=True)
     rows, t0 = [], time.monotonic()
     try:
         with Probe("bench_faults") as probe:
-            b = Bench(probe, up, logs)
+            b = Bench(probe, up, work, ckpt)
             if b.first_chunk_after(time.monotonic(), 300) is None:
-                raise SystemExit(f"no chunk within 300 s; logs in {logs}")
+                raise SystemExit(f"no chunk within 300 s; logs in {work}")
             startup = time.monotonic() - t0
             time.sleep(3.0)
-            q = np.array([0.0, -0.2, 0.3, 0.0, 0.5, 0.0, 0.02, -0.02])
-            names = ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate",
-                     "left_finger", "right_finger")
-            perm = [7, 6, 5, 4, 3, 2, 1, 0]
-            cases = [
-                ("joint_states NaN", b.flood_joints(lambda k: (names, np.r_[np.nan, q[1:]])), ("action_node", "nonfinite_input")),
-                ("joint_states inf", b.flood_joints(lambda k: (names, np.r_[q[:3], np.inf, q[4:]])), ("action_node", "nonfinite_input")),
-                ("joint_states 1e6", b.flood_joints(lambda k: (names, np.r_[1e6, q[1:]])), ("action_node", "out_of_limits")),
-                ("joint_states missing joint", b.flood_joints(lambda k: (names[:7], q[:7])), ("action_node", "joint_names")),
-                ("joint_states renamed joint", b.flood_joints(lambda k: (("base",) + names[1:], q)), ("action_node", "joint_names")),
-                ("joint_states reordered", b.flood_joints(lambda k: ([names[i] for i in perm], q[perm])), None),
-                ("camera future stamp", b.images(lambda: tr.image_msg(np.zeros((224, 224, 3), np.uint8), time.time_ns() + 3600 * S)),
-                 ("camera_node", "future")),
-                ("camera size mismatch", b.images(lambda: _cropped()), ("camera_node", "bad_image")),
-                ("camera zero size", b.images(lambda: _empty()), ("camera_node", "bad_image")),
-                ("camera 4000x4000", b.images(lambda: tr.image_msg(np.zeros((4000, 4000, 3), np.uint8), 0), 1.0),
-                 ("camera_node", "oversize")),
-                ("instruction 100 kB", b.instruction("put the carrot on the plate " * 3600), ("encoder_node", "instruction_capped")),
-            ]
-            for name, inject, counted in cases:
-                rows.append(b.run_case(name, inject, 3.0, counted))
+            for name, inject, spec in cases(b):
+                if wanted(name):
+                    rows.append(b.run_case(name, inject, args.seconds, spec))
             for node in filter(None, args.kill.split(",")):
-                row = b.run_case(f"SIGKILL {node}", b.kill(node), 3.0, None, kill=node)
+                if not wanted(f"SIGKILL {node}"):
+                    continue
+                row = b.run_case(f"SIGKILL {node}", b.kill(node), 3.0, kill_evidence(node), kill=node)
                 row["blind_motion_rad_per_period"] = [round(x, 4) for x in b.blind]
-                row.update(respawn_timeline(logs, node, b.kill_t_wall))
+                row.update(respawn_timeline(work / "logs", node, b.kill_t_wall))
                 row["respawned"] = node in children(up.pid)
                 rows.append(row)
                 time.sleep(3.0)
@@ -217,8 +323,10 @@ def main(argv=None) -> int:
                 up.wait(timeout=15)
             except subprocess.TimeoutExpired:
                 os.killpg(up.pid, signal.SIGKILL)
-    report = {"profile": "sim_split", "checkpoint": str(ckpt), "cores": os.cpu_count(),
-              "load_avg_1m": os.getloadavg()[0], "startup_to_first_chunk_s": round(startup, 2), "cases": rows,
+    report = {"command": " ".join(["python", *sys.argv]), "note": args.note, "profile": "sim_split",
+              "checkpoint": str(ckpt), "cores": os.cpu_count(), "load_avg_1m": os.getloadavg()[0],
+              "wall_s": round(time.monotonic() - t0, 1), "startup_to_first_chunk_s": round(startup, 2),
+              "summary": summarize(rows), "cases": rows,
               "budget": next((ln.split("INFO mix3d_ros.launcher: ")[-1] for ln in (work / "up.log").read_text().splitlines()
                               if "CPU budget" in ln), None)}
     text = json.dumps(report, indent=2)
@@ -228,15 +336,22 @@ def main(argv=None) -> int:
     return 0
 
 
-def _cropped():
-    m = tr.image_msg(np.zeros((224, 224, 3), np.uint8), 0)
-    m.height = 112
-    return m
-
-
-def _empty():
-    return tr.T(tr.IMAGE)(header=tr.header_msg(0), height=0, width=0, encoding="rgb8", is_bigendian=0,
-                          step=0, data=np.zeros(0, np.uint8))
+def summarize(rows: list[dict]) -> dict:
+    """The goals over all cases: deaths 0, non-finite 0, recovery <= 2 s (10 s for a kill), all counted."""
+    kills = [r for r in rows if r["case"].startswith("SIGKILL")]
+    faults = [r for r in rows if r not in kills]
+    rec = [r["recovery_s"] for r in faults if r["recovery_s"] is not None]
+    countable = [r for r in rows if isinstance(r["logged_and_counted"], bool)]
+    return {
+        "cases": len(rows), "node_deaths": sum(r["node_deaths"] for r in rows),
+        "nonfinite_on_boundary": sum(r["nonfinite_on_boundary"] for r in rows),
+        "recovery_max_s": max(rec, default=None),
+        "recovered_within_2_s": sum(x <= 2.0 for x in rec), "input_cases": len(faults),
+        "not_recovered": [r["case"] for r in faults if r["recovery_s"] is None],
+        "kill_recovery_s": {r["case"]: r["recovery_s"] for r in kills},
+        "countable_cases": len(countable), "logged_and_counted": sum(r["logged_and_counted"] for r in countable),
+        "not_counted": [r["case"] for r in countable if not r["logged_and_counted"]],
+    }
 
 
 if __name__ == "__main__":

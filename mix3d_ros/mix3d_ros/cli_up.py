@@ -31,7 +31,7 @@ def run(args) -> int:
     try:
         profile = load_profile(args.profile, args.checkpoint, args.overrides, cores=args.cores)
     except (FileNotFoundError, ValueError) as exc:
-        print(f"mix3d up: {exc}")
+        print(f"mix3d up: {exc}", file=sys.stderr)
         return 2
     launcher = Launcher(profile, log_dir=args.log_dir)
     if args.dry_run:

@@ -11,8 +11,8 @@ No rclpy here (the ROS side is ``recorder_node``), so the rules can be tested wi
     kept and written right after the START event (stamped with the START receive time), so every
     bag is self-contained.  A kept instruction that differs from the START event's own
     instruction is stale (the new one is on its way) and is not written;
-  * pre-roll: the latest message of every other topic (not action chunks, which would be the
-    previous episode's) received at most ``preroll_s`` before START is written with its own
+  * pre-roll: the latest message of every other topic (not action chunks or executed actions,
+    which would be the previous episode's) received at most ``preroll_s`` before START is written with its own
     receive time, because a robot publishes the reset observation just before the START event
     and that observation is step 0 of the episode.
   Every other message outside an episode is counted per topic (``dropped_outside``) and
@@ -53,7 +53,8 @@ def _is_kept_between_episodes(topic: str) -> bool:
 
 
 def _is_preroll(topic: str) -> bool:
-    return topic not in (M.ACTION_TOPIC, M.EPISODE_TOPIC) and not _is_kept_between_episodes(topic)
+    return topic not in (M.ACTION_TOPIC, M.EXECUTED_ACTION_TOPIC, M.EPISODE_TOPIC) and \
+        not _is_kept_between_episodes(topic)
 
 
 class ReorderBuffer:

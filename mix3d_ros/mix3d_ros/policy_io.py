@@ -134,4 +134,9 @@ def chunk_msg(policy, actions, stamp_ns: int):
     cfg = policy.config
     arr = actions[0].detach().float().cpu().numpy()  # [T, d_a]
     check_finite(arr)  # the robot boundary: a NaN chunk is never published, whatever made it
+    if cfg.action_names[-1] == "gripper":
+        # the gripper is absolute in [0, 1] (docs/interfaces.md); flow-matching samples overshoot
+        # its ends by a few percent, and a chunk on the wire must stay in the documented range
+        arr = arr.copy()  # the numpy view shares the caller's tensor
+        arr[:, -1] = np.clip(arr[:, -1], 0.0, 1.0)
     return action_chunk_msg(arr, stamp_ns, dt=cfg.control_dt, names=cfg.action_names)

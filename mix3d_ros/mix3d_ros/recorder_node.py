@@ -1,7 +1,8 @@
 """recorder_node: records the robot-boundary topics into one rosbag2 (MCAP) bag per episode.
 
 Topics: ``/camera/<name>/image_raw`` and ``/camera/<name>/camera_info`` for every name in
-``cameras``, ``/joint_states``, ``/mix3d/action_chunk``, ``/mix3d/instruction``, ``/clock``,
+``cameras``, ``/joint_states``, ``/mix3d/action_chunk``, ``/mix3d/executed_action`` (what the
+robot executed each tick: the training action), ``/mix3d/instruction``, ``/clock``,
 ``/mix3d/episode`` (EpisodeEvent START/END split the bags) and any ``extra_topics``.
 
 A topic is subscribed once its first publisher is discovered, with a QoS compatible with every
@@ -14,7 +15,9 @@ message conversion); they are written in receive order after ``reorder_window`` 
 ``ReorderBuffer``).  The writer closes an MCAP chunk every ``chunk_size`` bytes and at least
 every ``flush_interval`` seconds, so a killed recorder loses at most the last chunk (plus the
 messages still in the reorder window); SIGINT or SIGTERM close the open bag properly.  Episode splitting rules: ``mix3d_ros.episode_recorder``.
-Bag time = the middleware's receive time (wall clock), or ROS time when ``use_sim_time`` is set.
+Bag time = the middleware's receive time (wall clock), or ROS time when ``use_sim_time`` is set;
+header stamps stay the robot's (sim) time.  Each bag says which in its custom_data
+(``mix3d.log_time_clock``, ``mix3d.header_stamp_clock``).
 """
 from __future__ import annotations
 
@@ -63,6 +66,7 @@ def boundary_topics(cameras: list[str]) -> dict[str, str]:
         topics[M.image_topic(name)] = M.IMAGE
         topics[M.camera_info_topic(name)] = M.CAMERA_INFO
     topics.update({M.JOINT_STATES_TOPIC: M.JOINT_STATE, M.ACTION_TOPIC: M.TRAJECTORY,
+                   M.EXECUTED_ACTION_TOPIC: M.TRAJECTORY,
                    M.INSTRUCTION_TOPIC: M.STRING, M.CLOCK_TOPIC: M.CLOCK, M.EPISODE_TOPIC: EPISODE_EVENT})
     return topics
 
@@ -87,12 +91,13 @@ class RecorderNode(Node):
             if not topic.startswith("/"):
                 raise ParamError(f"parameter 'extra_topics': {topic!r} is not an absolute topic name")
             self.topics.setdefault(topic, None)
-        cfg = BagWriterConfig(chunk_size=self.p["chunk_size"], flush_interval_s=self.p["flush_interval"])
+        self._sim_time = bool(self.get_parameter("use_sim_time").value)
+        cfg = BagWriterConfig(chunk_size=self.p["chunk_size"], flush_interval_s=self.p["flush_interval"],
+                              log_time_clock="sim_time" if self._sim_time else "wall_clock")
         self.recorder = EpisodeRecorder(self.p["out_dir"], cfg, split=self.p["split_episodes"],
                                       preroll_s=self.p["preroll"])
         self.subs: dict[str, _Subscribed] = {}
         self._type_warned: set[tuple[str, str]] = set()
-        self._sim_time = bool(self.get_parameter("use_sim_time").value)
         self.pending = ReorderBuffer()
         self._window_ns = int(self.p["reorder_window"] * 1e9)
         self._discover()

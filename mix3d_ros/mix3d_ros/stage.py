@@ -3,8 +3,8 @@
 A node subclasses `Stage`, lists its `PARAMS`, and implements `setup()`. Callbacks wrapped with
 `self.safe(...)` never raise into the executor: an exception is logged, counted as a drop and
 the message is skipped, so one bad message cannot stop a node. `run_stage(cls)` is the console
-entry point: exit 0 on Ctrl-C, exit 2 with a message naming the parameter when one is missing
-or invalid (e.g. no `checkpoint`).
+entry point: exit 0 on Ctrl-C, exit 2 with one line naming the problem when a parameter is missing
+or invalid (e.g. no `checkpoint`) or the checkpoint is unreadable (the traceback with --debug).
 """
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ import logging
 import os
 import sys
 import time
+import traceback
 from collections.abc import Callable
 from typing import Any
 
@@ -146,7 +147,11 @@ def run_stage(cls: type[Stage], argv: list[str] | None = None) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
-    argv = sys.argv if argv is None else argv
+    argv = list(sys.argv if argv is None else argv)
+    # --debug (before --ros-args) or MIX3D_DEBUG=1: the traceback of a startup error
+    debug = "--debug" in argv[:argv.index("--ros-args")] if "--ros-args" in argv else "--debug" in argv
+    argv = [a for i, a in enumerate(argv) if a != "--debug" or ("--ros-args" in argv[:i])]
+    debug = debug or bool(os.environ.get("MIX3D_DEBUG"))
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     rclpy.init(args=argv)
@@ -154,10 +159,18 @@ def run_stage(cls: type[Stage], argv: list[str] | None = None) -> int:
     try:
         try:
             stage = cls()  # node parameters come from the --ros-args given to rclpy.init
-        except (ParamError, FileNotFoundError) as exc:
-            print(f"[{cls.NAME}] error: {exc}", file=sys.stderr, flush=True)
-            logging.getLogger(cls.NAME).error("%s", exc)
-            return 2
+        except Exception as exc:  # noqa: BLE001 - bad input ends in one line; a bug is re-raised
+            from mix3d_core.cli.main import EXIT_BAD_INPUT, bad_input_types, one_line
+
+            # a bad parameter or a corrupt checkpoint fails the same way on every start, so it
+            # exits 2, which the launcher does not respawn
+            if not isinstance(exc, (ParamError, *bad_input_types())):
+                raise
+            if debug:
+                traceback.print_exc()
+            print(f"[{cls.NAME}] error: {one_line(exc)}", file=sys.stderr, flush=True)
+            logging.getLogger(cls.NAME).error("%s", one_line(exc))
+            return EXIT_BAD_INPUT
         stage.log.info(f"{cls.NAME} started")
         t0 = time.monotonic()
         rclpy.spin(stage.node)

@@ -6,6 +6,10 @@ that fall inside that tick's window: end-effector deltas inside a window add up 
 is kept whatever its dt), the gripper (absolute) takes the window's last value; for absolute
 joint-position chunks every dimension takes the window's last value.
 
+The gripper (the last dimension in both control modes) is absolute in [0, 1]; a value outside it
+is clamped here, on the robot side, and counted (`gripper_clamps`), so what is executed and
+published as executed is always in range whatever the policy sent.
+
 The blind horizon: a live graph replans every control period, so a chunk that is still being
 executed `max_blind_steps` ticks after it arrived means the policy stopped (a stage died, the
 network broke). The executor then holds instead of playing the rest of an old plan open-loop,
@@ -48,6 +52,7 @@ class ExecutorStats:
     blind_holds: int = 0  # chunks stopped at the blind horizon (no newer chunk in time)
     ticks_executed: int = 0
     ticks_held: int = 0
+    gripper_clamps: int = 0  # ticks whose gripper command was outside [0, 1]
 
 
 class ChunkExecutor:
@@ -129,5 +134,8 @@ class ChunkExecutor:
         else:
             out = c.actions[sel[-1]].copy()
             out[:self.delta_dims] = c.actions[sel, :self.delta_dims].sum(axis=0)
+        if not 0.0 <= out[-1] <= 1.0:
+            self.stats.gripper_clamps += 1
+            out[-1] = float(np.clip(out[-1], 0.0, 1.0))
         self.stats.ticks_executed += 1
         return out

@@ -2,7 +2,9 @@
 
 Publishes /camera/<name>/image_raw + camera_info, /joint_states, /clock (sim time), /mix3d/episode
 and /mix3d/instruction; executes /mix3d/action_chunk through a ChunkExecutor (replace, drop stale,
-watchdog -> hold). Services ~/reset and ~/status. All stamps are on the sim clock, which is
+watchdog -> hold) and publishes on /mix3d/executed_action what it executed in every control tick of
+an episode (a one-point JointTrajectory stamped with the observation the tick followed; frame_id
+"hold" when it held for lack of a chunk): that, not the chunks, is the action a bag trains on. Services ~/reset and ~/status. All stamps are on the sim clock, which is
 monotonic across episodes. Started with no arguments it resets the default task and publishes.
 
 `lockstep` (evaluation): the sim steps only while it executes a chunk. After a reset, and after the
@@ -37,12 +39,14 @@ from trajectory_msgs.msg import JointTrajectory
 from .chunk_executor import ActionChunk, ChunkExecutor
 from .config import SimConfig
 from .env import SimEnv
-from .ros_convert import camera_info_msg, chunk_from_msg, image_msg, joint_state_msg, to_time
+from .ros_convert import camera_info_msg, chunk_from_msg, chunk_msg, image_msg, joint_state_msg, to_time
 from .types import ARM_JOINT_NAMES, EE_ACTION_NAMES
 
 _CHUNK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
 _LATCHED_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 _CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+_EXECUTED_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)  # every tick is a training step
+_HOLD_FRAME = "hold"  # mix3d_core.data.messages.HOLD_FRAME (sim_bridge does not import mix3d_core)
 
 _PARAMS = {  # name: (default, description)
     "task": ("carrot_on_plate", "task id loaded at start"),
@@ -110,6 +114,7 @@ class SimNode(Node):
         self._event_pub = self.create_publisher(EpisodeEvent, "/mix3d/episode", _LATCHED_QOS)
         self._instr_pub = self.create_publisher(String, "/mix3d/instruction", _LATCHED_QOS)
         self._stats_pub = self.create_publisher(String, "~/stats", _LATCHED_QOS)
+        self._executed_pub = self.create_publisher(JointTrajectory, "/mix3d/executed_action", _EXECUTED_QOS)
         self.create_subscription(JointTrajectory, "/mix3d/action_chunk", self._on_chunk, _CHUNK_QOS)
         self.create_service(ResetEpisode, "~/reset", self._on_reset)
         self.create_service(GetEpisodeStatus, "~/status", self._on_status)
@@ -156,12 +161,15 @@ class SimNode(Node):
             raise box["error"]
         return box["episode_id"]
 
-    def _serve_resets(self) -> None:
+    def _serve_resets(self) -> bool:
+        """Run the queued resets; True if there was one."""
+        served = False
         while True:
             try:
                 task, seed, done, box = self._resets.get_nowait()
             except queue.Empty:
-                return
+                return served
+            served = True
             try:
                 box["episode_id"] = self._do_reset(task, seed)
             except (ValueError, RuntimeError) as err:
@@ -193,12 +201,20 @@ class SimNode(Node):
     def tick(self) -> None:
         """One control period: pick the action (chunk or hold), step physics, publish."""
         with self._lock:
+            followed, in_episode = self.newest_obs_stamp, not self.episode_done
             action = None if self.episode_done else self.executor_.next_action(self.sim_time)
             if action is None:  # no fresh chunk: hold the commanded joints and the gripper
+                executed = np.r_[np.zeros(6) if self.cfg.control_mode == "ee_delta" else self.env.controller.q_cmd,
+                                 self._hold_gripper]
                 obs, success, done = self.env.hold(self._hold_gripper)
             else:
                 self._hold_gripper = float(action[6])
+                executed = action
                 obs, success, done = self.env.step(action)
+            if in_episode:
+                msg = chunk_msg(executed[None], self.cfg.control_dt, followed, self.action_names)
+                msg.header.frame_id = "" if action is not None else _HOLD_FRAME
+                self._executed_pub.publish(msg)
             if not self.episode_done and done:
                 self.episode_done, self.episode_success = True, bool(success)
                 self._publish_obs(obs)
@@ -297,7 +313,12 @@ class SimNode(Node):
         wall0, sim0 = time.monotonic(), self.sim_time
         try:
             while self._alive and rclpy.ok(context=self.context):
-                self._serve_resets()
+                if self._serve_resets() and self._running and not self.lockstep and self.rtf > 0:
+                    # the reset observation stands one control period, as every other one does:
+                    # ticking at once would put the first executed action on the wire next to the
+                    # START event, where a recorder can receive it first and file it in the old bag
+                    time.sleep(self.cfg.control_dt / self.rtf)
+                    wall0, sim0 = time.monotonic(), self.sim_time
                 if not self._running or self._lockstep_waiting():
                     time.sleep(0.002 if self._running else 0.005)
                     wall0, sim0 = time.monotonic(), self.sim_time

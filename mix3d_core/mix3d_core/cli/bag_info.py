@@ -9,20 +9,17 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from mix3d_core.data import BagError, BagReader
+    from mix3d_core.data import BagReader
 
-    try:
-        with BagReader(args.bag) as r:
-            print(f"bag:      {r.path}{'' if r.complete else '  (incomplete: writer killed?)'}")
-            ep = r.episode()
-            print(f"episode:  {ep.episode_id}  task={ep.task!r}  seed={ep.seed}  "
-                  f"success={ep.success}  steps={ep.steps}")
-            print(f"instruction: {ep.instruction!r}")
-            topics = r.topics
-            print(f"messages: {sum(c for _, c in topics.values())}")
-            for name, (msgtype, count) in sorted(topics.items()):
-                print(f"  {name:40s} {msgtype:40s} {count:8d}")
-    except BagError as exc:
-        print(f"mix3d bag-info: {exc}")
-        return 1
+    # a missing or corrupt bag raises BagError: `mix3d` turns it into one line and exit status 2
+    with BagReader(args.bag) as r:
+        print(f"bag:      {r.path}{'' if r.complete else '  (incomplete: writer killed?)'}")
+        ep = r.episode()
+        print(f"episode:  {ep.episode_id}  task={ep.task!r}  seed={ep.seed}  "
+              f"success={ep.success}  steps={ep.steps}")
+        print(f"instruction: {ep.instruction!r}")
+        topics = r.topics
+        print(f"messages: {sum(c for _, c in topics.values())}")
+        for name, (msgtype, count) in sorted(topics.items()):
+            print(f"  {name:40s} {msgtype:40s} {count:8d}")
     return 0

@@ -1,9 +1,6 @@
 """`mix3d train`: train a policy on episode bags (also under `torchrun` for DDP)."""
 from __future__ import annotations
 
-import sys
-
-
 def register(sub) -> None:
     p = sub.add_parser("train", help="train a VLA policy on episode bags (resumable; torchrun = DDP)",
                        description="Config precedence: preset file < --config files < --set < flags. "
@@ -49,23 +46,15 @@ def config_from_args(args):
 def run(args) -> int:
     import yaml
 
-    from mix3d_core.train.config import ConfigError
-
-    try:
-        cfg = config_from_args(args)
-    except ConfigError as exc:
-        print(f"mix3d train: {exc}", file=sys.stderr)
-        return 2
+    # bad input (ConfigError, a missing file, a checkpoint already in --out) propagates: `mix3d`
+    # reports it as one line with exit status 2 (cli/main.py)
+    cfg = config_from_args(args)
     if args.print_config:
         print(yaml.safe_dump(cfg.to_dict(), sort_keys=False))
         return 0
     from mix3d_core.train.run import run_training
 
-    try:
-        result = run_training(cfg, resume=args.resume)
-    except (ConfigError, FileNotFoundError, FileExistsError) as exc:
-        print(f"mix3d train: {exc}", file=sys.stderr)
-        return 2
+    result = run_training(cfg, resume=args.resume)
     import os
 
     if os.environ.get("RANK", "0") == "0":  # under torchrun only rank 0 reports

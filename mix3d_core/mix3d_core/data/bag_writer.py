@@ -12,6 +12,7 @@ section and ``metadata.yaml`` are written only by ``close()``).
 from __future__ import annotations
 
 import logging
+import re
 import threading
 import time
 from dataclasses import dataclass
@@ -30,6 +31,15 @@ from mix3d_core.data.typestore import EPISODE_EVENT, mix3d_typestore
 
 logger = logging.getLogger(__name__)
 
+# rosbags writes ``ros_distro: rosbags``; these bags hold Jazzy messages and a Jazzy recording says so
+ROS_DISTRO = "jazzy"
+_DISTRO_LINE = re.compile(r"^(\s*ros_distro:) rosbags$", re.MULTILINE)
+
+
+def _jazzy(metadata: str) -> str:
+    return _DISTRO_LINE.sub(rf"\1 {ROS_DISTRO}", metadata)
+
+
 _COMPRESSION = {"none": CompressionType.NONE, "zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4}
 
 
@@ -38,6 +48,10 @@ class BagWriterConfig:
     chunk_size: int = 1 << 20          # bytes of messages per MCAP chunk
     flush_interval_s: float = 1.0      # close the chunk at least this often (wall clock)
     compression: str = "none"          # raw images: compression costs more CPU than disk here
+    # the clock of the bag's log (receive) times, stated in custom_data ``mix3d.log_time_clock``:
+    # "sim_time" when log time = header stamp (in-process writers), "wall_clock" for a recorder
+    # stamping receive times; header stamps are always sim (robot) time
+    log_time_clock: str = "sim_time"
 
     def __post_init__(self) -> None:
         if self.chunk_size < 1024:
@@ -46,6 +60,8 @@ class BagWriterConfig:
             raise ValueError(f"flush_interval_s must be > 0, got {self.flush_interval_s}")
         if self.compression not in _COMPRESSION:
             raise ValueError(f"compression must be one of {sorted(_COMPRESSION)}, got {self.compression!r}")
+        if self.log_time_clock not in ("sim_time", "wall_clock"):
+            raise ValueError(f"log_time_clock must be sim_time or wall_clock, got {self.log_time_clock!r}")
 
     @classmethod
     def tiny(cls) -> "BagWriterConfig":
@@ -112,7 +128,7 @@ class _McapStorage:
 
     def close(self, version: int, metadata: str) -> None:
         del version
-        self._mcap.add_metadata("rosbag2", {"serialized_metadata": metadata})
+        self._mcap.add_metadata("rosbag2", {"serialized_metadata": _jazzy(metadata)})
         self._mcap.finish()
         self._stream.close()
 
@@ -133,6 +149,10 @@ class _Rosbag2Writer(Writer):
             raise WriterError(f"{self.path} exists already, not overwriting.") from None
         self.storage = _McapStorage(self.path, self._cfg)
 
+    def close(self) -> None:
+        super().close()
+        self.metapath.write_text(_jazzy(self.metapath.read_text()))
+
 
 class EpisodeBagWriter:
     """One episode -> one bag directory ``out_dir/episode_id``.  Thread-safe.
@@ -152,7 +172,9 @@ class EpisodeBagWriter:
         self._writer.open()
         self._conns: dict[tuple[str, str], Connection] = {}
         self._lock = threading.Lock()
-        self.meta: dict[str, str] = {"episode_id": self.episode_id}
+        self.meta: dict[str, str] = {"episode_id": self.episode_id,
+                                     "log_time_clock": self.cfg.log_time_clock,
+                                     "header_stamp_clock": "sim_time"}
         self.bytes_written = 0
         self.closed = False
 
@@ -215,6 +237,12 @@ class EpisodeBagWriter:
         """Action chunk [T, 7] (or one action [7]) computed from the observation stamped t_obs_ns."""
         self.write(M.ACTION_TOPIC, M.TRAJECTORY, M.action_chunk_msg(actions, t_obs_ns),
                    t_obs_ns if t_ns is None else t_ns)
+
+    def write_executed_action(self, action, t_obs_ns: int, t_ns: int | None = None,
+                              hold: bool = False) -> None:
+        """The action [7] the robot executed in the tick after the observation stamped t_obs_ns."""
+        self.write(M.EXECUTED_ACTION_TOPIC, M.TRAJECTORY,
+                   M.executed_action_msg(action, t_obs_ns, hold=hold), t_obs_ns if t_ns is None else t_ns)
 
     def write_clock(self, t_ns: int) -> None:
         self.write(M.CLOCK_TOPIC, M.CLOCK, M.clock_msg(t_ns), t_ns)

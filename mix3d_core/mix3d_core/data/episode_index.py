@@ -2,12 +2,18 @@
 
 Alignment rule (what a training sample at control step t is):
 
-* The control steps of an episode are its ``/mix3d/action_chunk`` messages, ordered by
-  ``header.stamp``; that stamp is the stamp of the observation the chunk was computed from
-  (DESIGN.md section 3).  A duplicated stamp keeps the last chunk received.
-* The action of step t, a[t], is the *first point* of step t's chunk.  The scripted expert writes
-  chunks of length 1 each step, so a[t] is exactly the executed action; a policy's chunks
-  contribute the action executed at their own step.
+* When the bag has ``/mix3d/executed_action`` (what the robot side executed each control tick,
+  stamped with the observation it followed; docs/interfaces.md), the control steps are those
+  messages ordered by ``header.stamp`` and a[t] is the executed action.  Ticks the robot held for
+  lack of a chunk (frame_id ``hold``) are not steps: nobody commanded them.
+* Otherwise (in-process ``mix3d collect`` bags, bags recorded before the robot published its
+  executed actions) the control steps are the ``/mix3d/action_chunk`` messages by
+  ``header.stamp`` (the stamp of the observation the chunk was computed from, DESIGN.md section
+  3) and a[t] is the *first point* of step t's chunk.  The scripted expert writes one-point
+  chunks each step, so that is exactly the executed action.  A live policy's chunks overlap and
+  the robot executes only some of their points, so a bag with multi-point chunks and no executed
+  actions gets a warning: its actions are what was planned, not necessarily what was done.
+* A duplicated stamp keeps the last message received.
 * The views at step t are, per camera, the image whose ``header.stamp`` equals the step stamp, or
   else the latest image stamped at most ``tolerance_ns`` before it; the joint state is chosen the
   same way from ``/joint_states``.  A step with a missing view or state is dropped (and logged).
@@ -92,14 +98,19 @@ def _scan(bag_dir: Path, files: list[Path], cameras, tolerance_ns: int) -> Episo
     imgs: list[list[tuple[int, int, int, int, int]]] = [[] for _ in cameras]  # stamp, file, off, ch, t
     joints: list[tuple[int, np.ndarray]] = []
     chunks: dict[int, np.ndarray] = {}
+    executed: dict[int, np.ndarray] = {}
+    longest_chunk, holds = 0, 0
     instruction, event, state_names = "", None, []
     truncated = False
+    found_cams: set[str] = set()
     for fi, file in enumerate(files):
         scan = ScanResult()
         try:
             for chunk in scan_chunks(file, scan):
                 for m in chunk.messages:
                     topic = scan.channels[m.channel_id].topic
+                    if topic.startswith("/camera/") and topic.endswith("/image_raw"):
+                        found_cams.add(topic.split("/")[2])
                     if topic in cam_topic:
                         hdr = ts.deserialize_cdr(m.data, M.IMAGE).header
                         imgs[cam_topic[topic]].append((M.stamp_ns(hdr.stamp), fi, chunk.offset,
@@ -112,6 +123,13 @@ def _scan(bag_dir: Path, files: list[Path], cameras, tolerance_ns: int) -> Episo
                         tr = ts.deserialize_cdr(m.data, M.TRAJECTORY)
                         if tr.points:
                             chunks[M.stamp_ns(tr.header.stamp)] = np.asarray(tr.points[0].positions)
+                            longest_chunk = max(longest_chunk, len(tr.points))
+                    elif topic == M.EXECUTED_ACTION_TOPIC:
+                        tr = ts.deserialize_cdr(m.data, M.TRAJECTORY)
+                        if tr.header.frame_id == M.HOLD_FRAME:
+                            holds += 1
+                        elif tr.points:
+                            executed[M.stamp_ns(tr.header.stamp)] = np.asarray(tr.points[0].positions)
                     elif topic == M.INSTRUCTION_TOPIC:
                         instruction = ts.deserialize_cdr(m.data, M.STRING).data
                     elif topic == M.EPISODE_TOPIC:
@@ -124,8 +142,13 @@ def _scan(bag_dir: Path, files: list[Path], cameras, tolerance_ns: int) -> Episo
             truncated = True
             logger.warning("%s: incomplete bag (writer killed?); indexed up to the last complete "
                            "chunk (%s)", file, scan.reason)
-    if not chunks:
-        raise BagError(f"{bag_dir}: no {M.ACTION_TOPIC} messages, nothing to train on")
+    steps = _steps(bag_dir, chunks, executed, longest_chunk, holds)
+    missing = [c for c, v in zip(cameras, imgs) if not v]
+    if missing:
+        # the usual cause is a dataset with other camera names: say which it has and how to train on it
+        raise BagError(f"{bag_dir}: no images for camera(s) {missing}; the bag has cameras "
+                       f"{sorted(found_cams)}: train with --set policy.camera_names=[{','.join(sorted(found_cams))}]"
+                       if found_cams else f"{bag_dir}: no images for camera(s) {missing}; the bag has no camera")
     for v in imgs:
         v.sort()
     joints.sort(key=lambda x: x[0])
@@ -133,7 +156,7 @@ def _scan(bag_dir: Path, files: list[Path], cameras, tolerance_ns: int) -> Episo
     js_stamps = np.array([x[0] for x in joints], dtype=np.int64)
 
     rows, dropped = [], 0
-    for s in sorted(chunks):
+    for s in sorted(steps):
         js = _pick(js_stamps, s, tolerance_ns)
         views = [_pick(st, s, tolerance_ns) for st in img_stamps]
         if js < 0 or min(views, default=0) < 0:
@@ -142,7 +165,7 @@ def _scan(bag_dir: Path, files: list[Path], cameras, tolerance_ns: int) -> Episo
         rows.append((s, js, views))
     if dropped:
         logger.warning("%s: dropped %d of %d steps without a matching view or joint state",
-                       bag_dir, dropped, len(chunks))
+                       bag_dir, dropped, len(steps))
     if not rows:
         raise BagError(f"{bag_dir}: no step has all views {list(cameras)} and a joint state")
     V, N = len(cameras), len(rows)
@@ -156,13 +179,30 @@ def _scan(bag_dir: Path, files: list[Path], cameras, tolerance_ns: int) -> Episo
         bag=bag_dir, files=files,
         stamps=np.array([r[0] for r in rows], dtype=np.int64),
         state=np.stack([joints[r[1]][1] for r in rows]).astype(np.float32),
-        actions=np.stack([chunks[r[0]] for r in rows]).astype(np.float32),
+        actions=np.stack([steps[r[0]] for r in rows]).astype(np.float32),
         img_file=loc[0].astype(np.int32), img_offset=loc[1], img_channel=loc[2].astype(np.int32),
         img_time=loc[3], instruction=instruction or (event.task if event else ""),
         task=event.task if event else "", episode_id=event.episode_id if event else bag_dir.name,
         success=bool(event.success) if event is not None and event.event == M.EVENT_END else None,
         truncated=truncated, state_names=state_names,
     )
+
+
+def _steps(bag_dir: Path, chunks: dict, executed: dict, longest_chunk: int, holds: int) -> dict:
+    """stamp -> a[t]: the executed actions when the bag has them, else the chunks' first points."""
+    if executed:
+        return executed
+    if holds:
+        raise BagError(f"{bag_dir}: the robot held on all {holds} ticks of "
+                       f"{M.EXECUTED_ACTION_TOPIC}: no commanded step to train on")
+    if not chunks:
+        raise BagError(f"{bag_dir}: no {M.ACTION_TOPIC} or {M.EXECUTED_ACTION_TOPIC} messages, "
+                       "nothing to train on")
+    if longest_chunk > 1:
+        logger.warning("%s: no %s (bag recorded before the robot side published it): actions are the "
+                       "first points of the %s chunks, which may differ from what the robot executed",
+                       bag_dir, M.EXECUTED_ACTION_TOPIC, M.ACTION_TOPIC)
+    return chunks
 
 
 _ARRAYS = ("stamps", "state", "actions", "img_file", "img_offset", "img_channel", "img_time")

@@ -21,7 +21,7 @@ from tqdm import tqdm
 from mix3d_core.data import messages as M
 from mix3d_core.data.bag_writer import EpisodeBagWriter
 from mix3d_core.data.dataset import BagDataset, DatasetConfig
-from mix3d_core.data.video import VideoWriter, codec_info, read_video
+from mix3d_core.data.video import VideoWriter, probe_video, read_video
 
 logger = logging.getLogger(__name__)
 
@@ -38,10 +38,18 @@ def _stats(x: np.ndarray, axis=0) -> dict:
             "std": x.std(axis).tolist(), "count": [int(x.shape[0])]}
 
 
+def _image_stats(px: np.ndarray) -> dict:
+    """Per-channel stats of [P, 3] pixels in [0, 1], shaped (3, 1, 1) as LeRobot stores them."""
+    return {s: np.asarray(val).reshape(-1, 1, 1).tolist() if s != "count" else val
+            for s, val in _stats(px).items()}
+
+
 def _tasks_table(tasks: list[str]) -> pa.Table:
     # LeRobot reads this with pandas: the task string is the DataFrame index
     table = pa.table({"task_index": pa.array(range(len(tasks)), pa.int64()), "task": tasks})
-    pandas_meta = {"index_columns": ["task"], "column_indexes": [], "columns": [
+    pandas_meta = {"index_columns": ["task"], "column_indexes": [
+        {"name": None, "field_name": None, "pandas_type": "unicode", "numpy_type": "object",
+         "metadata": {"encoding": "UTF-8"}}], "columns": [
         {"name": "task_index", "field_name": "task_index", "pandas_type": "int64", "numpy_type": "int64", "metadata": None},
         {"name": "task", "field_name": "task", "pandas_type": "unicode", "numpy_type": "object", "metadata": None}],
         "creator": {"library": "pyarrow", "version": pa.__version__}, "pandas_version": "2.2.0"}
@@ -66,6 +74,7 @@ def export_lerobot(bags: str | Path | Sequence[str | Path], out: str | Path, *, 
     writers = {k: VideoWriter(out / VIDEO_PATH.format(video_key=k, chunk_index=0, file_index=0), fps, W, H,
                               lossless) for k in keys}
     img_sum = {k: [] for k in keys}
+    ep_img: dict[str, list] = {k: [] for k in keys}
     cols: dict[str, list] = {c: [] for c in ("timestamp", "frame_index", "episode_index", "index",
                                              "task_index", "observation.state", "action")}
     ep_rows: list[dict] = []
@@ -77,7 +86,7 @@ def export_lerobot(bags: str | Path | Sequence[str | Path], out: str | Path, *, 
                 rgb = ds.frame(e, v, t)
                 writers[k].write(rgb)
                 if t % 5 == 0:  # image stats from a subsample of frames
-                    img_sum[k].append(rgb.reshape(-1, 3).astype(np.float32) / 255.0)
+                    ep_img[k].append(rgb.reshape(-1, 3).astype(np.float32) / 255.0)
         cols["timestamp"] += [t / fps for t in range(n)]
         cols["frame_index"] += list(range(n))
         cols["episode_index"] += [e] * n
@@ -92,6 +101,19 @@ def export_lerobot(bags: str | Path | Sequence[str | Path], out: str | Path, *, 
                "meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0,
                "mix3d/episode_id": ep.episode_id, "mix3d/task": ep.task,
                "mix3d/success": -1 if ep.success is None else int(ep.success)}
+        # LeRobot's writer keeps each episode's statistics in its row (aggregate/delete use them)
+        ep_cols = {"timestamp": np.arange(n, dtype=np.float32)[:, None] / fps,
+                   "frame_index": np.arange(n)[:, None], "episode_index": np.full((n, 1), e),
+                   "index": np.arange(index, index + n)[:, None],
+                   "task_index": np.full((n, 1), tasks.index(ep.instruction)),
+                   "observation.state": ep.state, "action": ep.actions}
+        for name, x in ep_cols.items():
+            row |= {f"stats/{name}/{st}": v for st, v in _stats(np.asarray(x, np.float64)).items()}
+        for k in keys:
+            px = np.concatenate(ep_img[k])
+            row |= {f"stats/{k}/{st}": v for st, v in _image_stats(px).items()}
+            img_sum[k].append(px)
+            ep_img[k] = []
         for k in keys:
             row |= {f"videos/{k}/chunk_index": 0, f"videos/{k}/file_index": 0,
                     f"videos/{k}/from_timestamp": from_ts, f"videos/{k}/to_timestamp": (index + n) / fps}
@@ -101,15 +123,17 @@ def export_lerobot(bags: str | Path | Sequence[str | Path], out: str | Path, *, 
         w.close()
     ds.close()
 
-    f32 = pa.list_(pa.float32())
+    # fixed-size vectors as LeRobot writes them (HF datasets Sequence(length=n): fixed_size_list)
+    state_t = pa.list_(pa.float32(), len(cols["observation.state"][0]))
+    action_t = pa.list_(pa.float32(), len(cols["action"][0]))
     data = pa.table({
         "timestamp": pa.array(cols["timestamp"], pa.float32()),
         "frame_index": pa.array(cols["frame_index"], pa.int64()),
         "episode_index": pa.array(cols["episode_index"], pa.int64()),
         "index": pa.array(cols["index"], pa.int64()),
         "task_index": pa.array(cols["task_index"], pa.int64()),
-        "observation.state": pa.array(cols["observation.state"], f32),
-        "action": pa.array(cols["action"], f32),
+        "observation.state": pa.array(cols["observation.state"], state_t),
+        "action": pa.array(cols["action"], action_t),
     })
     for rel, table in ((DATA_PATH.format(chunk_index=0, file_index=0), data),
                        (EPISODES_PATH.format(chunk_index=0, file_index=0), pa.Table.from_pylist(ep_rows)),
@@ -121,10 +145,7 @@ def export_lerobot(bags: str | Path | Sequence[str | Path], out: str | Path, *, 
     action = np.asarray(cols["action"], np.float32)
     stats = {"observation.state": _stats(state), "action": _stats(action)}
     for k in keys:
-        px = np.concatenate(img_sum[k])  # [P, 3]
-        stats[k] = {s: np.asarray(val).reshape(-1, 1, 1).tolist() if s != "count" else val
-                    for s, val in _stats(px).items()}
-    codec, pix_fmt = codec_info(lossless)
+        stats[k] = _image_stats(np.concatenate(img_sum[k]))  # [P, 3] pixels
     features = {
         "observation.state": {"dtype": "float32", "shape": [state.shape[1]],
                               "names": ds.episodes[0].state_names},
@@ -134,9 +155,7 @@ def export_lerobot(bags: str | Path | Sequence[str | Path], out: str | Path, *, 
     }
     for k in keys:
         features[k] = {"dtype": "video", "shape": [H, W, 3], "names": ["height", "width", "channels"],
-                       "info": {"video.height": H, "video.width": W, "video.codec": codec.removeprefix("lib"),
-                                "video.pix_fmt": pix_fmt, "video.is_depth_map": False, "video.fps": fps,
-                                "video.channels": 3, "has_audio": False}}
+                       "info": probe_video(out / VIDEO_PATH.format(video_key=k, chunk_index=0, file_index=0))}
     info = {"codebase_version": CODEBASE_VERSION, "robot_type": robot_type,
             "total_episodes": len(ds.episodes), "total_frames": index, "total_tasks": len(tasks),
             "chunks_size": 1000, "data_files_size_in_mb": 100, "video_files_size_in_mb": 500,
@@ -155,6 +174,17 @@ def _read_parquets(root: Path, subdir: str) -> pa.Table:
     return pa.concat_tables([pq.read_table(f) for f in files])
 
 
+def _image_cell(root: Path, cell: dict) -> np.ndarray:
+    """An HF datasets Image cell ({"bytes", "path"}, PNG as LeRobot writes it) -> uint8 [H, W, 3]."""
+    import io
+
+    from PIL import Image
+
+    src = io.BytesIO(cell["bytes"]) if cell.get("bytes") else root / cell["path"]
+    with Image.open(src) as im:
+        return np.asarray(im.convert("RGB"))
+
+
 def import_lerobot(root: str | Path, out_bags: str | Path, *, stamp0_ns: int = 1_000_000_000) -> list[Path]:
     """Write one bag per episode of a LeRobotDataset v3.x directory; returns the bag paths."""
     root, out_bags = Path(root), Path(out_bags)
@@ -167,8 +197,11 @@ def import_lerobot(root: str | Path, out_bags: str | Path, *, stamp0_ns: int = 1
         raise ValueError(f"{info_path}: codebase_version {info.get('codebase_version')!r}, need v3.x")
     fps = int(info["fps"])
     feats = info["features"]
-    video_keys = [k for k, f in feats.items() if f["dtype"] == "video"]
-    cams = [k.removeprefix("observation.images.") for k in video_keys]
+    # cameras stored as videos (use_videos=True) or as images in the data table (use_videos=False)
+    video_keys = [k for k, f in feats.items() if f["dtype"] in ("video", "image")]
+    if not video_keys:
+        raise ValueError(f"{info_path}: no image or video feature among {sorted(feats)}")
+    cams = [k.removeprefix("observation.images.").removeprefix("observation.") for k in video_keys]
     state_names = feats.get("observation.state", {}).get("names") or [f"joint_{i}" for i in
                                                                       range(feats["observation.state"]["shape"][0])]
     tasks = pq.read_table(root / "meta" / "tasks.parquet").to_pydict()
@@ -203,6 +236,10 @@ def import_lerobot(root: str | Path, out_bags: str | Path, *, stamp0_ns: int = 1
             for t, r in enumerate(rows):
                 ts = stamp0_ns + int(round(t * 1e9 / fps))
                 for k, cam in zip(video_keys, cams):
+                    if feats[k]["dtype"] == "image":
+                        rgb = _image_cell(root, data[k][int(r)].as_py())
+                        w.write(M.image_topic(cam), M.IMAGE, M.image_msg(rgb, ts, f"{cam}_optical_frame"), ts)
+                        continue
                     first = int(round(ep[f"videos/{k}/from_timestamp"] * fps))
                     rgb = video_frames(k, ep).get(first + t)
                     if rgb is None:

@@ -22,6 +22,10 @@ CLOCK = "rosgraph_msgs/msg/Clock"
 
 JOINT_STATES_TOPIC = "/joint_states"
 ACTION_TOPIC = "/mix3d/action_chunk"
+# what the robot side executed each control tick: a one-point JointTrajectory stamped with the
+# observation it followed (docs/interfaces.md); frame_id HOLD_FRAME marks a tick held for lack of a chunk
+EXECUTED_ACTION_TOPIC = "/mix3d/executed_action"
+HOLD_FRAME = "hold"
 INSTRUCTION_TOPIC = "/mix3d/instruction"
 EPISODE_TOPIC = "/mix3d/episode"
 CLOCK_TOPIC = "/clock"
@@ -120,6 +124,14 @@ def action_chunk_msg(actions: np.ndarray, t_obs_ns: int, dt: float = CONTROL_DT,
     points = [point(positions=a, velocities=empty, accelerations=empty, effort=empty,
                     time_from_start=duration(i * dt)) for i, a in enumerate(actions)]
     return _t()[TRAJECTORY](header=header(t_obs_ns), joint_names=list(names), points=points)
+
+
+def executed_action_msg(action: np.ndarray, t_obs_ns: int, *, hold: bool = False,
+                        dt: float = CONTROL_DT, names: Sequence[str] = ACTION_NAMES):
+    """One executed action [d_a] -> the one-point JointTrajectory of ``EXECUTED_ACTION_TOPIC``."""
+    msg = action_chunk_msg(np.asarray(action, dtype=np.float64).reshape(1, -1), t_obs_ns, dt, names)
+    msg.header.frame_id = HOLD_FRAME if hold else ""
+    return msg
 
 
 def action_chunk_to_array(msg) -> np.ndarray:

@@ -2,14 +2,16 @@
 
 ``ros2 bag play`` replays a topic with the QoS offered when it was recorded, so the bag must say
 sensor-data for cameras and joint states, reliable depth 1 for action chunks, and transient local
-for the instruction (a late subscriber must still get it).
+for the instruction (a late subscriber must still get it); executed actions are reliable depth 10
+(the recorder must not lose one: each is a training step).
 """
 from __future__ import annotations
 
 from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, QosReliability,
                                 QosTime)
 
-_INF = QosTime(sec=2147483647, nsec=4294967295)  # rmw "infinite" duration
+# RMW_DURATION_INFINITE as Jazzy's rosbag2 writes it (INT64_MAX ns); {2147483647, 4294967295} was Foxy's
+_INF = QosTime(sec=9223372036, nsec=854775807)
 
 
 def make_qos(reliable: bool, depth: int, transient_local: bool = False) -> Qos:
@@ -28,6 +30,7 @@ LATCHED = make_qos(reliable=True, depth=1, transient_local=True)
 EVENTS = make_qos(reliable=True, depth=10, transient_local=True)
 CLOCK = make_qos(reliable=False, depth=1)
 DEFAULT = make_qos(reliable=True, depth=10)
+EXECUTED = DEFAULT
 
 
 def default_qos(topic: str) -> Qos:
@@ -36,6 +39,8 @@ def default_qos(topic: str) -> Qos:
         return SENSOR_DATA
     if topic == "/mix3d/action_chunk":
         return ACTION
+    if topic == "/mix3d/executed_action":
+        return EXECUTED
     if topic == "/mix3d/instruction":
         return LATCHED
     if topic == "/mix3d/episode":

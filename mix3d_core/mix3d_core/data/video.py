@@ -1,7 +1,10 @@
 """MP4 encode/decode of RGB frame streams with PyAV (for LeRobotDataset videos).
 
-``lossless=True`` uses libx264rgb at qp 0 (bit-exact RGB, bigger files); the default is
-libx264 yuv420p, what LeRobot players and decoders expect.
+``lossless=True`` uses libx264 yuv444p at qp 0: no compression loss, only the RGB <-> YUV
+conversion rounds (at most 2 levels).  Not libx264rgb: its stream decodes as ``gbrp``, which
+LeRobot 0.4's ``get_video_info`` rejects ("Unknown format").  The default is libx264 yuv420p, what
+LeRobot writes.  ``probe_video`` describes a written file the way LeRobot's ``get_video_info`` does
+(codec and pixel format as the decoder reports them), so info.json says what the stream is.
 """
 from __future__ import annotations
 
@@ -14,7 +17,7 @@ import numpy as np
 
 
 def codec_info(lossless: bool) -> tuple[str, str]:
-    return ("libx264rgb", "rgb24") if lossless else ("libx264", "yuv420p")
+    return ("libx264", "yuv444p") if lossless else ("libx264", "yuv420p")
 
 
 class VideoWriter:
@@ -41,6 +44,16 @@ class VideoWriter:
             self._c.mux(packet)
         self._c.close()
         return self._n
+
+
+def probe_video(path: Path) -> dict:
+    """The ``video.*`` entries of a LeRobot info.json feature, read from the file itself."""
+    with av.open(str(path)) as c:
+        s = c.streams.video[0]
+        channels = len(av.VideoFormat(s.pix_fmt).components)
+        return {"video.height": s.height, "video.width": s.width, "video.codec": s.codec.canonical_name,
+                "video.pix_fmt": s.pix_fmt, "video.is_depth_map": False, "video.fps": int(s.base_rate),
+                "video.channels": channels, "has_audio": bool(c.streams.audio)}
 
 
 def write_video(path: Path, frames: Iterable[np.ndarray], fps: int, lossless: bool = False) -> int:

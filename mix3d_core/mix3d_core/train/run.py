@@ -59,7 +59,10 @@ def build_datasets(cfg: TrainConfig, policy_cfg):
     for bag, why in ds.skipped:
         logger.warning("skipped bag %s: %s", bag, why)
     if not ds.episodes:
-        raise ValueError(f"no readable episode bags in {', '.join(cfg.data)}")
+        # ConfigError: `mix3d train` reports it as one line (exit status 2), not a traceback
+        why = f"; {len(ds.skipped)} skipped, e.g. {ds.skipped[0][0]}: {ds.skipped[0][1]}" if ds.skipped else \
+            " (no bag directories or .mcap files found)"
+        raise ConfigError(f"no readable episode bags in {', '.join(map(str, cfg.data))}{why}")
     train, val = ds.split(cfg.val_fraction, seed=cfg.seed)
     logger.info("data: %d episodes (%d samples) for training, %d episodes (%d samples) held out",
                 len(train.episodes), len(train), len(val.episodes), len(val))

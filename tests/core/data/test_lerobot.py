@@ -47,8 +47,9 @@ def test_video_frames_equal(exported):
     root, _ = exported
     frames = list(read_video(root / "out/videos/observation.images.wrist/chunk-000/file-000.mp4"))
     assert len(frames) == 7
-    # lossless export: frame 5 is episode b step 1
-    np.testing.assert_array_equal(frames[5][1], synthetic.frame(1, 1, HW))
+    # lossless export (h264 yuv444p qp 0): frame 5 is episode b step 1, up to RGB<->YUV rounding
+    diff = np.abs(frames[5][1].astype(int) - synthetic.frame(1, 1, HW).astype(int))
+    assert diff.max() <= 2
     assert frames[5][0] == pytest.approx(1.0)
 
 
@@ -71,7 +72,7 @@ def test_import_round_trip(tmp_path, exported):
         a, b = ds[i], orig[i]
         np.testing.assert_allclose(a["actions"].numpy(), b["actions"].numpy(), atol=1e-6)
         np.testing.assert_array_equal(a["action_mask"].numpy(), b["action_mask"].numpy())
-        np.testing.assert_allclose(a["images"].numpy(), b["images"].numpy(), atol=1e-6)
+        np.testing.assert_allclose(a["images"].numpy(), b["images"].numpy(), atol=2 / 255 + 1e-6)  # yuv444p
         assert a["instruction"] == b["instruction"]
     assert ds.episodes[1].success is False and ds.episodes[0].success is True
 
@@ -83,8 +84,8 @@ def test_cli_verbs(tmp_path, capsys):
     assert main(["bag-info", str(tmp_path / "bags" / "ep_c")]) == 0
     out = capsys.readouterr().out
     assert "/camera/wrist/image_raw" in out and "seed=4" in out and "success=True" in out
-    assert main(["bag-info", str(tmp_path / "missing_bag")]) == 1
-    assert "missing_bag" in capsys.readouterr().out
+    assert main(["bag-info", str(tmp_path / "missing_bag")]) == 2  # bad input: one line on stderr
+    assert "missing_bag" in capsys.readouterr().err
     assert main(["export-lerobot", str(tmp_path / "bags"), str(tmp_path / "lr")]) == 0
     assert main(["import-lerobot", str(tmp_path / "lr"), str(tmp_path / "back")]) == 0
     assert (tmp_path / "back" / "ep_c" / "metadata.yaml").is_file()

@@ -127,9 +127,19 @@ def test_from_pretrained_errors_name_the_directory(tmp_path):
     (bad / "config.json").write_text("{not json")
     with pytest.raises(ValueError, match="bad"):
         VLAPolicy.from_pretrained(str(bad))
-    (bad / "config.json").write_text(json.dumps({"format": "mix3d-policy", "version": 1, "fusion": "zzz"}))
-    with pytest.raises(ValueError, match="zzz"):
+    # a complete config with only the fusion name wrong: the error names the value and the directory
+    # (a config missing whole sections is rejected for that first: test_checkpoint_errors.py)
+    from mix3d_core.policy import PolicyConfig
+
+    cfg = {**PolicyConfig.tiny().to_dict(), "format": "mix3d-policy", "version": 1, "fusion": "zzz"}
+    (bad / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(ValueError, match="zzz") as info:
         VLAPolicy.from_pretrained(str(bad))
+    assert str(bad) in str(info.value)
+    (bad / "config.json").write_text(json.dumps({"format": "mix3d-policy", "version": 1, "fusion": "zzz"}))
+    with pytest.raises(ValueError, match="lacks the section") as info:
+        VLAPolicy.from_pretrained(str(bad))
+    assert str(bad) in str(info.value)
 
 
 @pytest.mark.parametrize("mode", ["zero", "noise"])

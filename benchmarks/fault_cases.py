@@ -1,0 +1,138 @@
+"""The case table of `bench_fault_injection.py` (issue 22): every fault the issue's probe found,
+then faults judged likely on a real robot.
+
+Each case is (name, injection, evidence). The injection is built from a `Bench` (the harness);
+the evidence says where the stack records the case:
+- ("diag", node, cause): the node's `drops_<cause>` counter on /diagnostics (a counted drop, and
+  the node logs it, throttled per cause),
+- ("stats", key): sim_node's ChunkExecutor counter on /sim_node/stats (it also logs rejections),
+- ("uplog", regex): a line of the launcher's log (respawn of a dead node),
+- ("none",): a fault nothing in the stack detects yet (reported as not counted),
+- None: a valid or benign input that nothing needs to count (the row still reports deaths,
+  non-finite chunks and recovery); rows say "not applicable" rather than claim a count.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from mix3d_ros import transport as tr
+
+S = 1_000_000_000
+NAMES = ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate",
+         "left_finger", "right_finger")
+Q = np.array([0.0, -0.2, 0.3, 0.0, 0.5, 0.0, 0.02, -0.02])
+PERM = [7, 6, 5, 4, 3, 2, 1, 0]
+INSTRUCTION = "put carrot on plate"
+
+
+def _img(h: int = 224, w: int = 224, value: int = 0) -> np.ndarray:
+    return np.full((h, w, 3), value, np.uint8)
+
+
+def _wall(offset_s: float = 0.0) -> int:
+    return time.time_ns() + int(offset_s * S)
+
+
+def _edit(msg, **fields):
+    for k, v in fields.items():
+        setattr(msg, k, v)
+    return msg
+
+
+def _raw_image(encoding: str, channels: int, stamp_ns: int):
+    h = w = 224
+    return tr.T(tr.IMAGE)(header=tr.header_msg(stamp_ns), height=h, width=w, encoding=encoding, is_bigendian=0,
+                          step=w * channels, data=np.zeros(h * w * channels, np.uint8))
+
+
+def _empty_image():
+    return tr.T(tr.IMAGE)(header=tr.header_msg(0), height=0, width=0, encoding="rgb8", is_bigendian=0,
+                          step=0, data=np.zeros(0, np.uint8))
+
+
+def cases(b) -> list[tuple[str, object, tuple | None]]:
+    """Stamps: the sim stamps with sim time, so stamps meant as "now" for the graph come from
+    the sim's /clock (`b.sim_ns`); "ahead of this node's clock" cases use the wall clock, which
+    is ahead of sim time."""
+    js, img, chunk, now = b.flood_joints, b.images, b.chunks, b.sim_ns
+    issue = [
+        # defect 2: NaN, inf or huge joint states (the policy used to turn them into NaN chunks)
+        ("joint_states NaN", js(lambda k: (NAMES, np.r_[np.nan, Q[1:]])), ("diag", "action_node", "nonfinite_input")),
+        ("joint_states inf", js(lambda k: (NAMES, np.r_[Q[:3], np.inf, Q[4:]])), ("diag", "action_node", "nonfinite_input")),
+        ("joint_states 1e6", js(lambda k: (NAMES, np.r_[1e6, Q[1:]])), ("diag", "action_node", "out_of_limits")),
+        # defect 4: joint names and order
+        ("joint_states missing joint", js(lambda k: (NAMES[:7], Q[:7])), ("diag", "action_node", "joint_names")),
+        ("joint_states renamed joint", js(lambda k: (("base",) + NAMES[1:], Q)), ("diag", "action_node", "joint_names")),
+        ("joint_states reordered (mapped by name)", js(lambda k: ([NAMES[i] for i in PERM], Q[PERM])), None),
+        ("joint_states 7 names for 8 positions", js(lambda k: (NAMES[:7], Q)), ("diag", "action_node", "joint_names")),
+        # defect 3: stamps
+        ("camera future stamp (+1 h)", img(lambda: tr.image_msg(_img(), _wall(3600))), ("diag", "camera_node", "future")),
+        ("camera past stamp (0.5 s old)", img(lambda: tr.image_msg(_img(), now(-0.5))), ("diag", "camera_node", "stale")),
+        ("camera pair skew 50 ms", b.image_pairs(0.05), ("diag", "camera_node", "skew")),
+        # defect 7: silent acceptance or loss
+        ("camera size mismatch (crop)", img(lambda: _edit(tr.image_msg(_img(), 0), height=112)), ("diag", "camera_node", "bad_image")),
+        ("camera zero size", img(_empty_image), ("diag", "camera_node", "bad_image")),
+        ("camera 4000x4000", img(lambda: tr.image_msg(_img(4000, 4000), 0), 1.0), ("diag", "camera_node", "oversize")),
+        ("camera unsupported encoding 16UC1", img(lambda: _raw_image("16UC1", 2, 0)), ("diag", "camera_node", "bad_image")),
+        ("camera row step too small", img(lambda: _edit(tr.image_msg(_img(), 0), step=224)), ("diag", "camera_node", "bad_image")),
+        # defect 5: instruction length
+        ("instruction 100 kB", b.instruction("put the carrot on the plate " * 3600), ("diag", "encoder_node", "instruction_capped")),
+        # the probe's sim_node cases: malformed chunks into the robot side
+        ("chunk NaN into sim_node", chunk(lambda t: np.full((8, 7), np.nan)), ("stats", "rejected")),
+        ("chunk inf into sim_node", chunk(lambda t: np.r_[np.zeros((7, 7)), np.full((1, 7), np.inf)]), ("stats", "rejected")),
+        ("chunk wrong joint names", chunk(lambda t: np.zeros((8, 7)), names=[f"j{i}" for i in range(7)]), ("stats", "rejected")),
+        ("chunk with no points", chunk(lambda t: np.zeros((0, 7))), ("stats", "rejected")),
+    ]
+    robot = [
+        # stamps and clocks of a real robot: NTP steps, a camera restarted with a new clock
+        ("camera clock jump back 30 s", img(lambda: tr.image_msg(_img(), now(-30))), ("diag", "camera_node", "clock_jump")),
+        # ahead by more than future_tolerance if the node clock is sim time; else the sim's frames
+        # that follow are 2 s behind it: a clock jump
+        ("camera clock jump forward 2 s", img(lambda: tr.image_msg(_img(), now(2))), ("diag", "camera_node", "future|clock_jump")),
+        ("camera stamp zero (driver without a clock)", img(lambda: tr.image_msg(_img(), 0)), ("diag", "camera_node", "clock_jump")),
+        ("joint_states stamped 1 h ahead", js(lambda k: (NAMES, Q), stamp=lambda: _wall(3600)), None),
+        ("joint_states stamp zero", js(lambda k: (NAMES, Q), stamp=lambda: 0), None),
+        # joint-state faults of real drivers
+        ("joint_states -inf", js(lambda k: (NAMES, np.r_[Q[:5], -np.inf, Q[6:]])), ("diag", "action_node", "nonfinite_input")),
+        ("joint_states waist 10 rad (encoder wrap)", js(lambda k: (NAMES, np.r_[10.0, Q[1:]])), ("diag", "action_node", "out_of_limits")),
+        ("joint_states duplicate names", js(lambda k: (NAMES[:7] + ("waist",), Q)), ("diag", "action_node", "joint_names")),
+        ("joint_states empty message", js(lambda k: ((), np.zeros(0))), ("diag", "action_node", "joint_names")),
+        ("joint_states NaN velocity only", js(lambda k: (NAMES, Q), velocity=np.full(8, np.nan)), None),
+        ("joint_states 1 kHz flood", js(lambda k: (NAMES, Q), period=0.001), None),
+        ("joint_states alternating NaN / good", js(lambda k: (NAMES, Q if k % 2 else np.r_[np.nan, Q[1:]])),
+         ("diag", "action_node", "nonfinite_input")),
+        # camera faults: formats, content, rates
+        ("camera bgr8 frames", img(lambda: _raw_image("bgr8", 3, now())), None),
+        ("camera mono8 frames", img(lambda: _raw_image("mono8", 1, now())), None),
+        ("camera all-white frames", img(lambda: tr.image_msg(_img(value=255), now())), None),
+        ("camera 200 Hz burst", img(lambda: tr.image_msg(_img(), now()), 0.005), None),
+        ("camera truncated data", img(lambda: _edit(tr.image_msg(_img(), 0), data=np.zeros(1000, np.uint8))),
+         ("diag", "camera_node", "bad_image")),
+        ("camera odd size 225x223", img(lambda: tr.image_msg(_img(223, 225), now())), None),
+        # instructions from an operator / an LLM planner
+        ("instruction changes mid-chunk (every 0.1 s)", b.instruction_changes(0.1), None),
+        ("instruction empty", b.instruction(""), None),
+        ("instruction unicode + control chars", b.instruction("mets la carotte 🥕 sur l'assiette\n\t\x07"), None),
+        ("instruction 10 kB", b.instruction("put the carrot on the plate " * 360), ("diag", "encoder_node", "instruction_capped")),
+        # the robot side: a second publisher or a bad driver-side chunk
+        ("chunk huge delta (1e3 rad)", chunk(lambda t: np.full((8, 7), 1e3)), None),
+        ("chunk flood 200 Hz (valid)", chunk(lambda t: np.zeros((8, 7)), period=0.005), None),
+        ("chunk stamped 10 s old", chunk(lambda t: np.zeros((8, 7)), age_s=10.0), ("stats", "dropped_stale")),
+        # processes that stall (a hung driver, swap, a debugger) rather than die
+        ("camera_node frozen 2 s (SIGSTOP)", b.freeze("camera_node"), None),
+        ("geometry_node frozen 2 s", b.freeze("geometry_node"), None),
+        ("encoder_node frozen 2 s", b.freeze("encoder_node"), None),
+        ("action_node frozen 2 s", b.freeze("action_node"), None),
+        ("sim_node frozen 2 s (robot driver stall)", b.freeze("sim_node"), None),
+        ("CPU hog on one core", b.cpu_hog(), None),
+        # graph mistakes: a second launch of the same node / two policies at once
+        ("duplicate node name (second action_node)", b.extra_node("action_node"), ("none",)),
+        ("two policy nodes publishing at once", b.extra_node("action_node_b"), ("none",)),
+    ]
+    return issue + robot
+
+
+def kill_evidence(node: str) -> tuple:
+    return ("uplog", rf"{node} exited with code -9 after [\d.]+ s; respawning")
