@@ -37,26 +37,12 @@ from fault_cases import INSTRUCTION, cases, kill_evidence
 from mix3d_ros import transport as tr
 from mix3d_ros.cpu_budget import thread_env
 from mix3d_ros.diagnostics import status_values
-from mix3d_ros.graph_tools import Probe, save_tiny_checkpoint
+from mix3d_ros.graph_tools import Probe, launcher_children as children, save_tiny_checkpoint
 
 CHUNKS, JOINTS, DIAG, STATS = "/mix3d/action_chunk", "/joint_states", "/diagnostics", "/sim_node/stats"
 INJECTED = "fault_injection"  # frame_id of the chunks the bench publishes itself
 S = 1_000_000_000
 DT = 0.2
-
-
-def children(pid: int) -> dict[str, int]:
-    out = {}
-    for task in Path(f"/proc/{pid}/task").glob("*"):
-        for c in (task / "children").read_text().split():
-            try:
-                cmd = Path(f"/proc/{c}/cmdline").read_bytes().decode().split("\0")
-            except FileNotFoundError:
-                continue
-            name = next((a.split(":=")[1] for a in cmd if a.startswith("__node:=")), None)
-            if name:
-                out[name] = int(c)
-    return out
 
 
 class Bench:

@@ -15,13 +15,14 @@ Without --data it writes its own synthetic bags (224 px camera frames, as the si
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import os
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from report_json import emit
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
@@ -172,10 +173,7 @@ def main() -> int:
         "goal_met": ratios["iv_vggt_mllm_cache_frozen_mllm"] >= 4.0,
         "cache_build": build, "note": args.note,
     }
-    text = json.dumps(report, indent=1)
-    print(text)
-    if args.out:
-        Path(args.out).write_text(text + "\n")
+    emit(report, args.out)
     return 0
 
 

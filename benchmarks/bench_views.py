@@ -20,12 +20,12 @@ adds another placement of the same camera (the previous over-the-shoulder view w
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from report_json import emit
 
 CAMERA_PX = 224
 VGGT_PATCH, MLLM_TOKEN = 14, 32
@@ -150,10 +150,7 @@ def main(argv: list[str] | None = None) -> int:
               "camera_px": CAMERA_PX, "shipped_camera": {"pos": shipped[0], "fovy": shipped[1]},
               "seeds": f"{SEED_BASE} + 10000 * task + [0, {args.seeds_per_task})",
               "framings": results, "wall_s": round(time.perf_counter() - t0, 1), "note": args.note}
-    text = json.dumps(report, indent=1)
-    print(text)
-    if args.out:
-        Path(args.out).write_text(text + "\n")
+    emit(report, args.out)
     return 0
 
 

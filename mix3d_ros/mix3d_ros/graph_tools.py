@@ -23,6 +23,33 @@ import yaml
 from mix3d_ros import transport as tr
 
 
+def wait_until(pred: Callable[[], bool], timeout: float = 60.0, what: str = "condition") -> None:
+    """Poll `pred` every 20 ms; TimeoutError naming `what` if it is still false after `timeout` s."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return
+        time.sleep(0.02)
+    raise TimeoutError(f"timed out after {timeout} s waiting for {what}")
+
+
+def launcher_children(pid: int) -> dict[str, int]:
+    """node name (its `__node:=` remap) -> pid, for the direct children of launcher process `pid`."""
+    from pathlib import Path
+
+    out = {}
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        for c in (task / "children").read_text().split():
+            try:
+                cmd = Path(f"/proc/{c}/cmdline").read_bytes().decode().split("\0")
+            except FileNotFoundError:
+                continue  # exited between the listing and the read
+            name = next((a.split(":=")[1] for a in cmd if a.startswith("__node:=")), None)
+            if name:
+                out[name] = int(c)
+    return out
+
+
 def _entry_module(exe: str) -> str | None:
     for ep in entry_points(group="console_scripts"):
         if ep.name == exe:

@@ -19,6 +19,7 @@ from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 
 from mix3d_core.data import messages as M  # noqa: E402
 from mix3d_core.data.episode_index import build_index  # noqa: E402
+from mix3d_ros.graph_tools import wait_until  # noqa: E402
 from mix3d_ros.recorder_node import RecorderNode  # noqa: E402
 from sim_bridge.ros_convert import chunk_msg, from_time  # noqa: E402
 from sim_bridge.sim_node import SimNode  # noqa: E402
@@ -26,15 +27,6 @@ from sim_bridge.types import EE_ACTION_NAMES  # noqa: E402
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 DT = 0.2
-
-
-def wait_for(pred, timeout: float = 60.0, what: str = "condition"):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return
-        time.sleep(0.02)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
 def _plan(n: int) -> np.ndarray:
@@ -73,11 +65,11 @@ def test_dataset_actions_equal_what_the_sim_applied(tmp_path):
     applied: list[tuple[int, np.ndarray]] = []
     try:
         wanted = {M.EXECUTED_ACTION_TOPIC, M.JOINT_STATES_TOPIC, M.EPISODE_TOPIC, M.image_topic("wrist")}
-        wait_for(lambda: wanted <= set(rec.subs), what="recorder subscribed")
+        wait_until(lambda: wanted <= set(rec.subs), what="recorder subscribed")
         # the episode sim_node starts with runs to its END first, so the reset observation of ours
         # is the recorder's pre-roll (a START while a bag is open would leave it in the old bag)
         sim.start()
-        wait_for(lambda: sim.episode_done and len(list(tmp_path.glob("*/metadata.yaml"))) == 1,
+        wait_until(lambda: sim.episode_done and len(list(tmp_path.glob("*/metadata.yaml"))) == 1,
                  what="the first episode's bag closed")
         step = sim.env.step
 
@@ -87,7 +79,7 @@ def test_dataset_actions_equal_what_the_sim_applied(tmp_path):
 
         sim.env.step = logged_step
         episode = sim.reset_episode("carrot_on_plate", 2)
-        wait_for(lambda: (tmp_path / episode / "metadata.yaml").is_file(), what="the episode's bag closed")
+        wait_until(lambda: (tmp_path / episode / "metadata.yaml").is_file(), what="the episode's bag closed")
         clamps = sim.executor_.stats.gripper_clamps
     finally:
         executor.shutdown()

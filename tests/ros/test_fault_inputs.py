@@ -12,7 +12,7 @@ import pytest
 
 from mix3d_ros import transport as tr
 from mix3d_ros.diagnostics import WARN
-from mix3d_ros.graph_tools import fake_observation, save_tiny_checkpoint
+from mix3d_ros.graph_tools import fake_observation, save_tiny_checkpoint, wait_until
 from mix3d_ros.input_guard import WX250S_JOINTS
 
 pytestmark = pytest.mark.ros
@@ -73,15 +73,6 @@ class Harness:
         self.rclpy.shutdown()
 
 
-def wait(pred, timeout=60.0, what="condition"):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return
-        time.sleep(0.02)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-
-
 def _obs(stamp, names=WX250S_JOINTS, q=None, seed=0):
     good = fake_observation(stamp, seed=seed)
     imgs, views, q0 = tr.observation_arrays(good)
@@ -107,11 +98,11 @@ def test_policy_node_never_publishes_nonfinite_and_maps_joints_by_name(checkpoin
         instr_pub = tr.RawPublisher(h.src, tr.STRING, "/fi/instr", tr.qos_reliable(1, latched=True))
         h.add(PolicyNode())
         node = h.stage
-        wait(lambda: obs_pub.get_subscription_count() > 0, what="policy_node subscription")
+        wait_until(lambda: obs_pub.get_subscription_count() > 0, what="policy_node subscription")
 
         good, q = _obs(10 * S)
         obs_pub.publish(good)
-        wait(lambda: h.n("/fi/chunk") == 1, what="first chunk")
+        wait_until(lambda: h.n("/fi/chunk") == 1, what="first chunk")
 
         # NaN, inf, huge, missing and renamed joints: dropped and counted, no chunk
         perm = [5, 3, 0, 7, 1, 6, 2, 4]
@@ -123,10 +114,10 @@ def test_policy_node_never_publishes_nonfinite_and_maps_joints_by_name(checkpoin
         for i, (names, pos, cause) in enumerate(bad):
             before = h.drops(cause)
             obs_pub.publish(_obs((11 + i) * S, names=names, q=pos)[0])
-            wait(lambda: h.drops(cause) > before, what=f"{cause} counted")
+            wait_until(lambda: h.drops(cause) > before, what=f"{cause} counted")
         # reordered names, same stamp and noise: the same chunk as the ordered state
         obs_pub.publish(_obs(10 * S, names=[WX250S_JOINTS[i] for i in perm], q=q[perm])[0])
-        wait(lambda: h.n("/fi/chunk") == 2, what="chunk of the reordered state")
+        wait_until(lambda: h.n("/fi/chunk") == 2, what="chunk of the reordered state")
         c0, c1 = (tr.deserialize(tr.serialize(m, tr.TRAJECTORY), tr.TRAJECTORY) for m in h.got["/fi/chunk"])
         np.testing.assert_array_equal(np.array([p.positions for p in c0.points]),
                                       np.array([p.positions for p in c1.points]))
@@ -135,16 +126,16 @@ def test_policy_node_never_publishes_nonfinite_and_maps_joints_by_name(checkpoin
         real = node.policy.denoise
         node.policy.denoise = lambda *a, **k: real(*a, **k) * float("nan")
         obs_pub.publish(_obs(20 * S)[0])
-        wait(lambda: h.drops("nonfinite_output") == 1, what="nonfinite_output counted")
+        wait_until(lambda: h.drops("nonfinite_output") == 1, what="nonfinite_output counted")
         node.policy.denoise = real
 
         # a 100 kB instruction is capped, warned about, and the node keeps its pace
         instr_pub.publish(tr.T(tr.STRING)(data="put the carrot on the plate " * 4000))
-        wait(lambda: h.drops("instruction_capped") == 1, what="instruction capped")
+        wait_until(lambda: h.drops("instruction_capped") == 1, what="instruction capped")
         assert len(node.instruction) <= 200
         t0 = time.monotonic()
         obs_pub.publish(_obs(21 * S)[0])
-        wait(lambda: h.n("/fi/chunk") == 3, what="chunk after the long instruction")
+        wait_until(lambda: h.n("/fi/chunk") == 3, what="chunk after the long instruction")
         assert time.monotonic() - t0 < 30
 
         for m in h.got["/fi/chunk"]:
@@ -167,7 +158,7 @@ def _cam(extra=None):
     h.listen(tr.OBSERVATION, "/fc/obs", tr.qos_sensor())
     pubs = [tr.RawPublisher(h.src, tr.IMAGE, t, tr.qos_sensor()) for t in ("/fc/a", "/fc/b")]
     h.add(CameraNode())
-    wait(lambda: all(p.get_subscription_count() for p in pubs), what="camera subscriptions")
+    wait_until(lambda: all(p.get_subscription_count() for p in pubs), what="camera subscriptions")
     return h, pubs
 
 
@@ -186,29 +177,29 @@ def test_camera_stamps_cannot_latch(checkpoint):
         out = "/fc/obs"
         now = time.time_ns
         _pair(pubs, now())
-        wait(lambda: h.n(out) == 1, what="first observation")
+        wait_until(lambda: h.n(out) == 1, what="first observation")
         # one future-stamped pair: dropped, counted; it never moves the gate
         _pair(pubs, now() + 3600 * S)
-        wait(lambda: h.drops("future") == 2, what="future frames counted")
+        wait_until(lambda: h.drops("future") == 2, what="future frames counted")
         for k in range(3):
             _pair(pubs, now())
-            wait(lambda: h.n(out) == 2 + k, what=f"observation {k} after the future frame")
+            wait_until(lambda: h.n(out) == 2 + k, what=f"observation {k} after the future frame")
         level, msg, _ = h.stage.monitor.status()
         assert level == WARN and "future" in msg, msg
         # a pair 50 ms apart: skew, counted (once the partner is past the window)
         t = now()
         _pair(pubs, t, t + 50_000_000)
-        wait(lambda: h.drops("skew") == 1, what="skewed pair counted")
+        wait_until(lambda: h.drops("skew") == 1, what="skewed pair counted")
         # an out-of-order (past) reference frame: stale, counted
         pubs[0].publish(tr.image_msg(IMG, t - 300_000_000))
-        wait(lambda: h.drops("stale") == 1, what="stale frame counted")
+        wait_until(lambda: h.drops("stale") == 1, what="stale frame counted")
         # the source restarts its clock (a respawned sim publishes from t = 0): resynchronise
         n = h.n(out)
         _pair(pubs, 5 * S)
-        wait(lambda: h.n(out) == n + 1, what="observation on the restarted clock")
+        wait_until(lambda: h.n(out) == n + 1, what="observation on the restarted clock")
         assert h.drops("clock_jump") == 1
         _pair(pubs, 5 * S + 200_000_000)
-        wait(lambda: h.n(out) == n + 2, what="next observation on the new clock")
+        wait_until(lambda: h.n(out) == n + 2, what="next observation on the new clock")
     finally:
         h.close()
 
@@ -220,16 +211,16 @@ def test_camera_rejects_malformed_and_oversized_images():
         cropped = tr.image_msg(np.zeros((40, 24, 3), np.uint8), 1 * S)
         cropped.height = 20  # the header claims half the rows it carries
         pubs[0].publish(cropped)
-        wait(lambda: h.drops("bad_image") == 1, what="size mismatch rejected")
+        wait_until(lambda: h.drops("bad_image") == 1, what="size mismatch rejected")
         empty = tr.T(tr.IMAGE)(header=tr.header_msg(2 * S), height=0, width=0, encoding="rgb8",
                                is_bigendian=0, step=0, data=np.zeros(0, np.uint8))
         pubs[1].publish(empty)
-        wait(lambda: h.drops("bad_image") == 2, what="zero-size rejected")
+        wait_until(lambda: h.drops("bad_image") == 2, what="zero-size rejected")
         assert "zero-size image 0x0" in h.stage.monitor.last_error
         pubs[0].publish(tr.image_msg(np.zeros((40, 40, 3), np.uint8), 3 * S))  # 1600 px > 1000
-        wait(lambda: h.drops("oversize") == 1, what="oversized image rejected")
+        wait_until(lambda: h.drops("oversize") == 1, what="oversized image rejected")
         assert h.n(out) == 0 and h.drops("error") == 0
         _pair(pubs, 4 * S)  # good frames still go through
-        wait(lambda: h.n(out) == 1, what="good observation")
+        wait_until(lambda: h.n(out) == 1, what="good observation")
     finally:
         h.close()

@@ -15,25 +15,10 @@ import numpy as np
 import pytest
 
 from mix3d_ros import transport as tr
-from mix3d_ros.graph_tools import Probe, save_tiny_checkpoint
+from mix3d_ros.graph_tools import Probe, launcher_children, save_tiny_checkpoint
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 CHUNKS, STATS, JOINTS = "/mix3d/action_chunk", "/sim_node/stats", "/joint_states"
-
-
-def _children(pid: int) -> dict[str, int]:
-    """node name -> pid of the launcher's children."""
-    out = {}
-    for task in Path(f"/proc/{pid}/task").glob("*"):
-        for c in (task / "children").read_text().split():
-            try:
-                cmd = Path(f"/proc/{c}/cmdline").read_bytes().decode().split("\0")
-            except FileNotFoundError:
-                continue
-            name = next((a.split(":=")[1] for a in cmd if a.startswith("__node:=")), None)
-            if name:
-                out[name] = int(c)
-    return out
 
 
 def _stats(probe) -> dict:
@@ -68,7 +53,7 @@ def test_default_sim_split_moves_the_arm_and_survives_a_killed_stage(tmp_path):
             assert np.ptp(q[:, :6], axis=0).max() > 1e-3, "no joint motion while chunks are accepted"
 
             # defect 6: SIGKILL the action stage; it is respawned and chunks come back
-            kids = _children(up.pid)
+            kids = launcher_children(up.pid)
             assert {"sim_node", "camera_node", "geometry_node", "encoder_node", "action_node"} <= set(kids)
             os.kill(kids["action_node"], signal.SIGKILL)
             t_kill = time.monotonic()
@@ -82,7 +67,7 @@ def test_default_sim_split_moves_the_arm_and_survives_a_killed_stage(tmp_path):
             assert probe.wait_for(lambda: probe.get(CHUNKS), 60), _logs(logs)
             recovery = probe.timed(CHUNKS)[0][0] - t_kill
             print(f"SIGKILL action_node -> first chunk after respawn: {recovery:.2f} s")
-            assert _children(up.pid)["action_node"] != kids["action_node"]
+            assert launcher_children(up.pid)["action_node"] != kids["action_node"]
             assert recovery < 45.0  # goal 10 s on an idle machine; this one is shared
         os.killpg(up.pid, signal.SIGINT)
         out, _ = up.communicate(timeout=15)

@@ -18,12 +18,7 @@ from mix3d_core.policy import PolicyConfig, VLAPolicy
 SIZE = 56
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def make_policy(fusion="gated", seed=0, **kw) -> VLAPolicy:

@@ -22,7 +22,7 @@ def grounded(tmp_path_factory):
     out = tmp_path_factory.mktemp("grounded")
     torch.manual_seed(0)
     assert mix3d(["pretrain-mllm", "--out", str(out), "--scenes", "192", "--heldout", "48", "--steps", "150",
-                  "--batch-size", "16", "--threads", "2", "--quiet"]) == 0
+                  "--batch-size", "16", "--image-size", "112", "--threads", "2", "--quiet"]) == 0
     return out
 
 
