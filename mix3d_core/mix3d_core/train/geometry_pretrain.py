@@ -240,7 +240,7 @@ def train_geometry(model: VGGT, train: dict[str, np.ndarray], cfg: GeometryPretr
             with torch.autocast(batch["images"].device.type, dtype=torch.bfloat16,
                                 enabled=cfg.precision == "bf16"):
                 if head is None:
-                    pred, tokens = model(batch["images"]), None
+                    pred = model(batch["images"])
                 else:
                     pred, tokens = forward_with_tokens(model, batch["images"])
                     logits = head(tokens)
