@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from mix3d_core.data import BagDataset, DatasetConfig, EpisodeBagWriter, synthetic
-from mix3d_core.data import messages as M
-from mix3d_core.data.typestore import mix3d_typestore
+from mix3d_core import contract
+from mix3d_core.contract import mix3d_typestore
 
 
 def _fsync_dir(path: Path) -> None:
@@ -47,13 +47,13 @@ def raw_write(path: Path, total: int, block: int = 1 << 20) -> float:
 def _mix(n_frames: int):
     """(topic, msgtype, msg) for n_frames camera frames (2 views) + 5 joint states per frame."""
     obs = synthetic.observation(0, hw=(224, 224))
-    img = {c: M.image_msg(obs.images[c], 0) for c in M.DEFAULT_CAMERAS}
-    js = M.joint_state_msg(synthetic.JOINT_NAMES, obs.joint_positions, obs.joint_velocities, 0)
+    img = {c: contract.image_msg(obs.images[c], 0) for c in contract.DEFAULT_CAMERAS}
+    js = contract.joint_state_msg(synthetic.JOINT_NAMES, obs.joint_positions, obs.joint_velocities, 0)
     for i in range(n_frames):
-        for c in M.DEFAULT_CAMERAS:
-            yield M.image_topic(c), M.IMAGE, img[c], i * 100_000_000
+        for c in contract.DEFAULT_CAMERAS:
+            yield contract.image_topic(c), contract.IMAGE, img[c], i * 100_000_000
         for k in range(5):
-            yield M.JOINT_STATES_TOPIC, M.JOINT_STATE, js, i * 100_000_000 + k * 20_000_000
+            yield contract.JOINT_STATES_TOPIC, contract.JOINT_STATE, js, i * 100_000_000 + k * 20_000_000
 
 
 def bulk_write(root: Path, n_frames: int, serialized: bool) -> tuple[float, int]:
@@ -75,17 +75,17 @@ def realtime(root: Path, seconds: float) -> dict:
     dropped = [0]
     sent = [0]
     obs = synthetic.observation(0, hw=(224, 224))
-    img = {c: ts.serialize_cdr(M.image_msg(obs.images[c], 0), M.IMAGE).tobytes() for c in M.DEFAULT_CAMERAS}
-    js = ts.serialize_cdr(M.joint_state_msg(synthetic.JOINT_NAMES, obs.joint_positions, None, 0),
-                          M.JOINT_STATE).tobytes()
+    img = {c: ts.serialize_cdr(contract.image_msg(obs.images[c], 0), contract.IMAGE).tobytes() for c in contract.DEFAULT_CAMERAS}
+    js = ts.serialize_cdr(contract.joint_state_msg(synthetic.JOINT_NAMES, obs.joint_positions, None, 0),
+                          contract.JOINT_STATE).tobytes()
 
     def produce():
         t0 = time.perf_counter()
         for k in range(int(seconds * 50)):
             time.sleep(max(0.0, t0 + k / 50 - time.perf_counter()))
-            batch = [(M.JOINT_STATES_TOPIC, M.JOINT_STATE, js)]
+            batch = [(contract.JOINT_STATES_TOPIC, contract.JOINT_STATE, js)]
             if k % 5 == 0:
-                batch += [(M.image_topic(c), M.IMAGE, img[c]) for c in M.DEFAULT_CAMERAS]
+                batch += [(contract.image_topic(c), contract.IMAGE, img[c]) for c in contract.DEFAULT_CAMERAS]
             for item in batch:
                 sent[0] += 1
                 try:

@@ -131,7 +131,7 @@ class Bench:
                 names, pos = make(k)
                 vel = np.zeros(0) if velocity is None else velocity
                 # camera_node attaches the newest joint state to observations, whatever its stamp
-                self.js_pub.publish(tr.T(tr.JOINT_STATE)(header=tr.header_msg(stamp()), name=list(names),
+                self.js_pub.publish(tr.msg_type(tr.JOINT_STATE)(header=tr.header(stamp()), name=list(names),
                                                          position=np.asarray(pos, float), velocity=vel,
                                                          effort=np.zeros(0)))
                 k += 1
@@ -162,9 +162,9 @@ class Bench:
 
     def instruction(self, text):
         def inject(seconds):
-            self.instr_pub.publish(tr.T(tr.STRING)(data=text))
+            self.instr_pub.publish(tr.msg_type(tr.STRING)(data=text))
             time.sleep(seconds)
-            self.instr_pub.publish(tr.T(tr.STRING)(data=INSTRUCTION))
+            self.instr_pub.publish(tr.msg_type(tr.STRING)(data=INSTRUCTION))
             return time.monotonic()
         return inject
 
@@ -174,16 +174,16 @@ class Bench:
         def inject(seconds):
             end, k = time.monotonic() + seconds, 0
             while time.monotonic() < end:
-                self.instr_pub.publish(tr.T(tr.STRING)(data=texts[k % len(texts)]))
+                self.instr_pub.publish(tr.msg_type(tr.STRING)(data=texts[k % len(texts)]))
                 k += 1
                 time.sleep(period)
-            self.instr_pub.publish(tr.T(tr.STRING)(data=INSTRUCTION))
+            self.instr_pub.publish(tr.msg_type(tr.STRING)(data=INSTRUCTION))
             return time.monotonic()
         return inject
 
     def chunks(self, make, names=None, period: float = 0.1, age_s: float = 0.0):
         """Chunks published by the bench itself (frame_id INJECTED), as a faulty second publisher."""
-        from mix3d_core.data.messages import action_chunk_msg
+        from mix3d_core.contract import action_chunk_msg
 
         def inject(seconds):
             end = time.monotonic() + seconds

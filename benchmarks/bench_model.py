@@ -17,11 +17,9 @@ import torch
 
 from mix3d_core.fusion import build_fusion
 from mix3d_core.models.action_expert import ActionExpert
-from mix3d_core.models.mllm import MLLMConfig
 from mix3d_core.models.utils import count_parameters
 from mix3d_core.policy import PolicyConfig, VLAPolicy
 from mix3d_core.policy.backbones import GeometryEncoder
-from mix3d_core.models.vggt.vggt import VGGTConfig
 
 QWEN_VOCAB = 151936  # Qwen3-VL tokenizer size (the tiny offline tokenizer is smaller)
 
@@ -92,11 +90,11 @@ def full_params(style: str) -> dict:
     from transformers import Qwen3VLForConditionalGeneration
 
     cfg = PolicyConfig.full(fusion="gated", style=style)
-    mcfg = MLLMConfig.from_dict(cfg.mllm)
+    mcfg = cfg.mllm
     hf = mcfg.hf_config(QWEN_VOCAB, _SpecialIds())
     with torch.device("meta"):
         mllm = Qwen3VLForConditionalGeneration(hf).model  # the encoder uses no LM head
-        vggt = GeometryEncoder(VGGTConfig.from_dict(cfg.vggt))
+        vggt = GeometryEncoder(cfg.vggt)
         n_tok = cfg.num_views * vggt.tokens_per_view(cfg.image_size)
         fusion = build_fusion(cfg.fusion, cfg.fusion_config(mcfg.hidden_size, vggt.out_dim, n_tok))
         expert = ActionExpert(cfg.expert)

@@ -31,7 +31,7 @@ def first_moves(policy, env, task: str, seed: int, expert_cls) -> tuple[np.ndarr
     """(policy xy, blind policy xy, expert xy): mean x/y move of the first FIRST steps."""
     import torch
 
-    from mix3d_core.obs import policy_inputs
+    from mix3d_core.processor import policy_inputs
 
     cfg = policy.config
     obs = env.reset(task, seed)

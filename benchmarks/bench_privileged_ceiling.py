@@ -33,7 +33,7 @@ from mix3d_core.eval.rollout import run_episode
 from mix3d_core.eval.stats import wilson_interval
 from mix3d_core.fusion.base import Conditioning
 from mix3d_core.models.action_expert import ActionExpert, ActionExpertConfig
-from mix3d_core.policy.normalization import Normalizer
+from mix3d_core.processor.normalization import Normalizer
 from mix3d_core.train.optim import build_scheduler
 from mix3d_core.train.run import data_provenance
 from sim_bridge.config import SimConfig

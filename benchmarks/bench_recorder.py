@@ -31,8 +31,8 @@ def _publisher(mode: str, seconds: float, size: int) -> None:
     from rclpy.duration import Duration
     from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
 
-    from mix3d_core.data import messages as M
-    from mix3d_core.data.typestore import EPISODE_EVENT, mix3d_typestore
+    from mix3d_core import contract
+    from mix3d_core.contract import EPISODE_EVENT, mix3d_typestore
     from mix3d_ros.transport import rclpy_type
 
     ts = mix3d_typestore()
@@ -41,27 +41,27 @@ def _publisher(mode: str, seconds: float, size: int) -> None:
     qos = QoSProfile(depth=100, reliability=QoSReliabilityPolicy.RELIABLE)
     latched = QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE,
                          durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)
-    types = {M.image_topic(c): M.IMAGE for c in CAMERAS} | {M.JOINT_STATES_TOPIC: M.JOINT_STATE}
+    types = {contract.image_topic(c): contract.IMAGE for c in CAMERAS} | {contract.JOINT_STATES_TOPIC: contract.JOINT_STATE}
     pubs = {t: node.create_publisher(rclpy_type(mt), t, qos) for t, mt in types.items()}
-    ev = node.create_publisher(rclpy_type(EPISODE_EVENT), M.EPISODE_TOPIC, latched)
+    ev = node.create_publisher(rclpy_type(EPISODE_EVENT), contract.EPISODE_TOPIC, latched)
     while not all(p.get_subscription_count() for p in [*pubs.values(), ev]):
         time.sleep(0.02)
     time.sleep(0.3)
     rgb = np.random.default_rng(0).integers(0, 256, (size, size, 3), dtype=np.uint8)
-    img = {c: bytes(ts.serialize_cdr(M.image_msg(rgb, 0), M.IMAGE)) for c in CAMERAS}
-    js = bytes(ts.serialize_cdr(M.joint_state_msg([f"j{i}" for i in range(8)], np.zeros(8), np.zeros(8), 0),
-                                M.JOINT_STATE))
-    event = lambda kind: bytes(ts.serialize_cdr(M.episode_event_msg(kind, 0, episode_id=mode), EPISODE_EVENT))  # noqa: E731
-    ev.publish(event(M.EVENT_START))
+    img = {c: bytes(ts.serialize_cdr(contract.image_msg(rgb, 0), contract.IMAGE)) for c in CAMERAS}
+    js = bytes(ts.serialize_cdr(contract.joint_state_msg([f"j{i}" for i in range(8)], np.zeros(8), np.zeros(8), 0),
+                                contract.JOINT_STATE))
+    event = lambda kind: bytes(ts.serialize_cdr(contract.episode_event_msg(kind, 0, episode_id=mode), EPISODE_EVENT))  # noqa: E731
+    ev.publish(event(contract.EVENT_START))
     time.sleep(0.1)
     sent = {t: 0 for t in pubs}
     nbytes, t0, k = 0, time.perf_counter(), 0
     while time.perf_counter() - t0 < seconds:
         if mode == "realtime":   # 50 Hz joint states, every 5th tick both images
             time.sleep(max(0.0, t0 + k / 50 - time.perf_counter()))
-        batch = [(M.JOINT_STATES_TOPIC, js)]
+        batch = [(contract.JOINT_STATES_TOPIC, js)]
         if mode == "bulk" or k % 5 == 0:
-            batch += [(M.image_topic(c), img[c]) for c in CAMERAS]
+            batch += [(contract.image_topic(c), img[c]) for c in CAMERAS]
         for topic, raw in batch:
             pubs[topic].publish(raw)
             sent[topic] += 1
@@ -71,7 +71,7 @@ def _publisher(mode: str, seconds: float, size: int) -> None:
     for p in pubs.values():
         p.wait_for_all_acked(Duration(seconds=10))
     time.sleep(0.2)
-    ev.publish(event(M.EVENT_END))
+    ev.publish(event(contract.EVENT_END))
     ev.wait_for_all_acked(Duration(seconds=5))
     print(json.dumps({"sent": sent, "bytes": nbytes, "seconds": elapsed}), flush=True)
     node.destroy_node()

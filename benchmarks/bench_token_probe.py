@@ -69,7 +69,7 @@ def scene_set(num: int, seed_base: int, cameras: tuple[str, ...], cache: Path | 
 
 def views(data: dict, idx: np.ndarray, cam_index: list[int], size: int) -> torch.Tensor:
     """Scenes `idx` as float images [b, V, 3, size, size] in [0, 1], resized as the policy does."""
-    from mix3d_core.obs import resize_rgb
+    from mix3d_core.processor.image import resize_rgb
 
     imgs = data["images"][idx][:, cam_index]                                   # [b, V, S, S, 3]
     if imgs.shape[2] != size:

@@ -43,12 +43,12 @@ def _edit(msg, **fields):
 
 def _raw_image(encoding: str, channels: int, stamp_ns: int):
     h = w = 224
-    return tr.T(tr.IMAGE)(header=tr.header_msg(stamp_ns), height=h, width=w, encoding=encoding, is_bigendian=0,
+    return tr.msg_type(tr.IMAGE)(header=tr.header(stamp_ns), height=h, width=w, encoding=encoding, is_bigendian=0,
                           step=w * channels, data=np.zeros(h * w * channels, np.uint8))
 
 
 def _empty_image():
-    return tr.T(tr.IMAGE)(header=tr.header_msg(0), height=0, width=0, encoding="rgb8", is_bigendian=0,
+    return tr.msg_type(tr.IMAGE)(header=tr.header(0), height=0, width=0, encoding="rgb8", is_bigendian=0,
                           step=0, data=np.zeros(0, np.uint8))
 
 

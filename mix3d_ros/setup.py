@@ -39,5 +39,7 @@ setup(
                         "record = mix3d_ros.cli_record:register_record",
                         "replay = mix3d_ros.cli_record:register_replay",
                         "demo = mix3d_ros.cli_demo:register"],
+        # `mix3d eval --mode <name>` runs these in-process (mix3d_core.cli.eval)
+        "mix3d.eval_modes": ["ros = mix3d_ros.graph_eval:run_from_cli"],
     },
 )

@@ -7,6 +7,8 @@
   <maintainer email="dev@mix3d.invalid">mix3d developers</maintainer>
   <license>Apache-2.0</license>
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>mix3d_core</exec_depend>
+  <exec_depend>mix3d_ros</exec_depend>
   <exec_depend>mix3d_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>trajectory_msgs</exec_depend>

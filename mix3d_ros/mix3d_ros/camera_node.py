@@ -8,7 +8,8 @@ Sources (parameter `source`):
   frames are read at `rate` Hz; a live camera is stamped with the grab time, a video file with
   `start time + the frame's position in the file`, so stamps follow the file's timeline.
 
-Every view is converted to RGB and resized to `image_size` x `image_size`; the latest
+Every view is converted to RGB and resized to `image_size` x `image_size` by the policy's own
+image rule (`mix3d_core.processor.image`: INTER_AREA shrinking, INTER_LINEAR enlarging); the latest
 `/joint_states` is attached. Output: mix3d_msgs/Observation on `observation_topic`.
 
 Stamps cannot latch the node. Observations are published in stamp order, but a frame stamped
@@ -26,6 +27,7 @@ from collections import deque
 
 import numpy as np
 
+from mix3d_core import contract
 from mix3d_ros import transport as tr
 from mix3d_ros.params import Param, ParamError
 from mix3d_ros.stage import Stage, run_stage
@@ -35,7 +37,7 @@ class CameraNode(Stage):
     NAME = "camera_node"
     PARAMS = (
         Param("source", str, "topics", "where views come from", choices=("topics", "opencv")),
-        Param("camera_names", "str[]", ["primary", "wrist"], "view names, in the policy's camera order"),
+        Param("camera_names", "str[]", list(contract.DEFAULT_CAMERAS), "view names, in the policy's camera order"),
         Param("image_topics", "str[]", ["auto"], "image topic per view; 'auto' = /camera/<name>/image_raw"),
         Param("devices", "str[]", ["0"], "opencv source per view: device index or video file path"),
         Param("image_size", int, 112, "square side the views are resized to (0 = keep size)", min=0),
@@ -45,7 +47,7 @@ class CameraNode(Stage):
         Param("loop_video", bool, False, "restart video files at their end"),
         Param("wait_for_subscriber", bool, False, "opencv: read no frame until the output has a subscriber "
               "(plays a video file from its first frame to a late listener)"),
-        Param("joint_states_topic", str, "/joint_states", "robot joint states attached to observations"),
+        Param("joint_states_topic", str, contract.JOINT_STATES_TOPIC, "robot joint states attached to observations"),
         Param("future_tolerance", float, 0.5, "topics: drop frames stamped more than this (s) ahead of the "
               "node clock", min=0.0),
         Param("clock_jump", float, 1.0, "topics: a reference frame this much (s) older than the last "
@@ -60,7 +62,7 @@ class CameraNode(Stage):
     def _topics(self) -> list[str]:
         names, topics = self.p["camera_names"], self.p["image_topics"]
         if topics == ["auto"]:
-            return [f"/camera/{n}/image_raw" for n in names]
+            return [contract.image_topic(n) for n in names]
         return topics
 
     def setup(self) -> None:
@@ -82,14 +84,11 @@ class CameraNode(Stage):
         self.joint = (list(msg.name), np.array(msg.position, dtype=np.float64), tr.stamp_ns(msg.header.stamp))
 
     def _prepare(self, rgb: np.ndarray) -> np.ndarray:
-        import cv2
+        # the shared image rule (mix3d_core.processor.image): the policy stage then finds the
+        # view at its size and does not resize it again
+        from mix3d_core.processor import prepare_view
 
-        if rgb.ndim != 3 or rgb.shape[0] == 0 or rgb.shape[1] == 0:
-            raise ValueError(f"zero-size view {rgb.shape}")
-        size = self.p["image_size"]
-        if size and rgb.shape[:2] != (size, size):
-            rgb = cv2.resize(np.ascontiguousarray(rgb), (size, size), interpolation=cv2.INTER_AREA)
-        return np.ascontiguousarray(rgb)
+        return prepare_view(rgb, self.p["image_size"])
 
     def _publish(self, views: dict[str, np.ndarray], stamp_ns: int, t_start: float) -> None:
         import time

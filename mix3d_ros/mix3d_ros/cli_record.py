@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import argparse
 
+from mix3d_ros.replay_args import add_replay_arguments
+
 
 def _record(args: argparse.Namespace) -> int:
     from mix3d_ros import recorder_node
@@ -46,22 +48,13 @@ def register_record(sub) -> None:
     p.set_defaults(func=_record)
 
 
-def add_replay_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("bag", help="episode bag directory (or its .mcap file)")
-    p.add_argument("--rate", type=float, default=1.0, help="playback speed factor")
-    p.add_argument("--loop", action="store_true", help="start over at the end (until Ctrl-C)")
-    p.add_argument("--start-offset", type=float, default=0.0, help="skip the first S seconds of the bag")
-    p.add_argument("--topics", nargs="+", default=[], help="replay only these bag topics")
-    p.add_argument("--remap", action="append", default=[], metavar="OLD:=NEW",
-                   help="publish bag topic OLD on NEW (repeatable)")
-    p.add_argument("--clock-hz", type=float, default=50.0,
-                   help="rate of the synthesized /clock (bag time); 0 = off")
-    p.add_argument("--wait-for-subscribers", type=float, default=0.0, metavar="S",
-                   help="wait up to S seconds for a subscriber on every topic before starting")
-    p.add_argument("--delay", type=float, default=0.0, help="pause S seconds before starting")
-
-
 def register_replay(sub) -> None:
     p = sub.add_parser("replay", help="publish a recorded episode bag with its original timing")
     add_replay_arguments(p)
-    p.set_defaults(func=lambda args: __import__("mix3d_ros.replay", fromlist=["run"]).run(args))
+    p.set_defaults(func=_replay)
+
+
+def _replay(args: argparse.Namespace) -> int:
+    from mix3d_ros import replay  # rclpy: loaded only when the verb runs
+
+    return replay.run(args)

@@ -29,15 +29,15 @@ import rclpy
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
+from mix3d_core import contract
 from mix3d_core.train.collect import EpisodeRecord, parse_tasks, prepare_output, write_summary
-from mix3d_ros.recorder_node import RecorderNode, boundary_topics
+from mix3d_ros.qos_bridge import topic_qos
+from mix3d_ros.recorder_node import RecorderNode
 
 logger = logging.getLogger(__name__)
-_CHUNK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
 
 
 class ExpertNode(Node):
@@ -46,13 +46,13 @@ class ExpertNode(Node):
     def __init__(self, sim, **kwargs) -> None:
         super().__init__("expert_node", **kwargs)
         from sim_bridge.expert import ScriptedExpert
-        from sim_bridge.types import EE_ACTION_NAMES
 
         self.sim = sim
         self.expert = ScriptedExpert(sim.env)
-        self.names = list(EE_ACTION_NAMES)
-        self.pub = self.create_publisher(JointTrajectory, "/mix3d/action_chunk", _CHUNK_QOS)
-        self.create_subscription(JointState, "/joint_states", self._on_state, qos_profile_sensor_data)
+        self.names = list(contract.EE_ACTION_NAMES)
+        self.pub = self.create_publisher(JointTrajectory, contract.ACTION_TOPIC, topic_qos(contract.ACTION_TOPIC))
+        self.create_subscription(JointState, contract.JOINT_STATES_TOPIC, self._on_state,
+                                 topic_qos(contract.JOINT_STATES_TOPIC))
         self._armed = False
         self._last_stamp = -1
         self.sent = 0
@@ -141,7 +141,7 @@ def collect_live(tasks: list[str], episodes: int, out_dir: str | Path, *, seed: 
     records: list[EpisodeRecord] = []
     ours: dict[str, Path] = {}
     try:
-        needed = set(boundary_topics(list(sim.cfg.cameras)))
+        needed = set(contract.boundary_topics(list(sim.cfg.cameras)))
         _wait(lambda: needed <= set(recorder.subs), 30.0, f"the recorder to subscribe {sorted(needed)}")
         for plan in tqdm(plans, desc="collect (live)", unit="episode"):
             sim.stop()

@@ -12,7 +12,6 @@ from collections.abc import Callable
 import numpy as np
 
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
-DIAGNOSTICS_TOPIC = "/diagnostics"
 
 # Why an input (or an output) was dropped, each counted separately: "stale" and "mismatch" come
 # from the stamp gate; "future", "skew" and "clock_jump" from camera stamps; the rest from
@@ -150,14 +149,14 @@ class StageMonitor:
 
     def to_msg(self, t_ns: int, hardware_id: str = "mix3d"):
         """The status as a rosbags diagnostic_msgs/DiagnosticArray."""
-        from mix3d_ros.transport import DIAGNOSTIC_ARRAY, T, header_msg
+        from mix3d_core.contract import DIAGNOSTIC_ARRAY, header, msg_type
 
         level, message, values = self.status()
-        kv = T("diagnostic_msgs/msg/KeyValue")
-        st = T("diagnostic_msgs/msg/DiagnosticStatus")(
+        kv = msg_type("diagnostic_msgs/msg/KeyValue")
+        st = msg_type("diagnostic_msgs/msg/DiagnosticStatus")(
             level=level, name=f"mix3d/{self.name}", message=message, hardware_id=hardware_id,
             values=[kv(key=k, value=v) for k, v in values.items()])
-        return T(DIAGNOSTIC_ARRAY)(header=header_msg(t_ns), status=[st])
+        return msg_type(DIAGNOSTIC_ARRAY)(header=header(t_ns), status=[st])
 
 
 def status_values(msg, name: str) -> tuple[int, str, dict[str, str]] | None:

@@ -39,9 +39,9 @@ from pathlib import Path
 
 from rosbags.interfaces import Qos
 
-from mix3d_core.data import messages as M
+from mix3d_core import contract
 from mix3d_core.data.bag_writer import BagWriterConfig, EpisodeBagWriter
-from mix3d_core.data.typestore import EPISODE_EVENT, mix3d_typestore
+from mix3d_core.contract import EPISODE_EVENT, mix3d_typestore
 
 logger = logging.getLogger(__name__)
 
@@ -49,11 +49,11 @@ _UNSAFE = re.compile(r"[^A-Za-z0-9_.-]+")
 
 
 def _is_kept_between_episodes(topic: str) -> bool:
-    return topic == M.INSTRUCTION_TOPIC or topic.endswith("/camera_info")
+    return topic == contract.INSTRUCTION_TOPIC or topic.endswith("/camera_info")
 
 
 def _is_preroll(topic: str) -> bool:
-    return topic not in (M.ACTION_TOPIC, M.EXECUTED_ACTION_TOPIC, M.EPISODE_TOPIC) and \
+    return topic not in (contract.ACTION_TOPIC, contract.EXECUTED_ACTION_TOPIC, contract.EPISODE_TOPIC) and \
         not _is_kept_between_episodes(topic)
 
 
@@ -108,7 +108,7 @@ class EpisodeRecorder:
         self.qos[topic] = list(offered)
 
     def on_message(self, topic: str, msgtype: str, data: bytes, t_ns: int) -> None:
-        if self.split and topic == M.EPISODE_TOPIC and msgtype == EPISODE_EVENT:
+        if self.split and topic == contract.EPISODE_TOPIC and msgtype == EPISODE_EVENT:
             self._on_event(data, t_ns)
             return
         if _is_kept_between_episodes(topic):
@@ -137,16 +137,16 @@ class EpisodeRecorder:
         try:
             ev = self._ts.deserialize_cdr(data, EPISODE_EVENT)
         except Exception as exc:  # noqa: BLE001 - a bad event must not stop the recording
-            logger.error("unparsable %s on %s (%d bytes): %s", EPISODE_EVENT, M.EPISODE_TOPIC, len(data), exc)
+            logger.error("unparsable %s on %s (%d bytes): %s", EPISODE_EVENT, contract.EPISODE_TOPIC, len(data), exc)
             return
-        if ev.event == M.EVENT_START:
+        if ev.event == contract.EVENT_START:
             self._start(ev, data, t_ns)
-        elif ev.event == M.EVENT_END:
+        elif ev.event == contract.EVENT_END:
             self._end(ev, data, t_ns)
         elif self.writer is not None:
-            self._write(M.EPISODE_TOPIC, EPISODE_EVENT, data, t_ns)
+            self._write(contract.EPISODE_TOPIC, EPISODE_EVENT, data, t_ns)
         else:
-            self.dropped_outside[M.EPISODE_TOPIC] += 1
+            self.dropped_outside[contract.EPISODE_TOPIC] += 1
 
     def _start(self, ev, data: bytes, t_ns: int) -> None:
         if self.writer is not None:
@@ -161,19 +161,19 @@ class EpisodeRecorder:
                 self._write(topic, msgtype, pre, t_pre)
                 self.dropped_outside[topic] -= 1
         self.latest.clear()
-        self._write(M.EPISODE_TOPIC, EPISODE_EVENT, data, t_ns)
+        self._write(contract.EPISODE_TOPIC, EPISODE_EVENT, data, t_ns)
         for topic, (msgtype, kept) in sorted(self.kept.items()):
-            if topic == M.INSTRUCTION_TOPIC and ev.instruction and \
-                    self._ts.deserialize_cdr(kept, M.STRING).data != ev.instruction:
+            if topic == contract.INSTRUCTION_TOPIC and ev.instruction and \
+                    self._ts.deserialize_cdr(kept, contract.STRING).data != ev.instruction:
                 continue
             self._write(topic, msgtype, kept, t_ns)
 
     def _end(self, ev, data: bytes, t_ns: int) -> None:
         if self.writer is None:
             logger.warning("END of episode %r without an open episode: ignored", ev.episode_id)
-            self.dropped_outside[M.EPISODE_TOPIC] += 1
+            self.dropped_outside[contract.EPISODE_TOPIC] += 1
             return
-        self._write(M.EPISODE_TOPIC, EPISODE_EVENT, data, t_ns)
+        self._write(contract.EPISODE_TOPIC, EPISODE_EVENT, data, t_ns)
         self.writer.meta.update(success=str(bool(ev.success)).lower(), steps=str(int(ev.steps)))
         self._close()
 

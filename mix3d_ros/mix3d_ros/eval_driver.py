@@ -11,12 +11,12 @@ import threading
 import time
 from dataclasses import dataclass
 
-from mix3d_core.data.messages import EVENT_END, EVENT_START
+from mix3d_core import contract
+from mix3d_core.contract import DIAGNOSTICS_TOPIC, EPISODE_EVENT, EVENT_END, EVENT_START
 from mix3d_ros import transport as tr
-from mix3d_ros.diagnostics import DIAGNOSTICS_TOPIC
+from mix3d_ros.qos_bridge import topic_qos
 
-EPISODE_EVENT = "mix3d_msgs/msg/EpisodeEvent"
-RESET_SERVICE = "/sim_node/reset"
+RESET_SERVICE = contract.SIM_RESET_SERVICE
 
 
 @dataclass
@@ -47,11 +47,12 @@ class EvalDriver:
         self.chunk_t: dict[int, float] = {}       # chunk stamp -> first receipt (monotonic)
         self.last_activity = time.monotonic()    # last new observation or chunk stamp
         self.diagnostics: set[str] = set()        # "mix3d/<stage>" names that reported
-        tr.raw_subscription(self.node, EPISODE_EVENT, "/mix3d/episode", self._on_event,
-                            tr.qos_reliable(depth=10, latched=True))
-        tr.raw_subscription(self.node, tr.JOINT_STATE, "/joint_states", self._on_obs, tr.qos_sensor())
-        tr.raw_subscription(self.node, tr.TRAJECTORY, "/mix3d/action_chunk", self._on_chunk,
-                            tr.qos_reliable(depth=10))
+        tr.raw_subscription(self.node, EPISODE_EVENT, contract.EPISODE_TOPIC, self._on_event,
+                            topic_qos(contract.EPISODE_TOPIC))
+        tr.raw_subscription(self.node, tr.JOINT_STATE, contract.JOINT_STATES_TOPIC, self._on_obs,
+                            topic_qos(contract.JOINT_STATES_TOPIC))
+        tr.raw_subscription(self.node, tr.TRAJECTORY, contract.ACTION_TOPIC, self._on_chunk,
+                            tr.qos_reliable(depth=10))  # a deeper queue: the driver times every chunk
         tr.raw_subscription(self.node, tr.DIAGNOSTIC_ARRAY, DIAGNOSTICS_TOPIC, self._on_diag,
                             tr.qos_reliable(depth=50))
         self.reset_client = self.node.create_client(ResetEpisode, RESET_SERVICE)

@@ -1,8 +1,9 @@
 """Closed-loop evaluation through the live ROS graph: sim_node + camera_node + the policy nodes.
 
-The same checkpoint, tasks and seeds as the in-process evaluator (`mix3d_core.eval`), the same
-report (`summarize` / `write_report`), but every observation and action crosses DDS between
-separate processes started by the launcher (four-node split graph, or `policy_node`).
+The same checkpoint, tasks and seeds as the in-process evaluator, through the same loop and report
+(`mix3d_core.eval.evaluate`; `GraphEvaluation` is its episode runner), but every observation and
+action crosses DDS between separate processes started by the launcher (four-node split graph, or
+`policy_node`). `mix3d eval --mode ros` calls `run_from_cli` (entry-point group `mix3d.eval_modes`).
 
 Consistency with in-process mode. The sim runs in `lockstep`: it advances only while executing a
 chunk and executes the first k control steps of each (k = `ExecutionConfig.execute_steps`,
@@ -30,14 +31,15 @@ import logging
 import os
 import shutil
 import signal
+import sys
 import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
 
+from mix3d_core.eval import evaluate as core_eval
 from mix3d_core.eval.chunking import ChunkExecutor, ExecutionConfig
-from mix3d_core.eval.report import summarize, write_report
 from mix3d_core.eval.rollout import EpisodeResult
 from mix3d_ros.launcher import Launcher, Profile, ProcessSpec, load_profile
 
@@ -111,6 +113,7 @@ class GraphEvaluation:
             raise FileExistsError(f"bag folder {self.record_dir} is not empty; choose a new one")
         self.bags: list[Path] = []
         self.abandoned: list[str] = []           # ids of stalled episodes that were restarted
+        self.last_bag: Path | None = None        # the bag of the last episode run_episode ran
         self.launcher: Launcher | None = None
         self.driver = None
         self._ctx = None
@@ -163,7 +166,7 @@ class GraphEvaluation:
         from rclpy.signals import SignalHandlerOptions
 
         from mix3d_ros.eval_driver import EvalDriver
-        from mix3d_ros.recorder_node import boundary_topics
+        from mix3d_core.contract import DEFAULT_CAMERAS, boundary_topics
 
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         self.launcher = Launcher(self.profile(first_task, first_seed), log_dir=str(self.log_dir))
@@ -177,7 +180,7 @@ class GraphEvaluation:
                    f"diagnostics from {self.driver.reported(self.stages)} (loading the checkpoint)")
         self._wait(lambda: self.driver.reset_client.service_is_ready(), t, "the sim's reset service")
         if self.record_dir is not None:
-            topics = list(boundary_topics(["primary", "wrist"]))
+            topics = list(boundary_topics(DEFAULT_CAMERAS))
             self._wait(lambda: all("recorder_node" in self.driver.subscribers(tp) for tp in topics), t,
                        "the recorder to subscribe every boundary topic")
         logger.info("graph up: %s (logs in %s)", ", ".join(self.launcher.procs), self.log_dir)
@@ -220,9 +223,10 @@ class GraphEvaluation:
     def __exit__(self, *exc) -> None:
         self.stop()
 
-    # --- episodes -------------------------------------------------------------------------------
-    def run_episode(self, task: str, seed: int, index: int) -> tuple[EpisodeResult, Path | None]:
-        """One episode through the graph; returns the result and the episode's bag (or None)."""
+    # --- episodes (the `mix3d_core.eval.evaluate.EpisodeRunner` of the graph) ------------------
+    def run_episode(self, task: str, seed: int, index: int, record_video: bool = False) -> EpisodeResult:
+        """One episode through the graph; its bag (or None) is `last_bag`. No video: the frames
+        cross DDS to the policy, not to this process."""
         if self.launcher is None:
             self.start(task, seed)
         c, drv = self.cfg, self.driver
@@ -239,9 +243,12 @@ class GraphEvaluation:
         result = EpisodeResult(task=task, seed=seed, success=end.success, steps=end.steps,
                                plan_latencies_s=drv.plan_latencies(end, self.k, self.dt),
                                wall_s=time.monotonic() - t0)
-        bag = self._collect_bag(episode_id, task, seed, index) if self.record_dir is not None else None
-        return result, bag
+        self.last_bag = self._collect_bag(episode_id, task, seed, index) if self.record_dir is not None else None
+        return result
 
+    def extras(self) -> dict:
+        """The report's `ros` section, added to the in-process report's keys."""
+        return {"ros": ros_section(self.cfg, self.k, self.bags)}
     def _await_end(self, episode_id: str, task: str, seed: int, t0: float, final: bool):
         """The episode's END; None when it stalled and may be retried."""
         c, drv = self.cfg, self.driver
@@ -275,15 +282,9 @@ def run_plan(cfg: GraphEvalConfig, plan: Sequence[tuple[str, int]], *,
     """Run (task, seed) episodes in order through one graph; `on_episode(i, result, bag)` after each."""
     if not plan:
         raise ValueError("the evaluation plan is empty")
-    results = []
     with GraphEvaluation(cfg) as ev:
-        ev.start(*plan[0])
-        for i, (task, seed) in enumerate(plan):
-            r, bag = ev.run_episode(task, seed, i)
-            results.append(r)
-            logger.info("episode task=%s seed=%d success=%s steps=%d", task, seed, r.success, r.steps)
-            if on_episode is not None:
-                on_episode(i, r, bag)
+        report = None if on_episode is None else (lambda i, r: on_episode(i, r, ev.last_bag))
+        results = core_eval.run_plan(ev, plan, progress=False, on_episode=report)
         bags = list(ev.bags)
     return results, bags
 
@@ -291,89 +292,46 @@ def run_plan(cfg: GraphEvalConfig, plan: Sequence[tuple[str, int]], *,
 def ros_summary(results: list[EpisodeResult], cfg: GraphEvalConfig, *, label: str, seed_base: int,
                 bags: Sequence[Path] = ()) -> dict:
     """The in-process report's keys (`mix3d_core.eval.evaluate`), plus `ros` describing the graph."""
-    ex = cfg.execution
-    summary = summarize(results, label=label)
-    summary["execution"] = {"mode": ex.mode, "execute_steps": ex.execute_steps, "ensemble_decay": ex.ensemble_decay}
-    summary["seed_base"] = seed_base
-    summary["videos"] = []
-    summary["ros"] = {"graph": cfg.graph, "processes": list(GRAPHS[cfg.graph][1]), "lockstep": True,
-                      "executed_steps_per_chunk": ChunkExecutor(ex, _policy_shape(cfg.checkpoint)[0]).k,
-                      "noise_seed": cfg.noise_seed, "real_time_factor": cfg.real_time_factor, "bags": [str(b) for b in bags]}
+    summary = core_eval.evaluation_summary(results, label=label, execution=cfg.execution, seed_base=seed_base)
+    summary["ros"] = ros_section(cfg, ChunkExecutor(cfg.execution, _policy_shape(cfg.checkpoint)[0]).k, bags)
     return summary
+
+
+def ros_section(cfg: GraphEvalConfig, k: int, bags: Sequence[Path]) -> dict:
+    """How the graph ran: graph, processes, k executed steps per chunk, noise seed, pacing, bags."""
+    return {"graph": cfg.graph, "processes": list(GRAPHS[cfg.graph][1]), "lockstep": True,
+            "executed_steps_per_chunk": k, "noise_seed": cfg.noise_seed,
+            "real_time_factor": cfg.real_time_factor, "bags": [str(b) for b in bags]}
 
 
 def evaluate_graph(cfg: GraphEvalConfig, tasks: Sequence[str], episodes: int, seed_base: int, *,
                    label: str = "policy", out_dir: str | Path | None = None,
                    training_seeds: Sequence[int] | None = None, progress: bool = True) -> dict:
-    """`mix3d_core.eval.evaluate` through the ROS graph: same plan, same seeds, same report."""
-    from tqdm import tqdm
+    """`mix3d_core.eval.evaluate` through the ROS graph: the same loop, plan, seeds and report."""
+    if not tasks or episodes < 1:
+        raise ValueError("the evaluation plan is empty")
+    with GraphEvaluation(cfg) as ev:
+        return core_eval.evaluate_episodes(ev, tasks, episodes, seed_base, execution=cfg.execution, label=label,
+                                           out_dir=out_dir, training_seeds=training_seeds, progress=progress,
+                                           desc=f"eval {label} (ros {cfg.graph})", extras=ev.extras)
 
-    from mix3d_core.eval.evaluate import check_held_out, episode_seeds
 
-    plan = [(t, s) for i, t in enumerate(tasks) for s in episode_seeds(i, episodes, seed_base)]
-    check_held_out([s for _, s in plan], training_seeds)
-    bar = tqdm(total=len(plan), desc=f"eval {label} (ros {cfg.graph})", unit="ep", disable=not progress)
-    done: list[EpisodeResult] = []
-
-    def tick(i, r, bag):
-        done.append(r)
-        bar.update(1)
-        bar.set_postfix(task=r.task[:12], ok=sum(x.success for x in done), done=len(done))
-
+def run_from_cli(ckpt: str, tasks: Sequence[str], *, episodes: int, seed_base: int, out: str, graph: str,
+                 execute_steps: int | None, num_steps: int | None, label: str | None,
+                 training_seeds: Sequence[int] | None) -> int:
+    """`mix3d eval --mode ros` (the `mix3d.eval_modes` entry point `ros`): the exit status."""
     try:
-        results, bags = run_plan(cfg, plan, on_episode=tick)
-    finally:
-        bar.close()
-    summary = ros_summary(results, cfg, label=label, seed_base=seed_base, bags=bags)
-    if out_dir is not None:
-        jpath, mpath = write_report(summary, out_dir)
-        logger.info("wrote %s and %s", jpath, mpath)
-    return summary
-
-
-def main(argv: list[str] | None = None) -> int:
-    """`python -m mix3d_ros.graph_eval ...`: what `mix3d eval --mode ros` runs in a child process."""
-    import argparse
-    import sys
-
-    ap = argparse.ArgumentParser(prog="mix3d eval --mode ros")
-    ap.add_argument("--ckpt", required=True)
-    ap.add_argument("--tasks", required=True, help="comma-separated task ids")
-    ap.add_argument("--episodes", type=int, required=True)
-    ap.add_argument("--seed-base", type=int, required=True)
-    ap.add_argument("--out", required=True)
-    ap.add_argument("--graph", choices=sorted(GRAPHS), default="split")
-    ap.add_argument("--execute-steps", type=int, default=None)
-    ap.add_argument("--max-steps", type=int, default=None)
-    ap.add_argument("--noise-seed", type=int, default=0)
-    ap.add_argument("--num-steps", type=int, default=None)
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--label", default=None)
-    ap.add_argument("--log-dir", default=None)
-    args = ap.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    ckpt = Path(args.ckpt)
-    try:
-        cfg = GraphEvalConfig(str(ckpt), graph=args.graph, execution=ExecutionConfig(execute_steps=args.execute_steps),
-                              max_steps=args.max_steps, noise_seed=args.noise_seed, num_steps=args.num_steps, threads=args.threads,
-                              log_dir=args.log_dir)
-        meta = ckpt / "training.json"
-        training_seeds = json.loads(meta.read_text()).get("data_seeds") if meta.is_file() else None
-        summary = evaluate_graph(cfg, args.tasks.split(","), args.episodes, args.seed_base,
-                                 label=args.label or ckpt.name, out_dir=args.out, training_seeds=training_seeds)
+        cfg = GraphEvalConfig(str(ckpt), graph=graph, execution=ExecutionConfig(execute_steps=execute_steps),
+                              num_steps=num_steps)
+        summary = evaluate_graph(cfg, list(tasks), episodes, seed_base, label=label or Path(ckpt).name,
+                                 out_dir=out, training_seeds=training_seeds)
     except (ValueError, FileNotFoundError, FileExistsError) as exc:
         print(f"mix3d eval --mode ros: {exc}", file=sys.stderr)
         return 2
     except (TimeoutError, RuntimeError) as exc:
         print(f"mix3d eval --mode ros: {exc}", file=sys.stderr)
         return 1
-    print((Path(args.out) / "eval.md").read_text())
+    print((Path(out) / "eval.md").read_text())
     print(f"mean success {100 * summary['mean_success_rate']:.1f}% over {summary['episodes']} episodes "
-          f"through the ROS graph ({cfg.graph}); report in {args.out}/eval.json")
+          f"through the ROS graph ({cfg.graph}); report in {out}/eval.json")
     return 0
-
-
-if __name__ == "__main__":
-    import sys
-
-    sys.exit(main())

@@ -17,8 +17,9 @@ import time
 
 import numpy as np
 
-TENSOR_TOPIC = "/mix3d/plumbing/tensor"
-IMAGE_TOPIC = "/mix3d/plumbing/image"
+from mix3d_core.contract import PLUMBING_IMAGE_TOPIC as IMAGE_TOPIC
+from mix3d_core.contract import PLUMBING_TENSOR_TOPIC as TENSOR_TOPIC
+from mix3d_ros.transport import qos_reliable
 
 
 def _sha(b) -> str:
@@ -33,13 +34,11 @@ def run_listener(timeout_s: float) -> int:
     """Receive one tensor and one image; print a JSON line describing them."""
     import rclpy
     from mix3d_msgs.msg import Tensor
-    from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
     from sensor_msgs.msg import Image
 
     rclpy.init()
     node = rclpy.create_node("mix3d_plumbing_listener")
-    qos = QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE,
-                     durability=QoSDurabilityPolicy.VOLATILE)
+    qos = qos_reliable(depth=10)
     got: dict[str, dict] = {}
 
     def on_tensor(msg):
@@ -67,7 +66,6 @@ def run_talker(timeout_s: float, seed: int) -> dict:
     import rclpy
     from builtin_interfaces.msg import Time
     from mix3d_msgs.msg import Tensor
-    from rclpy.qos import QoSProfile, QoSReliabilityPolicy
     from sensor_msgs.msg import Image
 
     rng = np.random.default_rng(seed)
@@ -85,7 +83,7 @@ def run_talker(timeout_s: float, seed: int) -> dict:
             raise RuntimeError(f"listener did not start: {first!r}")
         rclpy.init()
         node = rclpy.create_node("mix3d_plumbing_talker")
-        qos = QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE)
+        qos = qos_reliable(depth=10)
         pub_t = node.create_publisher(Tensor, TENSOR_TOPIC, qos)
         pub_i = node.create_publisher(Image, IMAGE_TOPIC, qos)
         msg_t = Tensor(name="plumbing", dtype=str(tensor.dtype), shape=list(tensor.shape),

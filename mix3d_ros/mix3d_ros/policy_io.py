@@ -7,11 +7,11 @@ noise (seeded from the observation stamp), which makes their chunks equal for eq
 from __future__ import annotations
 
 import logging
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from mix3d_core.processor.actions import postprocess_chunk
 from mix3d_ros.input_guard import check_finite
 from mix3d_ros.transport import from_torch, to_torch
 
@@ -37,8 +37,6 @@ def load_stage_policy(checkpoint: str, stage: str, device: str = "cpu", threads:
 
     if stage not in STAGES:
         raise ValueError(f"stage must be one of {STAGES}, got {stage!r}")
-    if not Path(checkpoint).is_dir():
-        raise FileNotFoundError(f"checkpoint directory '{checkpoint}' does not exist")
     if threads > 0:
         torch.set_num_threads(threads)
         try:  # inter-op pool too: it only matters for parallel graph ops, and each thread costs a core
@@ -53,32 +51,22 @@ def load_stage_policy(checkpoint: str, stage: str, device: str = "cpu", threads:
 
 
 def preprocess(images: np.ndarray, size: int):
-    """uint8 [V, H, W, 3] RGB -> float32 torch [1, V, 3, size, size] in [0, 1]."""
-    import cv2
-    import torch
+    """uint8 [V, H, W, 3] RGB -> float32 torch [1, V, 3, size, size] in [0, 1], by the shared
+    image rule (`mix3d_core.processor.image`): views camera_node already resized to `size`
+    pass through unchanged, so a frame is resized once on its way to the model."""
+    from mix3d_core.processor import views_to_tensor
 
-    if images.ndim != 4 or images.shape[-1] != 3 or images.dtype != np.uint8:
-        raise ValueError(f"views must be uint8 [V, H, W, 3], got {images.dtype} {images.shape}")
-    if images.shape[1:3] != (size, size):
-        images = np.stack([cv2.resize(v, (size, size), interpolation=cv2.INTER_AREA) for v in images])
-    t = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2)  # [V, 3, H, W]
-    return (t.float() / 255.0).unsqueeze(0)  # [1, V, 3, H, W]
+    return views_to_tensor(images, size).unsqueeze(0)  # [1, V, 3, H, W]
 
 
 def policy_obs(policy, images: np.ndarray, view_names: list[str], instruction: str,
                joint_positions: np.ndarray) -> dict[str, Any]:
     """An observation message's arrays -> the policy's observation dict (batch of one)."""
-    import torch
+    from mix3d_core.processor import ObservationProcessor
 
-    cfg = policy.config
-    if list(view_names) != list(cfg.camera_names):
-        raise ValueError(f"observation views {list(view_names)} != policy cameras {list(cfg.camera_names)}")
-    state_dim = cfg.expert.state_dim
-    if joint_positions.shape != (state_dim,):
-        raise ValueError(f"observation joint state has {joint_positions.size} positions, the policy "
-                         f"needs {state_dim}")
-    return {"images": preprocess(images, cfg.image_size), "instruction": [instruction],
-            "state": torch.from_numpy(joint_positions.astype(np.float32)).unsqueeze(0)}  # [1, d_s]
+    proc = ObservationProcessor.for_policy(policy.config)
+    views = proc.views(images, view_names)  # [1, V, 3, s, s]; checks the camera order
+    return {"images": views, "instruction": [instruction], "state": proc.state(joint_positions)}  # [1, d_s]
 
 
 def geometry_to_array(geo) -> tuple[np.ndarray, str]:
@@ -128,15 +116,11 @@ def noise_for(policy, stamp_ns: int, seed: int):
 
 
 def chunk_msg(policy, actions, stamp_ns: int):
-    """actions [1, T, d_a] -> trajectory_msgs/JointTrajectory (DESIGN.md section 3)."""
-    from mix3d_core.data.messages import action_chunk_msg
+    """actions [1, T, d_a] -> trajectory_msgs/JointTrajectory (docs/interfaces.md)."""
+    from mix3d_core.contract import action_chunk_msg
 
     cfg = policy.config
     arr = actions[0].detach().float().cpu().numpy()  # [T, d_a]
     check_finite(arr)  # the robot boundary: a NaN chunk is never published, whatever made it
-    if cfg.action_names[-1] == "gripper":
-        # the gripper is absolute in [0, 1] (docs/interfaces.md); flow-matching samples overshoot
-        # its ends by a few percent, and a chunk on the wire must stay in the documented range
-        arr = arr.copy()  # the numpy view shares the caller's tensor
-        arr[:, -1] = np.clip(arr[:, -1], 0.0, 1.0)
+    arr = postprocess_chunk(arr, cfg.action_names)  # gripper clamp (mix3d_core.processor.actions)
     return action_chunk_msg(arr, stamp_ns, dt=cfg.control_dt, names=cfg.action_names)

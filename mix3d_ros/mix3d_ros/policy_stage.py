@@ -7,17 +7,15 @@ from typing import Any
 
 import numpy as np
 
+from mix3d_core import contract
+from mix3d_core.contract import ACTION_TOPIC, CONDITIONING_TOPIC, GEOMETRY_TOPIC, INSTRUCTION_TOPIC  # noqa: F401
 from mix3d_ros import policy_io
 from mix3d_ros import transport as tr
 from mix3d_ros.gating import StampGate
 from mix3d_ros.input_guard import WX250S_JOINTS, WX250S_LOWER, WX250S_UPPER, JointMapper, cap_instruction
 from mix3d_ros.params import Param, ParamError
+from mix3d_ros.qos_bridge import to_rclpy, topic_qos
 from mix3d_ros.stage import Stage
-
-GEOMETRY_TOPIC = "/mix3d/geometry"
-CONDITIONING_TOPIC = "/mix3d/conditioning"
-ACTION_TOPIC = "/mix3d/action_chunk"
-INSTRUCTION_TOPIC = "/mix3d/instruction"
 
 INSTRUCTION_PARAMS = (
     Param("instruction", str, "", "instruction used until one arrives on instruction_topic"),
@@ -43,7 +41,7 @@ NOISE_PARAMS = (
 
 def internal_qos():
     """Internal tensor topics: reliable, shallow (a stage only wants the newest work)."""
-    return tr.qos_reliable(depth=2)
+    return to_rclpy(contract.qos.INTERNAL)
 
 
 class PolicyStage(Stage):
@@ -101,7 +99,7 @@ class PolicyStage(Stage):
         self.raw_instruction = None
         self.instruction = self._capped(self.p["instruction"])
         self.subscribe(tr.STRING, self.p["instruction_topic"], self._on_instruction,
-                       tr.qos_reliable(depth=1, latched=True), monitored=False)
+                       topic_qos(INSTRUCTION_TOPIC), monitored=False)
 
     def _capped(self, text: str) -> str:
         tok = getattr(getattr(self.policy, "mllm", None), "tokenizer", None)
@@ -125,7 +123,7 @@ class PolicyStage(Stage):
 
     # --- outputs ------------------------------------------------------------------------------
     def chunk_publisher(self):
-        return tr.RawPublisher(self.node, tr.TRAJECTORY, self.p["action_topic"], tr.qos_reliable(depth=1))
+        return tr.RawPublisher(self.node, tr.TRAJECTORY, self.p["action_topic"], topic_qos(ACTION_TOPIC))
 
     def denoise_and_publish(self, pub, cond, state, stamp: int, t0: float) -> None:
         noise = policy_io.noise_for(self.policy, stamp, self.p["noise_seed"])

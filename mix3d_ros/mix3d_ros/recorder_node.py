@@ -31,9 +31,9 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rosbags.interfaces import QosDurability, QosReliability
 
-from mix3d_core.data import messages as M
+from mix3d_core import contract
+from mix3d_core.contract import boundary_topics
 from mix3d_core.data.bag_writer import BagWriterConfig
-from mix3d_core.data.typestore import EPISODE_EVENT
 from mix3d_ros.episode_recorder import EpisodeRecorder, ReorderBuffer
 from mix3d_ros.params import Param, ParamError, declare_params
 from mix3d_ros.qos_bridge import describe, merged, stored_qos, to_rclpy
@@ -44,7 +44,7 @@ logger = logging.getLogger(__name__)
 PARAMS = (
     Param("out_dir", str, "bags", "folder the episode bags are written to (created with the first bag)",
           required=True),
-    Param("cameras", "str[]", list(M.DEFAULT_CAMERAS), "camera names: /camera/<name>/{image_raw,camera_info}"),
+    Param("cameras", "str[]", list(contract.DEFAULT_CAMERAS), "camera names: /camera/<name>/{image_raw,camera_info}"),
     # [""] rather than []: rclpy types an empty list default as a byte array
     Param("extra_topics", "str[]", [""], "more topics to record (their type comes from discovery)"),
     Param("split_episodes", bool, True, "one bag per EpisodeEvent START..END (else one bag per run)"),
@@ -57,18 +57,6 @@ PARAMS = (
     Param("reorder_window", float, 0.3, "messages wait this long (s) to be written in receive order",
           min=0.0),
 )
-
-
-def boundary_topics(cameras: list[str]) -> dict[str, str]:
-    """topic -> expected message type of the robot boundary (DESIGN.md section 3)."""
-    topics = {}
-    for name in cameras:
-        topics[M.image_topic(name)] = M.IMAGE
-        topics[M.camera_info_topic(name)] = M.CAMERA_INFO
-    topics.update({M.JOINT_STATES_TOPIC: M.JOINT_STATE, M.ACTION_TOPIC: M.TRAJECTORY,
-                   M.EXECUTED_ACTION_TOPIC: M.TRAJECTORY,
-                   M.INSTRUCTION_TOPIC: M.STRING, M.CLOCK_TOPIC: M.CLOCK, M.EPISODE_TOPIC: EPISODE_EVENT})
-    return topics
 
 
 @dataclass

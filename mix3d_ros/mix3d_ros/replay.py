@@ -24,12 +24,10 @@ from rclpy.qos import QoSReliabilityPolicy
 from rosbags.interfaces import Qos
 from rosbags.rosbag2.metadata import parse_qos
 
-from mix3d_core.data import messages as M
+from mix3d_core import contract
 from mix3d_core.data.bag_reader import BagError, BagReader
 from mix3d_core.data.mcap_scan import ScanResult, has_summary, scan_chunks
-from mix3d_core.data.qos import CLOCK
-from mix3d_core.data.typestore import mix3d_typestore
-from mix3d_ros.cli_record import add_replay_arguments
+from mix3d_ros.replay_args import add_replay_arguments
 from mix3d_ros.qos_bridge import describe, merged, to_rclpy
 from mix3d_ros.transport import rclpy_type
 
@@ -123,8 +121,9 @@ class Player:
             self.pubs[topic] = node.create_publisher(cls, out_topic, to_rclpy(profile))
             logger.info("%s -> %s [%s] %s", topic, out_topic, msgtype, describe(profile))
         self.clock_pub = None
-        if cfg.clock_hz > 0 and M.CLOCK_TOPIC not in self.wanted:
-            self.clock_pub = node.create_publisher(rclpy_type(M.CLOCK), M.CLOCK_TOPIC, to_rclpy(CLOCK))
+        if cfg.clock_hz > 0 and contract.CLOCK_TOPIC not in self.wanted:
+            self.clock_pub = node.create_publisher(rclpy_type(contract.CLOCK), contract.CLOCK_TOPIC,
+                                                   to_rclpy(contract.qos.CLOCK))
         first = next(self.reader.messages(), None)
         if first is None:
             raise ReplayError(f"{self.reader.path}: the bag has no messages")
@@ -143,7 +142,7 @@ class Player:
                            self.cfg.wait_for_subscribers_s, missing)
 
     def _clock_bytes(self, t_ns: int) -> bytes:
-        return bytes(mix3d_typestore().serialize_cdr(M.clock_msg(t_ns), M.CLOCK))
+        return contract.serialize(contract.clock_msg(t_ns), contract.CLOCK)
 
     def _sleep_until(self, wall: float, t_play: int, wall_start: float, state: dict) -> bool:
         """Sleep until ``wall`` (monotonic), ticking /clock; False when ROS shut down meanwhile."""

@@ -17,13 +17,14 @@ import traceback
 from collections.abc import Callable
 from typing import Any
 
-from mix3d_ros.diagnostics import DIAGNOSTICS_TOPIC, StageMonitor
+from mix3d_core.contract import DIAGNOSTICS_TOPIC, OBSERVATION_TOPIC
+from mix3d_ros.diagnostics import StageMonitor
 from mix3d_ros.input_guard import LogThrottle, Rejected
 from mix3d_ros.params import Param, ParamError, declare_params
 from mix3d_ros import transport as tr
 
 COMMON_PARAMS = (
-    Param("observation_topic", str, "/mix3d/observation", "synchronised observations from camera_node"),
+    Param("observation_topic", str, OBSERVATION_TOPIC, "synchronised observations from camera_node"),
     Param("max_age", float, 1.0, "drop inputs older than this (s) relative to the newest observation",
           min=1e-3),
     Param("missing_input_timeout", float, 2.0, "an input silent for this long (s) is reported missing",

@@ -24,6 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mix3d_core.processor.actions import GRIPPER_RANGE
+
 log = logging.getLogger(__name__)
 
 
@@ -134,8 +136,9 @@ class ChunkExecutor:
         else:
             out = c.actions[sel[-1]].copy()
             out[:self.delta_dims] = c.actions[sel, :self.delta_dims].sum(axis=0)
-        if not 0.0 <= out[-1] <= 1.0:
+        lo, hi = GRIPPER_RANGE  # the policy side clamps to the same range before publishing
+        if not lo <= out[-1] <= hi:
             self.stats.gripper_clamps += 1
-            out[-1] = float(np.clip(out[-1], 0.0, 1.0))
+            out[-1] = float(np.clip(out[-1], lo, hi))
         self.stats.ticks_executed += 1
         return out

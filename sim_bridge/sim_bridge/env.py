@@ -1,4 +1,8 @@
-"""SimEnv: the plain-Python simulated robot (reset(task, seed) -> Observation; step(action) -> StepResult)."""
+"""SimEnv: the plain-Python simulated robot (reset(task, seed) -> Observation; step(action) -> StepResult).
+
+It implements mix3d_core's environment protocols (`mix3d_core.envs.Environment` and, with the
+privileged scene state below, `SceneEnvironment`) structurally; `sim_bridge.backend` registers it.
+"""
 from __future__ import annotations
 
 import logging
@@ -6,7 +10,7 @@ import logging
 import mujoco
 import numpy as np
 
-from .cameras import CameraRig
+from .cameras import OBJECT_LABELS, CameraRig
 from .config import SimConfig
 from .controller import ArmController
 from .model import build_model
@@ -161,6 +165,36 @@ class SimEnv:
     def object_position(self, name: str) -> np.ndarray:
         return self.data.xpos[self.index.object_bodies[name]].copy()
 
+    @property
+    def object_labels(self) -> tuple[str, ...]:
+        """Every object the scene can hold, in segmentation-label order (label i + 1 = entry i)."""
+        return OBJECT_LABELS
+
+    @property
+    def motion_limits(self) -> np.ndarray:
+        """[6] per-step limits of the action's motion part: 3 x max_delta_pos, 3 x max_delta_rot."""
+        return np.array([self.cfg.max_delta_pos] * 3 + [self.cfg.max_delta_rot] * 3)
+
+    def object_positions(self) -> np.ndarray:
+        """float32 [O, 3] world positions in `object_labels` order; NaN for objects parked off the table."""
+        return np.array([self.object_position(n) if n in self.active_objects else np.full(3, np.nan)
+                         for n in OBJECT_LABELS], np.float32)
+
+    def task_objects(self) -> tuple[np.ndarray, np.ndarray]:
+        """World positions [3] of the current task's source object and target."""
+        return self.object_position(self.task.source), self.object_position(self.task.target)
+
+    def scripted_expert(self):
+        """A `ScriptedExpert` driving this env (call its reset() after each env reset)."""
+        from .expert import ScriptedExpert
+
+        return ScriptedExpert(self)
+
+    def scene_renderer(self, cameras, size: int) -> "SceneRenderer":
+        """RGB, depth, camera models and object labels of `cameras` at `size` px, rendered on demand
+        from a rig of its own (the env's own cameras may be off)."""
+        return SceneRenderer(self, tuple(cameras), size)
+
     def table_objects_ok(self) -> bool:
         """True while every object on the table is above the table top and every parked one is parked."""
         for name in OBJECTS:
@@ -173,3 +207,20 @@ class SimEnv:
 
     def warnings(self) -> dict[str, int]:
         return {mujoco.mjtWarning(i).name: int(w.number) for i, w in enumerate(self.data.warning) if w.number}
+
+
+class SceneRenderer:
+    """`mix3d_core.envs.SceneRenderer` for a SimEnv: renders the env's current instant."""
+
+    def __init__(self, env: SimEnv, cameras: tuple[str, ...], size: int) -> None:
+        self._env = env
+        self._rig = CameraRig(env.model, env.index.camera_ids, cameras, size, size, depth=True,
+                              shadows=env.cfg.shadows, segmentation=True)
+
+    def render(self) -> tuple[dict, dict, dict, dict]:
+        data = self._env.data
+        images, depth = self._rig.render(data)
+        return images, depth, self._rig.camera_models(data), self._rig.render_segmentation(data)
+
+    def close(self) -> None:
+        self._rig.close()

@@ -30,23 +30,19 @@ from mix3d_msgs.srv import GetEpisodeStatus, ResetEpisode
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
+from mix3d_core import contract
+from mix3d_ros.qos_bridge import topic_qos
+
 from .chunk_executor import ActionChunk, ChunkExecutor
 from .config import SimConfig
 from .env import SimEnv
 from .ros_convert import camera_info_msg, chunk_from_msg, chunk_msg, image_msg, joint_state_msg, to_time
-from .types import ARM_JOINT_NAMES, EE_ACTION_NAMES
 
-_CHUNK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
-_LATCHED_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-_CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
-_EXECUTED_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)  # every tick is a training step
-_HOLD_FRAME = "hold"  # mix3d_core.data.messages.HOLD_FRAME (sim_bridge does not import mix3d_core)
 
 _PARAMS = {  # name: (default, description)
     "task": ("carrot_on_plate", "task id loaded at start"),
@@ -101,21 +97,24 @@ class SimNode(Node):
                                        delta_dims=6 if self.cfg.control_mode == "ee_delta" else 0,
                                        max_blind_steps=0 if self.lockstep else int(p["max_blind_steps"]),
                                        warn=self._warn)
-        self.action_names = EE_ACTION_NAMES if self.cfg.control_mode == "ee_delta" else (*ARM_JOINT_NAMES, "gripper")
+        self.action_names = contract.action_names(self.cfg.control_mode)
         self._lock = threading.RLock()
         self._time_offset = 0.0  # sim clock = offset + env time, so the clock never runs backwards
         self.newest_obs_stamp = 0.0
         self.episode_id, self.episode_done, self.episode_success = "", False, False
-        self._cam_pubs = {c: (self.create_publisher(Image, f"/camera/{c}/image_raw", qos_profile_sensor_data),
-                              self.create_publisher(CameraInfo, f"/camera/{c}/camera_info", qos_profile_sensor_data))
-                          for c in self.cfg.cameras}
-        self._js_pub = self.create_publisher(JointState, "/joint_states", qos_profile_sensor_data)
-        self._clock_pub = self.create_publisher(Clock, "/clock", _CLOCK_QOS)
-        self._event_pub = self.create_publisher(EpisodeEvent, "/mix3d/episode", _LATCHED_QOS)
-        self._instr_pub = self.create_publisher(String, "/mix3d/instruction", _LATCHED_QOS)
-        self._stats_pub = self.create_publisher(String, "~/stats", _LATCHED_QOS)
-        self._executed_pub = self.create_publisher(JointTrajectory, "/mix3d/executed_action", _EXECUTED_QOS)
-        self.create_subscription(JointTrajectory, "/mix3d/action_chunk", self._on_chunk, _CHUNK_QOS)
+        c = contract  # every topic name and QoS profile is the contract's
+        self._cam_pubs = {cam: (self.create_publisher(Image, c.image_topic(cam), topic_qos(c.image_topic(cam))),
+                                self.create_publisher(CameraInfo, c.camera_info_topic(cam),
+                                                      topic_qos(c.camera_info_topic(cam))))
+                          for cam in self.cfg.cameras}
+        self._js_pub = self.create_publisher(JointState, c.JOINT_STATES_TOPIC, topic_qos(c.JOINT_STATES_TOPIC))
+        self._clock_pub = self.create_publisher(Clock, c.CLOCK_TOPIC, topic_qos(c.CLOCK_TOPIC))
+        self._event_pub = self.create_publisher(EpisodeEvent, c.EPISODE_TOPIC, topic_qos(c.EPISODE_TOPIC))
+        self._instr_pub = self.create_publisher(String, c.INSTRUCTION_TOPIC, topic_qos(c.INSTRUCTION_TOPIC))
+        self._stats_pub = self.create_publisher(String, "~/stats", topic_qos(c.SIM_STATS_TOPIC))
+        self._executed_pub = self.create_publisher(JointTrajectory, c.EXECUTED_ACTION_TOPIC,
+                                                   topic_qos(c.EXECUTED_ACTION_TOPIC))
+        self.create_subscription(JointTrajectory, c.ACTION_TOPIC, self._on_chunk, topic_qos(c.ACTION_TOPIC))
         self.create_service(ResetEpisode, "~/reset", self._on_reset)
         self.create_service(GetEpisodeStatus, "~/status", self._on_status)
         # The sim thread owns the env: its OpenGL context is current in the thread that made it.
@@ -213,7 +212,7 @@ class SimNode(Node):
                 obs, success, done = self.env.step(action)
             if in_episode:
                 msg = chunk_msg(executed[None], self.cfg.control_dt, followed, self.action_names)
-                msg.header.frame_id = "" if action is not None else _HOLD_FRAME
+                msg.header.frame_id = "" if action is not None else contract.HOLD_FRAME
                 self._executed_pub.publish(msg)
             if not self.episode_done and done:
                 self.episode_done, self.episode_success = True, bool(success)

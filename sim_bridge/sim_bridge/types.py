@@ -6,14 +6,8 @@ from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
-JOINT_NAMES: tuple[str, ...] = (
-    "waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate",
-    "left_finger", "right_finger",
-)
-ARM_JOINT_NAMES: tuple[str, ...] = JOINT_NAMES[:6]
-FINGER_JOINT_NAMES: tuple[str, ...] = JOINT_NAMES[6:]
-# JointTrajectory joint_names of the default 7-D end-effector action (DESIGN.md section 3).
-EE_ACTION_NAMES: tuple[str, ...] = ("ee_x", "ee_y", "ee_z", "ee_roll", "ee_pitch", "ee_yaw", "gripper")
+# joint and action names are the robot-boundary contract's (mix3d_core.contract.topics)
+from mix3d_core.contract import ARM_JOINT_NAMES, EE_ACTION_NAMES, FINGER_JOINT_NAMES, JOINT_NAMES  # noqa: F401
 
 
 @dataclass(frozen=True)

@@ -20,8 +20,8 @@ import numpy as np
 import rclpy
 from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
 
-from mix3d_core.data import messages as M
-from mix3d_core.data.typestore import EPISODE_EVENT, mix3d_typestore
+from mix3d_core import contract
+from mix3d_core.contract import EPISODE_EVENT, mix3d_typestore
 from mix3d_ros.transport import rclpy_type
 
 CAMERAS = ("primary", "wrist")
@@ -44,11 +44,11 @@ def main() -> int:
     data_qos = QoSProfile(depth=200, reliability=QoSReliabilityPolicy.RELIABLE)
     latched = QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE,
                          durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)
-    topics = {M.image_topic(c): (M.IMAGE, data_qos) for c in CAMERAS}
-    topics |= {M.camera_info_topic(c): (M.CAMERA_INFO, data_qos) for c in CAMERAS}
-    topics |= {M.JOINT_STATES_TOPIC: (M.JOINT_STATE, data_qos), M.ACTION_TOPIC: (M.TRAJECTORY, data_qos),
-               M.CLOCK_TOPIC: (M.CLOCK, data_qos), M.INSTRUCTION_TOPIC: (M.STRING, latched),
-               M.EPISODE_TOPIC: (EPISODE_EVENT, latched)}
+    topics = {contract.image_topic(c): (contract.IMAGE, data_qos) for c in CAMERAS}
+    topics |= {contract.camera_info_topic(c): (contract.CAMERA_INFO, data_qos) for c in CAMERAS}
+    topics |= {contract.JOINT_STATES_TOPIC: (contract.JOINT_STATE, data_qos), contract.ACTION_TOPIC: (contract.TRAJECTORY, data_qos),
+               contract.CLOCK_TOPIC: (contract.CLOCK, data_qos), contract.INSTRUCTION_TOPIC: (contract.STRING, latched),
+               contract.EPISODE_TOPIC: (EPISODE_EVENT, latched)}
     pubs = {t: node.create_publisher(rclpy_type(mt), t, q) for t, (mt, q) in topics.items()}
     deadline = time.monotonic() + args.wait
     while time.monotonic() < deadline and not all(p.get_subscription_count() for p in pubs.values()):
@@ -72,30 +72,30 @@ def main() -> int:
     t_sim = 1_000_000_000
     outside: dict[str, list[str]] = {}
     current = outside
-    pub(M.INSTRUCTION_TOPIC, M.string_msg("pick up the red block"))
+    pub(contract.INSTRUCTION_TOPIC, contract.string_msg("pick up the red block"))
     for c in CAMERAS:
-        pub(M.camera_info_topic(c), M.camera_info_msg(np.eye(3) * 50, 40, 32, t_sim, f"{c}_optical_frame"))
+        pub(contract.camera_info_topic(c), contract.camera_info_msg(np.eye(3) * 50, 40, 32, t_sim, f"{c}_optical_frame"))
     time.sleep(0.3)
     period = 1.0 / args.hz
     for ep in range(args.episodes):
         eid = f"ep_{args.seed}_{ep}"
         current = published.setdefault(eid, {})
-        pub(M.EPISODE_TOPIC, M.episode_event_msg(M.EVENT_START, t_sim, episode_id=eid, task="pick_red",
+        pub(contract.EPISODE_TOPIC, contract.episode_event_msg(contract.EVENT_START, t_sim, episode_id=eid, task="pick_red",
                                                  instruction="pick up the red block", seed=100 + ep))
         time.sleep(period)
         for step in range(args.steps):
             t_sim += 200_000_000
             for c in CAMERAS:
-                pub(M.image_topic(c), M.image_msg(rng.integers(0, 256, (32, 40, 3), dtype=np.uint8), t_sim))
-            pub(M.JOINT_STATES_TOPIC, M.joint_state_msg([f"j{i}" for i in range(8)], rng.standard_normal(8),
+                pub(contract.image_topic(c), contract.image_msg(rng.integers(0, 256, (32, 40, 3), dtype=np.uint8), t_sim))
+            pub(contract.JOINT_STATES_TOPIC, contract.joint_state_msg([f"j{i}" for i in range(8)], rng.standard_normal(8),
                                                         rng.standard_normal(8), t_sim))
-            pub(M.ACTION_TOPIC, M.action_chunk_msg(rng.standard_normal((4, 7)), t_sim))
-            pub(M.CLOCK_TOPIC, M.clock_msg(t_sim))
+            pub(contract.ACTION_TOPIC, contract.action_chunk_msg(rng.standard_normal((4, 7)), t_sim))
+            pub(contract.CLOCK_TOPIC, contract.clock_msg(t_sim))
             print(json.dumps({"episode": eid, "step": step, "t": time.time()}), flush=True)
             time.sleep(period)
         if args.no_end and ep == args.episodes - 1:
             break
-        pub(M.EPISODE_TOPIC, M.episode_event_msg(M.EVENT_END, t_sim, episode_id=eid, task="pick_red",
+        pub(contract.EPISODE_TOPIC, contract.episode_event_msg(contract.EVENT_END, t_sim, episode_id=eid, task="pick_red",
                                                  instruction="pick up the red block", seed=100 + ep,
                                                  success=ep % 2 == 0, steps=args.steps))
         time.sleep(period)

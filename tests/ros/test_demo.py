@@ -19,7 +19,7 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 pytest.importorskip("sim_bridge.sim_node")
 
 from mix3d_core.data.bag_reader import BagReader  # noqa: E402
-from mix3d_core.data import messages as M  # noqa: E402
+from mix3d_core import contract  # noqa: E402
 from mix3d_ros.graph_tools import save_tiny_checkpoint  # noqa: E402
 
 CLI = [sys.executable, "-m", "mix3d_core.cli.main", "demo"]
@@ -56,9 +56,9 @@ def test_demo_one_episode_leaves_a_readable_bag(ckpt, tmp_path):
         assert (ep.task, ep.seed, ep.steps) == (task, seed, steps)
         assert ep.success == (line.group(3) == "SUCCESS")
         # the reset observation and one per executed step; chunks stamped with observations
-        assert r.topics[M.JOINT_STATES_TOPIC][1] == steps + 1
-        assert r.topics[M.image_topic("primary")][1] == steps + 1
-        assert r.topics[M.ACTION_TOPIC][1] >= 1
+        assert r.topics[contract.JOINT_STATES_TOPIC][1] == steps + 1
+        assert r.topics[contract.image_topic("primary")][1] == steps + 1
+        assert r.topics[contract.ACTION_TOPIC][1] >= 1
     assert (out / "eval.json").is_file() and (out / "logs" / "sim_node.log").is_file()
 
 

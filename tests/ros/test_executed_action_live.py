@@ -17,7 +17,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data  # 
 from sensor_msgs.msg import JointState  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 
-from mix3d_core.data import messages as M  # noqa: E402
+from mix3d_core import contract  # noqa: E402
 from mix3d_core.data.episode_index import build_index  # noqa: E402
 from mix3d_ros.graph_tools import wait_until  # noqa: E402
 from mix3d_ros.recorder_node import RecorderNode  # noqa: E402
@@ -64,7 +64,7 @@ def test_dataset_actions_equal_what_the_sim_applied(tmp_path):
     spin.start()
     applied: list[tuple[int, np.ndarray]] = []
     try:
-        wanted = {M.EXECUTED_ACTION_TOPIC, M.JOINT_STATES_TOPIC, M.EPISODE_TOPIC, M.image_topic("wrist")}
+        wanted = {contract.EXECUTED_ACTION_TOPIC, contract.JOINT_STATES_TOPIC, contract.EPISODE_TOPIC, contract.image_topic("wrist")}
         wait_until(lambda: wanted <= set(rec.subs), what="recorder subscribed")
         # the episode sim_node starts with runs to its END first, so the reset observation of ours
         # is the recorder's pre-roll (a START while a bag is open would leave it in the old bag)
@@ -88,7 +88,7 @@ def test_dataset_actions_equal_what_the_sim_applied(tmp_path):
                 rec.close()
             n.destroy_node()
         rclpy.shutdown(context=ctx)
-    idx = build_index(tmp_path / episode, M.DEFAULT_CAMERAS, int(0.1e9), cache=False)
+    idx = build_index(tmp_path / episode, contract.DEFAULT_CAMERAS, int(0.1e9), cache=False)
     ours = [t for t in chunks if t >= applied[0][0] * 1e-9 - 1e-6]
     assert len(applied) >= 10 and len(ours) < len(applied), (len(applied), len(ours))
     assert clamps >= 1

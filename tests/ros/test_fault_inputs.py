@@ -130,7 +130,7 @@ def test_policy_node_never_publishes_nonfinite_and_maps_joints_by_name(checkpoin
         node.policy.denoise = real
 
         # a 100 kB instruction is capped, warned about, and the node keeps its pace
-        instr_pub.publish(tr.T(tr.STRING)(data="put the carrot on the plate " * 4000))
+        instr_pub.publish(tr.msg_type(tr.STRING)(data="put the carrot on the plate " * 4000))
         wait_until(lambda: h.drops("instruction_capped") == 1, what="instruction capped")
         assert len(node.instruction) <= 200
         t0 = time.monotonic()
@@ -212,7 +212,7 @@ def test_camera_rejects_malformed_and_oversized_images():
         cropped.height = 20  # the header claims half the rows it carries
         pubs[0].publish(cropped)
         wait_until(lambda: h.drops("bad_image") == 1, what="size mismatch rejected")
-        empty = tr.T(tr.IMAGE)(header=tr.header_msg(2 * S), height=0, width=0, encoding="rgb8",
+        empty = tr.msg_type(tr.IMAGE)(header=tr.header(2 * S), height=0, width=0, encoding="rgb8",
                                is_bigendian=0, step=0, data=np.zeros(0, np.uint8))
         pubs[1].publish(empty)
         wait_until(lambda: h.drops("bad_image") == 2, what="zero-size rejected")

@@ -106,3 +106,29 @@ def test_stalled_episode_is_retried_then_reported(ckpt, tmp_path):
     # stall, hence <= 1; two bags would mean the first attempt's was not removed)
     bags = tmp_path / "bags"
     assert len(list(bags.iterdir()) if bags.exists() else []) <= 1
+
+
+def test_cli_eval_mode_ros_calls_the_graph_evaluator_in_process(ckpt, tmp_path, monkeypatch, capsys):
+    # `mix3d eval --mode ros` reaches mix3d_ros through the `mix3d.eval_modes` entry point and calls
+    # it directly (no child process, no rebuilt argv); the graph itself is covered above
+    from importlib.metadata import entry_points
+
+    from mix3d_core.cli.main import main
+    from mix3d_ros import graph_eval
+
+    assert entry_points(group="mix3d.eval_modes")["ros"].load() is graph_eval.run_from_cli
+    seen = {}
+
+    def fake_evaluate_graph(cfg, tasks, episodes, seed_base, *, label, out_dir, training_seeds):
+        seen.update(cfg=cfg, tasks=tasks, episodes=episodes, seed_base=seed_base, label=label)
+        (tmp_path / "eval.md").write_text("| report |")
+        return {"mean_success_rate": 0.5, "episodes": episodes * len(tasks)}
+
+    monkeypatch.setattr(graph_eval, "evaluate_graph", fake_evaluate_graph)
+    rc = main(["eval", "--mode", "ros", "--ckpt", ckpt, "--tasks", "stack_blocks", "--episodes", "2",
+               "--seed-base", "5000", "--out", str(tmp_path), "--graph", "policy_node", "--execute-steps", "3",
+               "--num-steps", "2", "--label", "x"])
+    assert rc == 0 and "| report |" in capsys.readouterr().out
+    cfg = seen["cfg"]
+    assert (cfg.graph, cfg.execution.execute_steps, cfg.num_steps) == ("policy_node", 3, 2)
+    assert (seen["tasks"], seen["episodes"], seen["seed_base"], seen["label"]) == (["stack_blocks"], 2, 5000, "x")

@@ -114,7 +114,7 @@ def test_transport_image_array_rejects_crops_and_zero_size():
     cropped.height = 3  # header says 4x3, data holds 4x6
     with pytest.raises(ig.Rejected, match="needs 36 bytes, has 72"):
         tr.image_array(cropped)
-    empty = tr.T(tr.IMAGE)(header=tr.header_msg(1), height=0, width=0, encoding="rgb8", is_bigendian=0,
+    empty = tr.msg_type(tr.IMAGE)(header=tr.header(1), height=0, width=0, encoding="rgb8", is_bigendian=0,
                            step=0, data=np.zeros(0, np.uint8))
     with pytest.raises(ig.Rejected, match="zero-size"):
         tr.image_array(empty)

@@ -101,7 +101,7 @@ def test_topic_views_are_synchronised_by_stamp():
         for _ in range(40):
             ex.spin_once(timeout_sec=0.05)
         img = np.full((20, 24, 3), 77, np.uint8)
-        js = tr.T(tr.JOINT_STATE)(header=tr.header_msg(1), name=["j0", "j1"], position=np.array([0.1, 0.2]),
+        js = tr.msg_type(tr.JOINT_STATE)(header=tr.header(1), name=["j0", "j1"], position=np.array([0.1, 0.2]),
                                   velocity=np.zeros(0), effort=np.zeros(0))
         pj.publish(js)
         S = 1_000_000_000

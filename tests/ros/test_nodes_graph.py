@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 
-from mix3d_core.data.messages import action_chunk_to_array
+from mix3d_core.contract import action_chunk_to_array
 from mix3d_ros import transport as tr
 from mix3d_ros.diagnostics import status_values
 from mix3d_ros.graph_tools import Probe, fake_observation, node_command, save_tiny_checkpoint, stop_processes

@@ -15,15 +15,15 @@ from pathlib import Path
 
 import pytest
 
-from mix3d_core.data import messages as M
+from mix3d_core import contract
 from mix3d_core.data.bag_reader import BagReader
-from mix3d_core.data.typestore import mix3d_typestore
+from mix3d_core.contract import mix3d_typestore
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 PUBLISHER = Path(__file__).with_name("episode_publisher.py")
 CLI = [sys.executable, "-m", "mix3d_core.cli.main"]
-KEPT = (M.INSTRUCTION_TOPIC, "/camera/primary/camera_info", "/camera/wrist/camera_info")
+KEPT = (contract.INSTRUCTION_TOPIC, "/camera/primary/camera_info", "/camera/wrist/camera_info")
 
 
 def _env() -> dict[str, str]:
@@ -117,7 +117,7 @@ def test_record_live_episodes_read_back(recorded):
                 got2.setdefault(m.channel.topic, []).append(m.channel.topic)
         assert {t: len(v) for t, v in got2.items()} == {t: len(v) for t, v in exp.items()}
         for cam in ("primary", "wrist"):
-            assert got2[M.image_topic(cam)] == exp[M.image_topic(cam)]
+            assert got2[contract.image_topic(cam)] == exp[contract.image_topic(cam)]
         # episode metadata from the events, and the QoS the publishers offered
         with BagReader(bag) as r:
             ep = r.episode()
@@ -130,8 +130,8 @@ def test_record_live_episodes_read_back(recorded):
         with BagReader(bag) as r:
             qos = bag_qos(r)
         # the test publisher offers reliable images (the boundary default would be best effort)
-        assert qos[M.image_topic("primary")][0].reliability == QosReliability.RELIABLE
-        assert qos[M.INSTRUCTION_TOPIC][0].durability == QosDurability.TRANSIENT_LOCAL
+        assert qos[contract.image_topic("primary")][0].reliability == QosReliability.RELIABLE
+        assert qos[contract.INSTRUCTION_TOPIC][0].durability == QosDurability.TRANSIENT_LOCAL
 
 
 def _sequence(bag: Path) -> list[tuple[str, bytes, int]]:
@@ -165,17 +165,17 @@ def test_replay_rerecord_same_messages_order_and_timing(recorded, tmp_path):
 def test_replay_rate_offset_topics_remap_clock(recorded, tmp_path):
     out, _, _ = recorded
     src = out / "ep_0_1"
-    orig = [(d, t) for topic, d, t in _sequence(src) if topic == M.JOINT_STATES_TOPIC]
+    orig = [(d, t) for topic, d, t in _sequence(src) if topic == contract.JOINT_STATES_TOPIC]
     bag_start = _sequence(src)[0][2]
     offset = (orig[2][1] - bag_start) / 1e9 - 0.01      # skip the first two joint states
     rec = _recorder(tmp_path, "--no-split", "--topics", "/robot2/joint_states")
-    play = subprocess.run([*CLI, "replay", str(src), "--topics", M.JOINT_STATES_TOPIC, "--remap",
+    play = subprocess.run([*CLI, "replay", str(src), "--topics", contract.JOINT_STATES_TOPIC, "--remap",
                            "/joint_states:=/robot2/joint_states", "--rate", "2", "--start-offset", str(offset),
                            "--clock-hz", "40", "--wait-for-subscribers", "30"],
                           capture_output=True, text=True, timeout=90, env=_env())
     log = _stop(rec)
     assert play.returncode == 0, play.stdout + play.stderr
-    assert json.loads(play.stdout.strip().splitlines()[-1])["published"] == {M.JOINT_STATES_TOPIC: 4}
+    assert json.loads(play.stdout.strip().splitlines()[-1])["published"] == {contract.JOINT_STATES_TOPIC: 4}
     (bag,) = list(tmp_path.iterdir())
     seq = _sequence(bag)
     got = [(d, t) for topic, d, t in seq if topic == "/robot2/joint_states"]
@@ -183,7 +183,7 @@ def test_replay_rate_offset_topics_remap_clock(recorded, tmp_path):
     for (_, ta), (_, tb), (_, oa), (_, ob) in zip(got, got[1:], orig[2:], orig[3:]):
         assert abs((tb - ta) - (ob - oa) / 2) < 0.04e9           # --rate 2 halves the gaps
     ts = mix3d_typestore()
-    clock = [M.stamp_ns(ts.deserialize_cdr(d, M.CLOCK).clock) for topic, d, _ in seq if topic == M.CLOCK_TOPIC]
+    clock = [contract.stamp_ns(ts.deserialize_cdr(d, contract.CLOCK).clock) for topic, d, _ in seq if topic == contract.CLOCK_TOPIC]
     assert len(clock) >= 3 and clock == sorted(clock)           # synthesized bag-time /clock
     assert bag_start + offset * 1e9 - 1e6 <= clock[0] and clock[-1] <= orig[-1][1] + 0.1e9
 
@@ -227,7 +227,7 @@ def test_sigkill_mid_episode_leaves_readable_bag(tmp_path):
             got.setdefault(m.topic, []).append(_payload_sha(m.topic, m.data, m.msgtype))
         assert r.episode().episode_id == "ep_5_0" and r.episode().success is None
     exp = _expected(report, "ep_5_0")
-    n = len(got[M.image_topic("primary")])
+    n = len(got[contract.image_topic("primary")])
     # what was flushed is a prefix of what was published; at most ~0.2 s flush + 0.1 s reorder
     # window + timer/scheduling slack (20 Hz steps) are lost
     assert 30 - 14 <= n <= 31, n
@@ -253,7 +253,7 @@ def test_sigterm_mid_episode_closes_the_open_bag(tmp_path):
     assert (bag / "metadata.yaml").is_file(), log
     with BagReader(bag) as r:
         assert r.complete                                   # summary + metadata written on SIGTERM
-        assert r.topics[M.image_topic("wrist")][1] >= 10
+        assert r.topics[contract.image_topic("wrist")][1] >= 10
         ep = r.episode()
         assert ep.episode_id == "ep_6_0" and ep.success is None and r.custom_data["mix3d.seed"] == "100"
 
@@ -285,7 +285,7 @@ def test_record_sim_node_episode(tmp_path):
     with AnyReader([bag], default_typestore=mix3d_typestore()) as r:
         counts = {t: info.msgcount for t, info in r.topics.items()}
         shas = {c: [_payload_sha(conn.topic, raw, conn.msgtype) for conn, _, raw in
-                    r.messages(connections=[x for x in r.connections if x.topic == M.image_topic(c)])]
+                    r.messages(connections=[x for x in r.connections if x.topic == contract.image_topic(c)])]
                 for c in ("primary", "wrist")}
     counts2: dict[str, int] = {}
     shas2: dict[str, list[str]] = {"primary": [], "wrist": []}
@@ -296,9 +296,9 @@ def test_record_sim_node_episode(tmp_path):
             shas2[m.channel.topic.split("/")[2]].append(_sha(m.ros_msg.data))
     assert counts == counts2, (counts, counts2)
     assert shas == shas2, (shas, shas2, log, sim_log)
-    assert counts[M.EPISODE_TOPIC] == 2 and counts[M.INSTRUCTION_TOPIC] >= 1
+    assert counts[contract.EPISODE_TOPIC] == 2 and counts[contract.INSTRUCTION_TOPIC] >= 1
     # 21 published over 4 s; DDS discovery on a loaded 2-core machine can take ~2 s of them
-    assert counts[M.image_topic("primary")] >= 5
+    assert counts[contract.image_topic("primary")] >= 5
     with BagReader(bag) as r:
         ep = r.episode()
     assert ep.task == "carrot_on_plate" and ep.steps == 20 and ep.success is not None
@@ -317,7 +317,7 @@ def test_qos_adapts_when_a_best_effort_publisher_joins(tmp_path):
     node = rclpy.create_node("qos_probe", context=ctx)
 
     def js(tag: str, i: int) -> bytes:
-        return bytes(ts.serialize_cdr(M.joint_state_msg([tag], [float(i)], [0.0], i), M.JOINT_STATE))
+        return bytes(ts.serialize_cdr(contract.joint_state_msg([tag], [float(i)], [0.0], i), contract.JOINT_STATE))
 
     def wait_matched(pub) -> None:
         deadline = time.monotonic() + 30
@@ -327,13 +327,13 @@ def test_qos_adapts_when_a_best_effort_publisher_joins(tmp_path):
         time.sleep(0.3)
 
     try:
-        cls = rclpy_type(M.JOINT_STATE)
-        a = node.create_publisher(cls, M.JOINT_STATES_TOPIC, QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE))
+        cls = rclpy_type(contract.JOINT_STATE)
+        a = node.create_publisher(cls, contract.JOINT_STATES_TOPIC, QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE))
         wait_matched(a)
         for i in range(5):
             a.publish(js("A", i))
             time.sleep(0.02)
-        b = node.create_publisher(cls, M.JOINT_STATES_TOPIC,
+        b = node.create_publisher(cls, contract.JOINT_STATES_TOPIC,
                                   QoSProfile(depth=10, reliability=QoSReliabilityPolicy.BEST_EFFORT))
         wait_matched(b)   # a reliable subscription never matches b: the recorder re-subscribed
         for i in range(5):
@@ -347,6 +347,6 @@ def test_qos_adapts_when_a_best_effort_publisher_joins(tmp_path):
     assert "re-subscribing as best_effort" in log, log
     (bag,) = list(tmp_path.iterdir())
     with BagReader(bag) as r:
-        tags = [(r.decode(m).name[0], int(r.decode(m).position[0])) for m in r.messages([M.JOINT_STATES_TOPIC])]
+        tags = [(r.decode(m).name[0], int(r.decode(m).position[0])) for m in r.messages([contract.JOINT_STATES_TOPIC])]
     assert [t for t in tags if t[0] == "A"] == [("A", i) for i in range(5)]
     assert len([t for t in tags if t[0] == "B"]) >= 4, tags     # best effort on loopback

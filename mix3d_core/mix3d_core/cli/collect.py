@@ -3,9 +3,13 @@ from __future__ import annotations
 
 import sys
 
+from mix3d_core.envs import DEFAULT_ENVIRONMENT as DEFAULT_ENV
+
 
 def register(sub) -> None:
     p = sub.add_parser("collect", help="record scripted-expert episodes from the sim as bags")
+    p.add_argument("--env", default=DEFAULT_ENV,
+                   help="environment (a `mix3d.environments` entry point; sim_bridge registers 'mujoco')")
     p.add_argument("--tasks", default="all", help="'all' or a comma list of task ids")
     p.add_argument("--episodes", type=int, required=True, help="episodes per task")
     p.add_argument("--out", required=True, help="directory for the episode bags")
@@ -21,11 +25,14 @@ def run(args) -> int:
     from mix3d_core.train.collect import collect, parse_tasks
 
     try:
-        tasks = parse_tasks(args.tasks)
+        tasks = parse_tasks(args.tasks, args.env)
     except ValueError as exc:
         print(f"mix3d collect: {exc}", file=sys.stderr)
         return 2
     if args.live:
+        if args.env != DEFAULT_ENV:
+            print(f"mix3d collect: --live runs the MuJoCo sim_node, not environment {args.env!r}", file=sys.stderr)
+            return 2
         # The ROS side runs in a child process: the mix3d process itself never imports rclpy.
         import subprocess
 
@@ -37,7 +44,7 @@ def run(args) -> int:
         return subprocess.call(cmd)
     try:
         records = collect(tasks, args.episodes, args.out, seed=args.seed,
-                          image_size=args.image_size, max_steps=args.max_steps)
+                          image_size=args.image_size, max_steps=args.max_steps, environment=args.env)
     except (ValueError, FileExistsError) as exc:
         print(f"mix3d collect: {exc}", file=sys.stderr)
         return 2

@@ -1,11 +1,13 @@
 """`mix3d eval`: closed-loop rollouts of a checkpoint (or the scripted expert) on held-out seeds."""
 from __future__ import annotations
 
-import json
 import logging
 from pathlib import Path
 
+from mix3d_core.envs import DEFAULT_ENVIRONMENT
+
 logger = logging.getLogger(__name__)
+EVAL_MODES = "mix3d.eval_modes"  # entry-point group of the evaluation modes other packages provide
 
 
 def register(sub) -> None:
@@ -35,26 +37,33 @@ def register(sub) -> None:
                         "separate processes on a live ROS graph, in lockstep (needs mix3d_ros)")
     p.add_argument("--graph", choices=["split", "policy_node"], default="split",
                    help="ros mode: geometry -> encoder -> action nodes, or one policy_node")
+    p.add_argument("--env", default=DEFAULT_ENVIRONMENT,
+                   help="environment (a `mix3d.environments` entry point; sim_bridge registers 'mujoco')")
     p.set_defaults(func=run)
 
 
-def _task_list(spec: str) -> list[str]:
-    from sim_bridge.tasks import TASKS
-
+def _task_list(spec: str, known: list[str]) -> list[str]:
+    """'all' (the environment's own task order: task i gets seed block i) or a comma list."""
     if spec == "all":
-        return list(TASKS)
+        return list(known)
     tasks = [t.strip() for t in spec.split(",") if t.strip()]
-    unknown = [t for t in tasks if t not in TASKS]
+    unknown = [t for t in tasks if t not in known]
     if unknown:
-        raise SystemExit(f"mix3d eval: unknown task(s) {unknown}; choose from {sorted(TASKS)}")
+        raise SystemExit(f"mix3d eval: unknown task(s) {unknown}; choose from {sorted(known)}")
     return tasks
 
 
+def _training_seeds(ckpt: Path) -> list[int] | None:
+    """The checkpoint's training seeds (training.json), which the evaluation seeds must avoid."""
+    from mix3d_core.policy.checkpoint import training_data_seeds
+
+    return training_data_seeds(ckpt)
+
+
 def _run_ros(args, tasks: list[str]) -> int:
-    """The ROS graph runs in a child process, so this process never imports rclpy."""
-    import importlib.util
-    import subprocess
-    import sys
+    """The live ROS graph, through the `ros` entry of the `mix3d.eval_modes` group (mix3d_ros
+    registers it), called in this process: mix3d_core itself never names a ROS package."""
+    from importlib.metadata import entry_points
 
     if args.expert:
         raise SystemExit("mix3d eval: --mode ros needs --ckpt (the scripted expert reads the sim's "
@@ -62,52 +71,45 @@ def _run_ros(args, tasks: list[str]) -> int:
     if args.execution != "open_loop" or args.video or args.device != "cpu":
         raise SystemExit("mix3d eval: --mode ros supports open-loop execution on CPU without --video "
                          "(the robot side replaces chunks; it does not blend them)")
-    missing = [m for m in ("rclpy", "mix3d_ros") if importlib.util.find_spec(m) is None]
-    if missing:
-        raise SystemExit(f"mix3d eval: --mode ros needs {' and '.join(missing)} (ROS 2 Jazzy and "
-                         "`pip install -e mix3d_ros`; scripts/bootstrap.sh sets both up)")
-    if not Path(args.ckpt).is_dir():
+    if args.env != DEFAULT_ENVIRONMENT:
+        raise SystemExit(f"mix3d eval: --mode ros runs the MuJoCo sim_node, not environment {args.env!r}")
+    modes = {ep.name: ep for ep in entry_points(group=EVAL_MODES)}
+    if "ros" not in modes:
+        raise SystemExit("mix3d eval: --mode ros needs mix3d_ros (ROS 2 Jazzy and `pip install -e mix3d_ros`; "
+                         f"scripts/bootstrap.sh sets both up): no '{EVAL_MODES}' entry point 'ros' is installed")
+    ckpt = Path(args.ckpt)
+    if not ckpt.is_dir():
         raise SystemExit(f"mix3d eval: checkpoint directory '{args.ckpt}' does not exist")
-    cmd = [sys.executable, "-m", "mix3d_ros.graph_eval", "--ckpt", args.ckpt, "--tasks", ",".join(tasks),
-           "--episodes", str(args.episodes), "--seed-base", str(args.seed_base), "--out", args.out,
-           "--graph", args.graph]
-    if args.execute_steps is not None:
-        cmd += ["--execute-steps", str(args.execute_steps)]
-    if args.num_steps is not None:
-        cmd += ["--num-steps", str(args.num_steps)]
-    if args.label:
-        cmd += ["--label", args.label]
-    return subprocess.call(cmd)
+    return modes["ros"].load()(str(ckpt), tasks, episodes=args.episodes, seed_base=args.seed_base, out=args.out,
+                               graph=args.graph, execute_steps=args.execute_steps, num_steps=args.num_steps,
+                               label=args.label, training_seeds=_training_seeds(ckpt))
 
 
 def run(args) -> int:
-    from sim_bridge.config import SimConfig
-    from sim_bridge.env import SimEnv
-
+    from mix3d_core.envs import load_environment
     from mix3d_core.eval.adapters import ExpertChunkPolicy, VLAPolicyAdapter
     from mix3d_core.eval.chunking import ExecutionConfig
     from mix3d_core.eval.evaluate import evaluate
 
-    tasks = _task_list(args.tasks)
+    backend = load_environment(args.env)
+    tasks = _task_list(args.tasks, list(backend.tasks()))
     if args.mode == "ros":
         return _run_ros(args, tasks)
     execution = ExecutionConfig(mode=args.execution, execute_steps=args.execute_steps,
                                 ensemble_decay=args.ensemble_decay)
     training_seeds = None
     if args.expert:
-        env = SimEnv(SimConfig(render=args.video > 0))
+        env = backend.make(render=args.video > 0)
         policy, label = ExpertChunkPolicy(env), args.label or "scripted expert"
     else:
         from mix3d_core.policy import VLAPolicy
 
         ckpt = Path(args.ckpt)
         vla = VLAPolicy.from_pretrained(ckpt)
-        env = SimEnv(SimConfig(render_depth=False))  # the policy reads RGB only
+        env = backend.make(render_depth=False)  # the policy reads RGB only
         policy, label = VLAPolicyAdapter(vla, num_steps=args.num_steps, device=args.device), \
             args.label or ckpt.name
-        meta = ckpt / "training.json"
-        if meta.is_file():
-            training_seeds = json.loads(meta.read_text()).get("data_seeds")
+        training_seeds = _training_seeds(ckpt)
     summary = evaluate(env, policy, tasks, args.episodes, args.seed_base, execution=execution,
                        label=label, out_dir=args.out, video_episodes=args.video,
                        training_seeds=training_seeds)

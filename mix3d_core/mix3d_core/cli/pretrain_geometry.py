@@ -6,6 +6,8 @@ import json
 import sys
 from pathlib import Path
 
+from mix3d_core.envs import DEFAULT_ENVIRONMENT
+
 _PROG = "mix3d pretrain-geometry"
 # flag attribute -> GeometryPretrainConfig field
 _FLAGS = {"renders": "renders", "heldout": "heldout", "steps": "steps", "batch_size": "batch_size",
@@ -41,6 +43,8 @@ def register(sub) -> None:
                         "on CPUs with AMX)")
     p.add_argument("--no-png", action="store_true", help="skip depth_predictions.png")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--env", default=DEFAULT_ENVIRONMENT,
+                   help="environment the scenes come from (a `mix3d.environments` entry point; default 'mujoco')")
     p.set_defaults(func=run)
 
 
@@ -97,7 +101,7 @@ def run(args) -> int:
     cfg, out = started
     from mix3d_core.train.geometry_pretrain import pretrain_geometry
 
-    metrics = pretrain_geometry(cfg, out, progress=not args.quiet).metrics
+    metrics = pretrain_geometry(cfg, out, progress=not args.quiet, environment=args.env).metrics
     d = metrics["heldout"]["depth"]
     print(f"held-out depth abs-rel {d['model']['abs_rel']:.4f} (baselines: per-image mean "
           f"{d['per_image_mean']['abs_rel']:.4f}, train mean {d['train_mean']['abs_rel']:.4f}, "

@@ -1,6 +1,8 @@
 """`mix3d pretrain-mllm`: ground the tiny MLLM in sim scenes (where is the object to pick / the target)."""
 from __future__ import annotations
 
+from mix3d_core.envs import DEFAULT_ENVIRONMENT
+
 _PROG = "mix3d pretrain-mllm"
 
 
@@ -38,6 +40,8 @@ def register(sub) -> None:
     p.add_argument("--workers", type=int, default=1,
                    help="processes that render the scenes (default 1; the scenes are the same for any count)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--env", default=DEFAULT_ENVIRONMENT,
+                   help="environment the scenes come from (a `mix3d.environments` entry point; default 'mujoco')")
     p.set_defaults(func=run)
 
 
@@ -59,7 +63,7 @@ def run(args) -> int:
     cfg, out = started
     from mix3d_core.train.grounding_pretrain import pretrain_grounding
 
-    m = pretrain_grounding(cfg, out, progress=not args.quiet, workers=args.workers)
+    m = pretrain_grounding(cfg, out, progress=not args.quiet, workers=args.workers, environment=args.env)
     a, b = m["heldout"]["after"], m["heldout"]["before"]
     print(f"held-out x/y error: source {a['model']['source_cm']:.1f} cm, target {a['model']['target_cm']:.1f} cm "
           f"(train-mean baseline {a['train_mean']['source_cm']:.1f} / {a['train_mean']['target_cm']:.1f} cm; "

@@ -25,6 +25,7 @@ def add_config_args(p) -> None:
                    help="YAML/JSON file of train-config keys (repeatable; later files win)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
                    help="override one config key, e.g. --set lr_expert=3e-4 --set policy.style=pi "
+                        "--set policy.mllm.model_dir=DIR "
                         "(frozen features: --set freeze_mllm=true --set feature_cache=true)")
     p.add_argument("--vggt", dest="vggt_checkpoint", help="frozen VGGT checkpoint directory")
 
@@ -34,9 +35,9 @@ def config_from_args(args):
     from mix3d_core.train.config import load_config, parse_set
 
     overrides = parse_set(args.overrides)
-    for flag, key in (("fusion", "fusion"), ("data", "data"), ("out", "out"),
+    for flag, key in (("fusion", "policy.fusion"), ("data", "data"), ("out", "out"),
                       ("max_steps", "max_steps"), ("time_budget", "time_budget_min"),
-                      ("vggt_checkpoint", "vggt_checkpoint")):
+                      ("vggt_checkpoint", "policy.vggt_path")):
         if getattr(args, flag, None) is not None:
             overrides[key] = getattr(args, flag)
     return load_config(args.preset, files=args.config, overrides=overrides,

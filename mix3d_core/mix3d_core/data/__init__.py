@@ -2,7 +2,8 @@
 
 Never imports rclpy: everything here works without a ROS graph (rosbags + mcap).
 The names below are loaded on first use (PEP 562), so importing a light submodule such as
-``mix3d_core.data.messages`` (the recorder, the replay) does not pull in torch via the dataset.
+``mix3d_core.data.bag_writer`` (the recorder, the replay) does not pull in torch via the dataset.
+Message names and builders live in the robot-boundary contract, ``mix3d_core.contract``.
 """
 from __future__ import annotations
 

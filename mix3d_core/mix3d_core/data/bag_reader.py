@@ -15,9 +15,9 @@ from typing import Any
 import yaml
 from rosbags.highlevel import AnyReader
 
-from mix3d_core.data import messages as M
+from mix3d_core import contract
 from mix3d_core.data.mcap_scan import McapFileError, ScanResult, has_summary, scan_chunks
-from mix3d_core.data.typestore import mix3d_typestore
+from mix3d_core.contract import mix3d_typestore
 
 logger = logging.getLogger(__name__)
 
@@ -141,10 +141,10 @@ class BagReader:
     def episode(self) -> EpisodeInfo:
         """Episode metadata from the EpisodeEvent messages (custom_data fills gaps)."""
         fields: dict[str, Any] = {}
-        for raw in self.messages([M.EPISODE_TOPIC]):
+        for raw in self.messages([contract.EPISODE_TOPIC]):
             ev = self.decode(raw)
             fields.update(episode_id=ev.episode_id, task=ev.task, instruction=ev.instruction, seed=ev.seed)
-            if ev.event == M.EVENT_END:
+            if ev.event == contract.EVENT_END:
                 fields.update(success=bool(ev.success), steps=int(ev.steps))
         cd = {k.removeprefix("mix3d."): v for k, v in self.custom_data.items() if k.startswith("mix3d.")}
         for key in ("episode_id", "task", "instruction"):

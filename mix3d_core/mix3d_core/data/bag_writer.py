@@ -25,9 +25,8 @@ from rosbags.interfaces import Connection, Qos
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.errors import WriterError
 
-from mix3d_core.data import messages as M
-from mix3d_core.data.qos import default_qos
-from mix3d_core.data.typestore import EPISODE_EVENT, mix3d_typestore
+from mix3d_core import contract
+from mix3d_core.contract import EPISODE_EVENT, mix3d_typestore
 
 logger = logging.getLogger(__name__)
 
@@ -189,7 +188,7 @@ class EpisodeBagWriter:
                 raise KeyError(f"message type {msgtype!r} (topic {topic}) is not in the typestore")
             conn = self._writer.add_connection(
                 topic, msgtype, typestore=self.typestore,
-                offered_qos_profiles=list(qos) if qos else [default_qos(topic)])
+                offered_qos_profiles=list(qos) if qos else [contract.qos.to_bag(contract.qos.for_topic(topic))])
             self._conns[(topic, msgtype)] = conn
         return conn
 
@@ -210,42 +209,42 @@ class EpisodeBagWriter:
     # -- episode-level helpers (what the collector uses) --------------------------------------
     def start_episode(self, t_ns: int, *, task: str = "", instruction: str = "", seed: int = 0) -> None:
         self.meta.update(task=task, instruction=instruction, seed=str(int(seed)))
-        self.write(M.EPISODE_TOPIC, EPISODE_EVENT, M.episode_event_msg(
-            M.EVENT_START, t_ns, episode_id=self.episode_id, task=task, instruction=instruction,
+        self.write(contract.EPISODE_TOPIC, EPISODE_EVENT, contract.episode_event_msg(
+            contract.EVENT_START, t_ns, episode_id=self.episode_id, task=task, instruction=instruction,
             seed=seed), t_ns)
         if instruction:
             self.write_instruction(instruction, t_ns)
 
     def end_episode(self, t_ns: int, *, success: bool, steps: int) -> None:
         self.meta.update(success=str(bool(success)).lower(), steps=str(int(steps)))
-        self.write(M.EPISODE_TOPIC, EPISODE_EVENT, M.episode_event_msg(
-            M.EVENT_END, t_ns, episode_id=self.episode_id, task=self.meta.get("task", ""),
+        self.write(contract.EPISODE_TOPIC, EPISODE_EVENT, contract.episode_event_msg(
+            contract.EVENT_END, t_ns, episode_id=self.episode_id, task=self.meta.get("task", ""),
             instruction=self.meta.get("instruction", ""), seed=int(self.meta.get("seed", 0)),
             success=success, steps=steps), t_ns)
 
     def write_instruction(self, text: str, t_ns: int) -> None:
-        self.write(M.INSTRUCTION_TOPIC, M.STRING, M.string_msg(text), t_ns)
+        self.write(contract.INSTRUCTION_TOPIC, contract.STRING, contract.string_msg(text), t_ns)
 
     def write_observation(self, obs: Any, t_ns: int | None = None, with_camera_info: bool = True) -> int:
         """All boundary topics of one env observation; returns the stamp used (ns)."""
         t = int(round(obs.time * 1e9)) if t_ns is None else int(t_ns)
-        for topic, msgtype, msg in M.observation_messages(obs, t, with_camera_info):
+        for topic, msgtype, msg in contract.observation_messages(obs, t, with_camera_info):
             self.write(topic, msgtype, msg, t)
         return t
 
     def write_action_chunk(self, actions, t_obs_ns: int, t_ns: int | None = None) -> None:
         """Action chunk [T, 7] (or one action [7]) computed from the observation stamped t_obs_ns."""
-        self.write(M.ACTION_TOPIC, M.TRAJECTORY, M.action_chunk_msg(actions, t_obs_ns),
+        self.write(contract.ACTION_TOPIC, contract.TRAJECTORY, contract.action_chunk_msg(actions, t_obs_ns),
                    t_obs_ns if t_ns is None else t_ns)
 
     def write_executed_action(self, action, t_obs_ns: int, t_ns: int | None = None,
                               hold: bool = False) -> None:
         """The action [7] the robot executed in the tick after the observation stamped t_obs_ns."""
-        self.write(M.EXECUTED_ACTION_TOPIC, M.TRAJECTORY,
-                   M.executed_action_msg(action, t_obs_ns, hold=hold), t_obs_ns if t_ns is None else t_ns)
+        self.write(contract.EXECUTED_ACTION_TOPIC, contract.TRAJECTORY,
+                   contract.executed_action_msg(action, t_obs_ns, hold=hold), t_obs_ns if t_ns is None else t_ns)
 
     def write_clock(self, t_ns: int) -> None:
-        self.write(M.CLOCK_TOPIC, M.CLOCK, M.clock_msg(t_ns), t_ns)
+        self.write(contract.CLOCK_TOPIC, contract.CLOCK, contract.clock_msg(t_ns), t_ns)
 
     # -- lifecycle ------------------------------------------------------------------------------
     def close(self) -> Path:

@@ -22,20 +22,20 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from mix3d_core.obs import resize_rgb
+from mix3d_core.processor.image import resize_rgb, views_to_tensor
 
-from mix3d_core.data import messages as M
+from mix3d_core import contract
 from mix3d_core.data.bag_reader import BagError
 from mix3d_core.data.episode_index import EpisodeIndex, build_index
 from mix3d_core.data.mcap_scan import McapFileError, read_chunk
-from mix3d_core.data.typestore import mix3d_typestore
+from mix3d_core.contract import mix3d_typestore
 
 logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
 class DatasetConfig:
-    camera_names: tuple[str, ...] = M.DEFAULT_CAMERAS
+    camera_names: tuple[str, ...] = contract.DEFAULT_CAMERAS
     image_size: tuple[int, int] = (224, 224)     # (H, W) the policy takes
     chunk_len: int = 16                          # T
     tolerance_ns: int = 100_000_000              # half a 5 Hz control period
@@ -151,13 +151,13 @@ class BagDataset(torch.utils.data.Dataset):
         ch, lt = int(ep.img_channel[v, t]), int(ep.img_time[v, t])
         for m in msgs:
             if m.channel_id == ch and m.log_time == lt:
-                rgb = M.image_to_rgb(self._ts.deserialize_cdr(m.data, M.IMAGE))
+                rgb = contract.image_to_rgb(self._ts.deserialize_cdr(m.data, contract.IMAGE))
                 break
         else:
             raise BagError(f"{file}: image message (channel {ch}, t={lt}) missing from its chunk")
         H, W = self.cfg.image_size
         if resize:
-            # the same resize as evaluation and the nodes (mix3d_core.obs), so training images
+            # the same resize as evaluation and the nodes (mix3d_core.processor), so training images
             # match what the policy sees in closed loop
             rgb = resize_rgb(rgb, (H, W))
         return rgb
@@ -175,8 +175,8 @@ class BagDataset(torch.utils.data.Dataset):
             "frame_index": t,
         }
         if self.load_images:
-            views = np.stack([self.frame(e, v, t) for v in range(len(self.cfg.camera_names))])  # [V, H, W, 3]
-            sample["images"] = torch.from_numpy(views).permute(0, 3, 1, 2).float().div_(255.0)  # [V, 3, H, W]
+            views = [self.frame(e, v, t, resize=False) for v in range(len(self.cfg.camera_names))]
+            sample["images"] = views_to_tensor(views, self.cfg.image_size)  # [V, 3, H, W]
         return sample
 
     # -- corpus-level ---------------------------------------------------------------------------

@@ -33,10 +33,10 @@ from pathlib import Path
 
 import numpy as np
 
-from mix3d_core.data import messages as M
+from mix3d_core import contract
 from mix3d_core.data.bag_reader import BagError, bag_files
 from mix3d_core.data.mcap_scan import McapFileError, ScanResult, scan_chunks
-from mix3d_core.data.typestore import mix3d_typestore
+from mix3d_core.contract import mix3d_typestore
 
 logger = logging.getLogger(__name__)
 
@@ -94,7 +94,7 @@ def build_index(bag: str | Path, cameras: tuple[str, ...], tolerance_ns: int,
 
 def _scan(bag_dir: Path, files: list[Path], cameras, tolerance_ns: int) -> EpisodeIndex:
     ts = mix3d_typestore()
-    cam_topic = {M.image_topic(c): v for v, c in enumerate(cameras)}
+    cam_topic = {contract.image_topic(c): v for v, c in enumerate(cameras)}
     imgs: list[list[tuple[int, int, int, int, int]]] = [[] for _ in cameras]  # stamp, file, off, ch, t
     joints: list[tuple[int, np.ndarray]] = []
     chunks: dict[int, np.ndarray] = {}
@@ -109,32 +109,32 @@ def _scan(bag_dir: Path, files: list[Path], cameras, tolerance_ns: int) -> Episo
             for chunk in scan_chunks(file, scan):
                 for m in chunk.messages:
                     topic = scan.channels[m.channel_id].topic
-                    if topic.startswith("/camera/") and topic.endswith("/image_raw"):
-                        found_cams.add(topic.split("/")[2])
+                    if contract.is_image_topic(topic):
+                        found_cams.add(contract.camera_of(topic))
                     if topic in cam_topic:
-                        hdr = ts.deserialize_cdr(m.data, M.IMAGE).header
-                        imgs[cam_topic[topic]].append((M.stamp_ns(hdr.stamp), fi, chunk.offset,
+                        hdr = ts.deserialize_cdr(m.data, contract.IMAGE).header
+                        imgs[cam_topic[topic]].append((contract.stamp_ns(hdr.stamp), fi, chunk.offset,
                                                        m.channel_id, m.log_time))
-                    elif topic == M.JOINT_STATES_TOPIC:
-                        js = ts.deserialize_cdr(m.data, M.JOINT_STATE)
-                        joints.append((M.stamp_ns(js.header.stamp), np.asarray(js.position)))
+                    elif topic == contract.JOINT_STATES_TOPIC:
+                        js = ts.deserialize_cdr(m.data, contract.JOINT_STATE)
+                        joints.append((contract.stamp_ns(js.header.stamp), np.asarray(js.position)))
                         state_names = state_names or list(js.name)
-                    elif topic == M.ACTION_TOPIC:
-                        tr = ts.deserialize_cdr(m.data, M.TRAJECTORY)
+                    elif topic == contract.ACTION_TOPIC:
+                        tr = ts.deserialize_cdr(m.data, contract.TRAJECTORY)
                         if tr.points:
-                            chunks[M.stamp_ns(tr.header.stamp)] = np.asarray(tr.points[0].positions)
+                            chunks[contract.stamp_ns(tr.header.stamp)] = np.asarray(tr.points[0].positions)
                             longest_chunk = max(longest_chunk, len(tr.points))
-                    elif topic == M.EXECUTED_ACTION_TOPIC:
-                        tr = ts.deserialize_cdr(m.data, M.TRAJECTORY)
-                        if tr.header.frame_id == M.HOLD_FRAME:
+                    elif topic == contract.EXECUTED_ACTION_TOPIC:
+                        tr = ts.deserialize_cdr(m.data, contract.TRAJECTORY)
+                        if tr.header.frame_id == contract.HOLD_FRAME:
                             holds += 1
                         elif tr.points:
-                            executed[M.stamp_ns(tr.header.stamp)] = np.asarray(tr.points[0].positions)
-                    elif topic == M.INSTRUCTION_TOPIC:
-                        instruction = ts.deserialize_cdr(m.data, M.STRING).data
-                    elif topic == M.EPISODE_TOPIC:
+                            executed[contract.stamp_ns(tr.header.stamp)] = np.asarray(tr.points[0].positions)
+                    elif topic == contract.INSTRUCTION_TOPIC:
+                        instruction = ts.deserialize_cdr(m.data, contract.STRING).data
+                    elif topic == contract.EPISODE_TOPIC:
                         ev = ts.deserialize_cdr(m.data, scan.msgtype(m.channel_id))
-                        if event is None or ev.event == M.EVENT_END or event.event != M.EVENT_END:
+                        if event is None or ev.event == contract.EVENT_END or event.event != contract.EVENT_END:
                             event = ev
         except McapFileError as exc:
             raise BagError(str(exc)) from exc
@@ -183,7 +183,7 @@ def _scan(bag_dir: Path, files: list[Path], cameras, tolerance_ns: int) -> Episo
         img_file=loc[0].astype(np.int32), img_offset=loc[1], img_channel=loc[2].astype(np.int32),
         img_time=loc[3], instruction=instruction or (event.task if event else ""),
         task=event.task if event else "", episode_id=event.episode_id if event else bag_dir.name,
-        success=bool(event.success) if event is not None and event.event == M.EVENT_END else None,
+        success=bool(event.success) if event is not None and event.event == contract.EVENT_END else None,
         truncated=truncated, state_names=state_names,
     )
 
@@ -194,14 +194,14 @@ def _steps(bag_dir: Path, chunks: dict, executed: dict, longest_chunk: int, hold
         return executed
     if holds:
         raise BagError(f"{bag_dir}: the robot held on all {holds} ticks of "
-                       f"{M.EXECUTED_ACTION_TOPIC}: no commanded step to train on")
+                       f"{contract.EXECUTED_ACTION_TOPIC}: no commanded step to train on")
     if not chunks:
-        raise BagError(f"{bag_dir}: no {M.ACTION_TOPIC} or {M.EXECUTED_ACTION_TOPIC} messages, "
+        raise BagError(f"{bag_dir}: no {contract.ACTION_TOPIC} or {contract.EXECUTED_ACTION_TOPIC} messages, "
                        "nothing to train on")
     if longest_chunk > 1:
         logger.warning("%s: no %s (bag recorded before the robot side published it): actions are the "
                        "first points of the %s chunks, which may differ from what the robot executed",
-                       bag_dir, M.EXECUTED_ACTION_TOPIC, M.ACTION_TOPIC)
+                       bag_dir, contract.EXECUTED_ACTION_TOPIC, contract.ACTION_TOPIC)
     return chunks
 
 

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from mix3d_core.dataclass_dict import to_dict
 from mix3d_core.train.config import ConfigError
 
 logger = logging.getLogger(__name__)
@@ -102,15 +103,16 @@ def _hash_module(h, module: torch.nn.Module) -> None:
 
 
 def _frames_descriptor(policy) -> dict[str, Any]:
-    from mix3d_core.data import messages as M
+    from mix3d_core import contract
     from mix3d_core.data.dataset import DatasetConfig
-    from mix3d_core.obs import resize_rgb
+    from mix3d_core.processor.image import resize_rgb
 
     c = policy.config
     return {"image_size": c.image_size, "camera_names": list(c.camera_names),
             "tolerance_ns": DatasetConfig.tolerance_ns,
+            # a label frozen into the cache key (the function moved to mix3d_core.processor.image)
             "resize": "mix3d_core.obs.resize_rgb (cv2 INTER_AREA shrinking, INTER_LINEAR growing)",
-            "resize_src": _source_sha(resize_rgb), "decode_src": _source_sha(M.image_to_rgb)}
+            "resize_src": _source_sha(resize_rgb), "decode_src": _source_sha(contract.image_to_rgb)}
 
 
 def descriptor(policy, kind: str) -> dict[str, Any]:
@@ -120,7 +122,7 @@ def descriptor(policy, kind: str) -> dict[str, Any]:
     if kind == "vggt":
         from mix3d_core.policy.backbones import GeometryEncoder
 
-        d["vggt_config"] = policy.config.vggt
+        d["vggt_config"] = to_dict(policy.config.vggt)  # JSON-equal to the dict configs once held
         d["vggt_input_src"] = _source_sha(GeometryEncoder.forward)
         d["output"] = "last aggregator layer, patch tokens, raw (no position code)"
         return d
@@ -128,7 +130,7 @@ def descriptor(policy, kind: str) -> dict[str, Any]:
 
     mllm = policy.mllm
     tok = mllm.tokenizer
-    cfg = {k: v for k, v in policy.config.mllm.items() if k != "model_dir"}  # the weights are hashed
+    cfg = {k: v for k, v in to_dict(policy.config.mllm).items() if k != "model_dir"}  # the weights are hashed
     vocab = json.dumps(sorted(tok.get_vocab().items()))
     d.update(mllm_config=cfg, arch=mllm.arch, cond_layers=policy.config.cond_layers,
              chat_template=hashlib.sha256((tok.chat_template or "").encode()).hexdigest()[:16],

@@ -18,7 +18,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from tqdm import tqdm
 
-from mix3d_core.data import messages as M
+from mix3d_core import contract
 from mix3d_core.data.bag_writer import EpisodeBagWriter
 from mix3d_core.data.dataset import BagDataset, DatasetConfig
 from mix3d_core.data.video import VideoWriter, probe_video, read_video
@@ -57,7 +57,7 @@ def _tasks_table(tasks: list[str]) -> pa.Table:
 
 
 def export_lerobot(bags: str | Path | Sequence[str | Path], out: str | Path, *, fps: int = 5,
-                   camera_names: Sequence[str] = M.DEFAULT_CAMERAS, lossless: bool = False,
+                   camera_names: Sequence[str] = contract.DEFAULT_CAMERAS, lossless: bool = False,
                    robot_type: str = "wx250s") -> dict:
     """Write a LeRobotDataset v3.0 directory from bag directories; returns info.json's content."""
     out = Path(out)
@@ -149,7 +149,7 @@ def export_lerobot(bags: str | Path | Sequence[str | Path], out: str | Path, *, 
     features = {
         "observation.state": {"dtype": "float32", "shape": [state.shape[1]],
                               "names": ds.episodes[0].state_names},
-        "action": {"dtype": "float32", "shape": [action.shape[1]], "names": list(M.ACTION_NAMES)},
+        "action": {"dtype": "float32", "shape": [action.shape[1]], "names": list(contract.ACTION_NAMES)},
         "timestamp": {"dtype": "float32", "shape": [1], "names": None},
         "frame_index": _SCALAR, "episode_index": _SCALAR, "index": _SCALAR, "task_index": _SCALAR,
     }
@@ -238,15 +238,15 @@ def import_lerobot(root: str | Path, out_bags: str | Path, *, stamp0_ns: int = 1
                 for k, cam in zip(video_keys, cams):
                     if feats[k]["dtype"] == "image":
                         rgb = _image_cell(root, data[k][int(r)].as_py())
-                        w.write(M.image_topic(cam), M.IMAGE, M.image_msg(rgb, ts, f"{cam}_optical_frame"), ts)
+                        w.write(contract.image_topic(cam), contract.IMAGE, contract.image_msg(rgb, ts, f"{cam}_optical_frame"), ts)
                         continue
                     first = int(round(ep[f"videos/{k}/from_timestamp"] * fps))
                     rgb = video_frames(k, ep).get(first + t)
                     if rgb is None:
                         raise ValueError(f"{root}: video {k} has no frame {first + t} for episode {e}")
-                    w.write(M.image_topic(cam), M.IMAGE, M.image_msg(rgb, ts, f"{cam}_optical_frame"), ts)
-                w.write(M.JOINT_STATES_TOPIC, M.JOINT_STATE,
-                        M.joint_state_msg(state_names, state[r], None, ts), ts)
+                    w.write(contract.image_topic(cam), contract.IMAGE, contract.image_msg(rgb, ts, f"{cam}_optical_frame"), ts)
+                w.write(contract.JOINT_STATES_TOPIC, contract.JOINT_STATE,
+                        contract.joint_state_msg(state_names, state[r], None, ts), ts)
                 w.write_action_chunk(action[r], ts)
             end = stamp0_ns + int(round(len(rows) * 1e9 / fps))
             if success in (0, 1):

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mix3d_core.data import messages as M
+from mix3d_core import contract
 from mix3d_core.data.bag_writer import BagWriterConfig, EpisodeBagWriter
 
 JOINT_NAMES = ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate",
@@ -54,7 +54,7 @@ def action(step: int) -> np.ndarray:
     return np.array([0.01 * step, -0.02, 0.003 * step, 0.0, 0.1, -0.1, float(step % 2)])
 
 
-def observation(step: int, cameras=M.DEFAULT_CAMERAS, hw=(32, 32), dt=M.CONTROL_DT) -> SyntheticObservation:
+def observation(step: int, cameras=contract.DEFAULT_CAMERAS, hw=(32, 32), dt=contract.CONTROL_DT) -> SyntheticObservation:
     K = np.array([[hw[1], 0, hw[1] / 2], [0, hw[1], hw[0] / 2], [0, 0, 1]], dtype=np.float64)
     return SyntheticObservation(
         images={c: frame(step, i, hw) for i, c in enumerate(cameras)},
@@ -62,7 +62,7 @@ def observation(step: int, cameras=M.DEFAULT_CAMERAS, hw=(32, 32), dt=M.CONTROL_
         joint_positions=state(step), joint_velocities=np.zeros(8), time=1.0 + step * dt, step=step)
 
 
-def write_episode(out_dir: str | Path, episode_id: str, steps: int = 6, *, cameras=M.DEFAULT_CAMERAS,
+def write_episode(out_dir: str | Path, episode_id: str, steps: int = 6, *, cameras=contract.DEFAULT_CAMERAS,
                   hw=(32, 32), task="pick_cube", instruction="pick up the red cube", seed=0,
                   success=True, cfg: BagWriterConfig | None = None) -> Path:
     """One episode: START, then per step observation + length-1 expert action chunk, END."""
@@ -73,5 +73,5 @@ def write_episode(out_dir: str | Path, episode_id: str, steps: int = 6, *, camer
             obs = observation(s, cameras, hw)
             t = w.write_observation(obs)
             w.write_action_chunk(action(s), t)
-        w.end_episode(t0 + steps * int(M.CONTROL_DT * 1e9), success=success, steps=steps)
+        w.end_episode(t0 + steps * int(contract.CONTROL_DT * 1e9), success=success, steps=steps)
     return w.path

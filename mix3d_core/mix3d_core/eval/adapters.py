@@ -1,7 +1,7 @@
 """Policies as the evaluator sees them: something that turns an observation into an action chunk.
 
-`VLAPolicyAdapter` wraps a trained `VLAPolicy`; test and baseline adapters (e.g. one wrapping the
-sim's scripted expert) implement the same two methods.
+`VLAPolicyAdapter` wraps a trained `VLAPolicy`; test and baseline adapters (e.g. one wrapping an
+environment's scripted expert) implement the same two methods.
 """
 from __future__ import annotations
 
@@ -49,7 +49,7 @@ class VLAPolicyAdapter:
     def plan(self, obs) -> np.ndarray:
         import torch
 
-        from mix3d_core.obs import policy_inputs
+        from mix3d_core.processor import policy_inputs
 
         batch = policy_inputs(obs.images, obs.joint_positions, self._instruction,
                               self.camera_names, self.image_size)
@@ -63,15 +63,16 @@ class VLAPolicyAdapter:
 
 
 class ExpertChunkPolicy:
-    """The sim's scripted expert (privileged object poses) as a one-action-per-chunk policy:
-    the ceiling a learned policy is compared against."""
+    """An environment's scripted expert (`Environment.scripted_expert()`, privileged object poses)
+    as a one-action-per-chunk policy: the ceiling a learned policy is compared against."""
 
     horizon = 1
 
     def __init__(self, env) -> None:
-        from sim_bridge.expert import ScriptedExpert
-
-        self._expert = ScriptedExpert(env)
+        if not callable(getattr(env, "scripted_expert", None)):
+            raise TypeError(f"{type(env).__name__} has no scripted_expert(): this environment offers no "
+                            "expert to evaluate")
+        self._expert = env.scripted_expert()
 
     def reset(self, task: str, instruction: str, seed: int) -> None:
         self._expert.reset()

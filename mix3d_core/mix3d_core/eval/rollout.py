@@ -27,7 +27,7 @@ class EpisodeResult:
 
 def run_episode(env, policy, task: str, seed: int, execution: ExecutionConfig, *,
                 max_steps: int | None = None, video_camera: str | None = None) -> EpisodeResult:
-    """Roll `policy` (a ChunkPolicy) out in `env` (a RobotInterface) for one seeded episode."""
+    """Roll `policy` (a ChunkPolicy) out in `env` (a `mix3d_core.envs.Environment`) for one seeded episode."""
     t_start = time.perf_counter()
     obs = env.reset(task, seed)
     policy.reset(task, env.instruction, seed)

@@ -1,5 +1,6 @@
 """The contract every VGGT fusion scheme implements, the conditioning it hands the action expert,
-and the name -> class registry (`register_fusion`, `build_fusion`, `list_fusions`).
+and the name -> class registry (`register_fusion`; the package's `build_fusion`, `fusion_scheme`
+and `list_fusions` look schemes up once it has imported them all).
 
 Call order inside the policy, per observation (see docs/interfaces.md):
 
@@ -20,6 +21,10 @@ from typing import Any, Callable
 
 import torch
 from torch import Tensor, nn
+
+# the expert's input type lives below both packages (models/ never imports fusion/); re-exported
+# here because every scheme builds one
+from mix3d_core.models.conditioning import Conditioning
 
 logger = logging.getLogger(__name__)
 
@@ -78,58 +83,6 @@ class FusionConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
-
-
-@dataclass
-class Conditioning:
-    """What the action expert cross-attends.
-
-    tokens: one `[B, L', D]` entry (GR00T-style: every DiT block attends it) or one per DiT
-            block (pi-style). mask: same length, `[B, L']` bool, True = real token.
-    extra / extra_mask: optional second cross-attention context `[B, N, D]` (AE-Fusion), attended
-            by a parallel cross-attention whose output the expert sums with the main one.
-            extra_mask None = every extra token is real.
-    """
-
-    tokens: list[Tensor]
-    mask: list[Tensor]
-    extra: Tensor | None = None
-    extra_mask: Tensor | None = None
-
-    def __post_init__(self) -> None:
-        if not self.tokens:
-            raise ValueError("Conditioning.tokens must hold at least one tensor")
-        if len(self.tokens) != len(self.mask):
-            raise ValueError(
-                f"Conditioning has {len(self.tokens)} token tensors but {len(self.mask)} masks"
-            )
-        for i, (t, m) in enumerate(zip(self.tokens, self.mask)):
-            if t.dim() != 3 or m.shape != t.shape[:2]:
-                raise ValueError(
-                    f"Conditioning entry {i}: tokens {tuple(t.shape)} need [B, L, D] and mask "
-                    f"[B, L], got mask {tuple(m.shape)}"
-                )
-        if self.extra_mask is not None and self.extra is None:
-            raise ValueError("Conditioning.extra_mask given without extra")
-
-    @property
-    def batch_size(self) -> int:
-        return self.tokens[0].shape[0]
-
-    def to(self, device: torch.device | str) -> "Conditioning":
-        move = lambda t: None if t is None else t.to(device)  # noqa: E731
-        return Conditioning(
-            [t.to(device) for t in self.tokens],
-            [m.to(device) for m in self.mask],
-            move(self.extra),
-            move(self.extra_mask),
-        )
-
-    def detach(self) -> "Conditioning":
-        cut = lambda t: None if t is None else t.detach()  # noqa: E731
-        return Conditioning(
-            [t.detach() for t in self.tokens], list(self.mask), cut(self.extra), self.extra_mask
-        )
 
 
 def mllm_layers(out: Any, num_layers: int) -> tuple[list[Tensor], Tensor]:
@@ -225,30 +178,11 @@ def register_fusion(name: str) -> Callable[[type[FusionScheme]], type[FusionSche
     return deco
 
 
-def list_fusions() -> list[str]:
-    _import_all()
-    return sorted(_REGISTRY)
-
-
-def build_fusion(name: str, cfg: FusionConfig) -> FusionScheme:
-    _import_all()
-    if name not in _REGISTRY:
-        raise KeyError(f"unknown fusion scheme '{name}'; registered: {sorted(_REGISTRY)}")
-    return _REGISTRY[name](cfg)
-
-
-def _import_all() -> None:
-    # the package __init__ imports every scheme module (each registers itself on import)
-    import mix3d_core.fusion  # noqa: F401
-
-
 __all__ = [
     "Conditioning",
     "FusionConfig",
     "FusionScheme",
-    "build_fusion",
     "extend_mask",
-    "list_fusions",
     "masked_mean",
     "mllm_layers",
     "register_fusion",

@@ -17,7 +17,6 @@ Euler from pure noise at tau = 0 to tau = 1 over `num_inference_steps` equal ste
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -26,14 +25,15 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from mix3d_core.fusion.base import Conditioning
+from mix3d_core.dataclass_dict import DictConfig
+from mix3d_core.models.conditioning import Conditioning
 
 
 TAU_SAMPLINGS = ("groot", "literal")
 
 
 @dataclass(frozen=True)
-class ActionExpertConfig:
+class ActionExpertConfig(DictConfig):
     action_dim: int = 7
     state_dim: int = 8
     horizon: int = 16
@@ -73,9 +73,6 @@ class ActionExpertConfig:
         """GR00T-N1-like DiT: 16 layers, 32 heads x 48 = 1536 wide, conditioned on Qwen3-VL-4B
         (hidden 2560). For pi-style pass num_layers = the number of selected MLLM layers."""
         return cls(**{"hidden_dim": 1536, "num_layers": 16, "num_heads": 32, "cond_dim": 2560, **kw})
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
 
 
 def timestep_embedding(tau: Tensor, dim: int, scale: float = 1000.0) -> Tensor:

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from mix3d_core.models.mllm import MLLMConfig, MLLMEncoder
+from mix3d_core.models.mllm import MLLMEncoder
 from mix3d_core.models.vggt.aggregator import Aggregator
 from mix3d_core.models.vggt.vggt import VGGTConfig
 
@@ -61,7 +61,7 @@ class GeometryEncoder(nn.Module):
 
     @classmethod
     def from_config(cls, cfg: "PolicyConfig", load_weights: bool = True) -> "GeometryEncoder":
-        vcfg = VGGTConfig.from_dict(cfg.vggt)
+        vcfg = cfg.vggt
         if not load_weights:
             return cls(vcfg)
         if cfg.vggt_path is None:
@@ -89,7 +89,7 @@ def load_aggregator(path: str, vcfg: VGGTConfig) -> Aggregator:
 
 
 def build_mllm(cfg: "PolicyConfig") -> MLLMEncoder:
-    return MLLMEncoder.from_config(MLLMConfig.from_dict(cfg.mllm))
+    return MLLMEncoder.from_config(cfg.mllm)
 
 
 __all__ = ["GeometryEncoder", "build_mllm", "load_aggregator"]

@@ -3,21 +3,29 @@
     config.json        PolicyConfig.to_dict() + {"format": "mix3d-policy", "version": 1}
     stats.json         action / state normalisation stats (Normalizer.state())
     model.safetensors  every policy tensor except the MLLM's own (VGGT aggregator, fusion, expert)
+    training.json      (training checkpoints only) data provenance and step: `read_training_info`
     mllm/              the MLLM wrapper's save_pretrained: HF weights (safetensors), its config,
                        tokenizer and image-processor files, so it reloads offline with
                        `MLLMEncoder.from_pretrained` (no duplicate copy of the MLLM weights)
 
 Fusion schemes change the MLLM only through hooks that `attach` re-registers, so the MLLM files
 stay a plain transformers checkpoint.
+
+This module is the only place that validates a checkpoint directory and reads its files; it
+never imports the model (`VLAPolicy.from_pretrained` passes its class in), so the two do not
+import each other.
 """
 from __future__ import annotations
 
 import json
 import logging
 from pathlib import Path
+from typing import Any
 
 import torch
 from safetensors.torch import load_file, save_file
+
+from mix3d_core.dataclass_dict import from_dict
 
 from .config import PolicyConfig
 
@@ -26,10 +34,12 @@ logger = logging.getLogger(__name__)
 FORMAT = "mix3d-policy"
 VERSION = 1
 CONFIG_FILE, STATS_FILE, WEIGHTS_FILE, MLLM_DIR = "config.json", "stats.json", "model.safetensors", "mllm"
+TRAINING_FILE = "training.json"  # data provenance + step; written with every training checkpoint
 _MLLM_PREFIX = "mllm."
 
 
 def save_policy(policy, path: str | Path) -> Path:
+    """Write `policy` (a VLAPolicy) as a checkpoint directory."""
     out = Path(path)
     out.mkdir(parents=True, exist_ok=True)
     cfg = policy.config.to_dict() | {"format": FORMAT, "version": VERSION}
@@ -55,10 +65,21 @@ def _read_json(path: Path, what: str) -> dict:
     return data
 
 
-def load_config(path: str | Path) -> PolicyConfig:
+def _checkpoint_dir(path: str | Path) -> Path:
     root = Path(path)
     if not root.is_dir():
         raise FileNotFoundError(f"policy checkpoint directory '{root}' does not exist")
+    return root
+
+
+# sections a saved checkpoint always has: without them a config silently means "defaults"
+_REQUIRED = ("expert", "fusion", "vggt", "mllm", "camera_names", "action_names")
+
+
+def load_config(path: str | Path) -> PolicyConfig:
+    """The PolicyConfig of a checkpoint directory. Every field is type-checked by the generic
+    converter (strictly: the file was written by `save_policy`), naming the field on error."""
+    root = _checkpoint_dir(path)
     raw = _read_json(root / CONFIG_FILE, "the policy config")
     fmt, ver = raw.pop("format", None), raw.pop("version", None)
     if fmt != FORMAT:
@@ -66,62 +87,51 @@ def load_config(path: str | Path) -> PolicyConfig:
     if ver != VERSION:
         raise ValueError(f"'{root / CONFIG_FILE}' has version {ver}, this mix3d reads {VERSION}")
     try:
-        check_config_fields(raw)
-        return PolicyConfig.from_dict(raw)
+        missing = [k for k in _REQUIRED if k not in raw]
+        if missing:
+            raise ValueError(f"config lacks the section(s) {missing} (a checkpoint saved by mix3d has them)")
+        return from_dict(PolicyConfig, raw)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"invalid policy config in '{root / CONFIG_FILE}': {exc}") from exc
 
 
-# JSON value types per annotation of PolicyConfig / ActionExpertConfig fields (postponed
-# annotations are strings); fields not listed are checked by the configs themselves.
-_JSON_TYPES = {"int": (int,), "float": (int, float), "bool": (bool,), "str": (str,),
-               "int | None": (int, type(None)), "str | None": (str, type(None)),
-               "tuple[str, ...]": (list, tuple), "dict[str, Any]": (dict,)}
-# sections a saved checkpoint always has: without them a config silently means "defaults"
-_REQUIRED = ("expert", "fusion", "vggt", "mllm", "camera_names", "action_names")
+def read_training_info(path: str | Path) -> dict[str, Any] | None:
+    """`training.json` of a checkpoint (data provenance + step, written by the trainer), or None
+    for a checkpoint saved outside training. The one reader of that file."""
+    meta = _checkpoint_dir(path) / TRAINING_FILE
+    return _read_json(meta, "training provenance") if meta.is_file() else None
 
 
-def check_config_fields(raw: dict) -> None:
-    """Type-check a checkpoint's config dict field by field, naming the field: a wrong type used
-    to surface deep inside the model as e.g. "'<' not supported between 'str' and 'int'"."""
-    import dataclasses
-
-    from mix3d_core.models.action_expert import ActionExpertConfig
-
-    missing = [k for k in _REQUIRED if k not in raw]
-    if missing:
-        raise ValueError(f"config lacks the section(s) {missing} (a checkpoint saved by mix3d has them)")
-    if not isinstance(raw["expert"], dict):
-        raise ValueError(f'"expert" must be an object, got {raw["expert"]!r}')
-    for cls, d, prefix in ((PolicyConfig, raw, ""), (ActionExpertConfig, raw["expert"], "expert.")):
-        fields = {f.name: f.type for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - set(fields))
-        if unknown:
-            raise ValueError(f"unknown field(s) {[prefix + k for k in unknown]}")
-        for name, value in d.items():
-            want = _JSON_TYPES.get(str(fields[name]))
-            if want is None:
-                continue
-            bad_bool = isinstance(value, bool) and bool not in want  # JSON true is not a number here
-            if bad_bool or not isinstance(value, want):
-                raise ValueError(f'"{prefix}{name}": expected {fields[name]}, got {json.dumps(value)}')
+def training_data_seeds(path: str | Path) -> list[int] | None:
+    """Episode seeds the checkpoint was trained on (evaluation checks its seeds are held out)."""
+    info = read_training_info(path)
+    return None if info is None else info.get("data_seeds")
 
 
-def load_policy(path: str | Path, map_location: str | torch.device = "cpu"):
-    from mix3d_core.models.mllm import MLLMEncoder
+def write_training_info(directory: str | Path, info: dict[str, Any]) -> None:
+    (Path(directory) / TRAINING_FILE).write_text(json.dumps(info, indent=2))
 
-    from .model import VLAPolicy
 
-    root = Path(path)
-    cfg = load_config(root)
-    stats = _read_json(root / STATS_FILE, "normalisation stats")
+def _checked_weights(root: Path) -> Path:
     weights = root / WEIGHTS_FILE
     if not weights.is_file():
         raise FileNotFoundError(f"policy checkpoint '{root}' has no {WEIGHTS_FILE}")
     if not (root / MLLM_DIR).is_dir():
         raise FileNotFoundError(f"policy checkpoint '{root}' has no {MLLM_DIR}/ directory (MLLM files)")
+    return weights
+
+
+def load_policy(policy_cls, path: str | Path, map_location: str | torch.device = "cpu"):
+    """A `policy_cls` (VLAPolicy, passed in so this module never imports the model) restored from
+    the checkpoint directory `path`, in eval mode."""
+    from mix3d_core.models.mllm import MLLMEncoder
+
+    root = _checkpoint_dir(path)
+    cfg = load_config(root)
+    stats = _read_json(root / STATS_FILE, "normalisation stats")
+    weights = _checked_weights(root)
     mllm = MLLMEncoder.from_pretrained(root / MLLM_DIR)
-    policy = VLAPolicy(cfg, mllm=mllm, load_backbone_weights=False)
+    policy = policy_cls(cfg, mllm=mllm, load_backbone_weights=False)
     try:
         state = load_file(str(weights), device=str(map_location))
     except Exception as exc:  # safetensors raises its own error types for corrupt files

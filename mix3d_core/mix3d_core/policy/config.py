@@ -1,18 +1,26 @@
-"""PolicyConfig: one frozen, validated dataclass for the whole VLA policy, with presets.
+"""PolicyConfig: one frozen, validated dataclass tree for the whole VLA policy, with presets.
 
-Presets:
+The tree: `PolicyConfig.expert` (ActionExpertConfig), `.vggt` (VGGTConfig), `.mllm` (MLLMConfig);
+`to_dict` / `from_dict` are the one generic converter (`mix3d_core.dataclass_dict`).
+
+Presets (data, `PRESET_SPECS`; a fusion scheme's needs come from its registered class, e.g.
+`uses_extra_context` turns on the expert's extra cross-attention):
 - `tiny`: tiny VGGT + tiny Qwen3-VL + 4-block DiT, 2 views at 224x224, whole policy < 10 M
   parameters, trains and runs on CPU. VGGT weights from `vggt_path` (a geometry-pretrained tiny
   VGGT checkpoint) or random init with a warning when None.
-- `full`: VGGT-1B (weights via `load_vggt(vggt_path)`) + Qwen3-VL-4B (`mllm_path`) + DiT as in
+- `full`: VGGT-1B (weights via `load_vggt(vggt_path)`) + Qwen3-VL-4B (`mllm.model_dir`) + DiT as in
   the paper: GR00T-style 16 DiT blocks; pi-style one DiT block per selected MLLM layer.
 """
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable, Mapping
 
+# camera and action names are the robot-boundary contract's
+from mix3d_core.contract import DEFAULT_CAMERAS
+from mix3d_core.contract import EE_ACTION_NAMES as DEFAULT_ACTION_NAMES
+from mix3d_core.dataclass_dict import DictConfig, from_dict
 from mix3d_core.fusion.base import FusionConfig
 from mix3d_core.fusion.corruption import CORRUPTIONS
 from mix3d_core.models.action_expert import ActionExpertConfig
@@ -20,26 +28,24 @@ from mix3d_core.models.mllm.config import MLLMConfig
 from mix3d_core.models.token_positions import POSITION_CODES
 from mix3d_core.models.vggt.vggt import VGGTConfig
 
-from .normalization import MODES
+from mix3d_core.processor.normalization import MODES
 
 STYLES = ("groot", "pi")
-DEFAULT_ACTION_NAMES = ("ee_x", "ee_y", "ee_z", "ee_roll", "ee_pitch", "ee_yaw", "gripper")
-DEFAULT_CAMERAS = ("primary", "wrist")
 
 
 @dataclass(frozen=True)
-class PolicyConfig:
+class PolicyConfig(DictConfig):
     """fusion: registered scheme name (`mix3d_core.fusion.list_fusions()`).
     style: `groot` (expert attends the last MLLM layer) or `pi` (DiT block i attends the i-th of
         the last `expert.num_layers` MLLM layers).
     sparse_k: pi-style sparse fusion depth (layers skipped between fused layers; 0 = all fused).
-    vggt: `VGGTConfig.to_dict()` of the VGGT (`mix3d_core.models.vggt`); vggt_path: its weights
-        (loaded with `load_vggt`; only the aggregator is kept).
-    mllm: `MLLMConfig.to_dict()` of the MLLM (`mix3d_core.models.mllm`); its `model_dir` is a
-        local transformers model dir, None = build the (tiny) model in code.
+    vggt: the VGGT architecture (`mix3d_core.models.vggt`); vggt_path: its weights (loaded with
+        `load_vggt`; only the aggregator is kept). The one place a policy's VGGT path lives.
+    mllm: the MLLM (`mix3d_core.models.mllm`); its `model_dir` is a local transformers model dir,
+        None = build the (tiny) model in code.
     vggt_trainable: fine-tune VGGT (paper ablation (a)); default frozen and in eval mode.
     geo_corruption: inference-time VGGT corruption (`none`, `zero`, `noise`; ablation (b)).
-    norm_mode: state/action normalisation (`mean_std` or `min_max`, see policy.normalization).
+    norm_mode: state/action normalisation (`mean_std` or `min_max`, see processor.normalization).
     geo_position: position code added to the VGGT tokens before fusion (`none`, or `sincos`:
         fixed 2D sin-cos of patch row / column + a learned view embedding; see
         `mix3d_core.models.token_positions` for why the tiny VGGT needs it and VGGT-1B does not).
@@ -53,10 +59,10 @@ class PolicyConfig:
     fusion_heads: int = 4
     align_weight: float = 0.5
     fusion_layer_index: int | None = None
-    vggt: dict[str, Any] = field(default_factory=lambda: VGGTConfig.tiny().to_dict())
+    vggt: VGGTConfig = field(default_factory=VGGTConfig.tiny)
     vggt_path: str | None = None
     vggt_trainable: bool = False
-    mllm: dict[str, Any] = field(default_factory=lambda: MLLMConfig.tiny().to_dict())
+    mllm: MLLMConfig = field(default_factory=MLLMConfig.tiny)
     camera_names: tuple[str, ...] = DEFAULT_CAMERAS
     image_size: int = 112
     action_names: tuple[str, ...] = DEFAULT_ACTION_NAMES
@@ -69,6 +75,10 @@ class PolicyConfig:
     def __post_init__(self) -> None:
         from mix3d_core.fusion import list_fusions
 
+        for name, cls in (("expert", ActionExpertConfig), ("vggt", VGGTConfig), ("mllm", MLLMConfig)):
+            if not isinstance(getattr(self, name), cls):
+                raise TypeError(f"PolicyConfig.{name} must be a {cls.__name__} (PolicyConfig.from_dict "
+                                f"reads a dict), got {type(getattr(self, name)).__name__}")
         if self.fusion not in list_fusions():
             raise ValueError(f"PolicyConfig.fusion '{self.fusion}' unknown; registered: {list_fusions()}")
         if self.style not in STYLES:
@@ -92,10 +102,7 @@ class PolicyConfig:
             )
         if self.control_dt <= 0:
             raise ValueError(f"PolicyConfig.control_dt must be > 0, got {self.control_dt}")
-        # the backbone configs validate themselves; store their canonical dict form
-        object.__setattr__(self, "vggt", VGGTConfig.from_dict(self.vggt).to_dict())
-        object.__setattr__(self, "mllm", MLLMConfig.from_dict(self.mllm).to_dict())
-        # frozen dataclass: normalise list inputs (e.g. from JSON) to tuples once
+        # frozen dataclass: normalise list inputs to tuples once (hashable, comparable)
         object.__setattr__(self, "camera_names", tuple(self.camera_names))
         object.__setattr__(self, "action_names", tuple(self.action_names))
 
@@ -118,62 +125,64 @@ class PolicyConfig:
     def replace(self, **kw: Any) -> "PolicyConfig":
         return dataclasses.replace(self, **kw)
 
-    def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        d["camera_names"] = list(self.camera_names)
-        d["action_names"] = list(self.action_names)
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "PolicyConfig":
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ValueError(f"PolicyConfig: unknown keys {sorted(unknown)}")
-        d = dict(d)
-        if "expert" in d:
-            d["expert"] = ActionExpertConfig(**d["expert"])
-        for k in ("camera_names", "action_names"):
-            if k in d:
-                d[k] = tuple(d[k])
-        return cls(**d)
-
     # ---- presets ---------------------------------------------------------------------------
     @classmethod
     def tiny(cls, **kw: Any) -> "PolicyConfig":
-        """expert_kw: overrides of ActionExpertConfig.tiny (e.g. horizon, num_layers)."""
-        style = kw.get("style", "groot")
-        expert_kw = {"num_layers": 4 if style == "groot" else 2}
-        expert_kw.update(kw.pop("expert_kw", {}))
-        if kw.get("fusion") == "ae_fusion":
-            expert_kw.setdefault("extra_cross_attn", True)
-        base = dict(
-            expert=ActionExpertConfig.tiny(**expert_kw), vggt=VGGTConfig.tiny().to_dict(),
-            mllm=MLLMConfig.tiny().to_dict(), image_size=224, geo_position="sincos", preset="tiny",
-        )
-        base.update(kw)
-        return cls(**base)
+        """The CPU preset; keyword arguments as `preset`."""
+        return preset("tiny", **kw)
 
     @classmethod
-    def full(cls, mllm_dir: str = "models/Qwen3-VL-4B-Instruct", **kw: Any) -> "PolicyConfig":
+    def full(cls, **kw: Any) -> "PolicyConfig":
         """The paper's setup. GR00T-style: 16 DiT blocks on the last Qwen3-VL-4B layer. pi-style:
         one DiT block per selected MLLM layer (default: the last 16 of Qwen3-VL-4B's 36)."""
-        expert_kw = {"num_layers": 16}
-        expert_kw.update(kw.pop("expert_kw", {}))
-        if kw.get("fusion") == "ae_fusion":
-            expert_kw.setdefault("extra_cross_attn", True)
-        base = dict(
-            expert=ActionExpertConfig.full(**expert_kw), vggt=VGGTConfig.full().to_dict(),
-            mllm=MLLMConfig.full(model_dir=mllm_dir).to_dict(), image_size=518, preset="full",
-        )
-        base.update(kw)
-        return cls(**base)
+        return preset("full", **kw)
 
 
+@dataclass(frozen=True)
+class PresetSpec:
+    """What a policy preset sets besides the field defaults. The expert's depth depends on the
+    style (pi-style: one DiT block per conditioned MLLM layer)."""
+
+    expert: Callable[[], ActionExpertConfig]
+    vggt: Callable[[], VGGTConfig]
+    mllm: Callable[[], MLLMConfig]
+    expert_layers: Mapping[str, int]
+    fields: Mapping[str, Any]
+
+
+PRESET_SPECS = {
+    "tiny": PresetSpec(ActionExpertConfig.tiny, VGGTConfig.tiny, MLLMConfig.tiny, {"groot": 4, "pi": 2},
+                       {"image_size": 224, "geo_position": "sincos"}),
+    "full": PresetSpec(ActionExpertConfig.full, VGGTConfig.full, MLLMConfig.full, {"groot": 16, "pi": 16},
+                       {"image_size": 518}),
+}
 PRESETS = {"tiny": PolicyConfig.tiny, "full": PolicyConfig.full}
 
 
-def preset(name: str, **kw: Any) -> PolicyConfig:
-    if name not in PRESETS:
-        raise KeyError(f"unknown policy preset '{name}'; choose from {sorted(PRESETS)}")
-    return PRESETS[name](**kw)
+def fusion_expert_needs(fusion: str) -> dict[str, Any]:
+    """Expert fields the fusion scheme needs, from what its registered class declares (empty
+    for an unknown name: PolicyConfig then reports the name)."""
+    from mix3d_core.fusion import fusion_scheme
+
+    try:
+        scheme = fusion_scheme(fusion)
+    except KeyError:
+        return {}
+    return {"extra_cross_attn": True} if scheme.uses_extra_context else {}
+
+
+def preset(name: str, *, expert_kw: Mapping[str, Any] | None = None, vggt_kw: Mapping[str, Any] | None = None,
+           mllm_kw: Mapping[str, Any] | None = None, **kw: Any) -> PolicyConfig:
+    """The `name` preset with top-level field overrides `kw` and per-section overrides
+    (`expert_kw`, `vggt_kw`, `mllm_kw`: fields of that sub-config). Section overrides win over
+    what the preset derives from the style and the fusion scheme."""
+    if name not in PRESET_SPECS:
+        raise KeyError(f"unknown policy preset '{name}'; choose from {sorted(PRESET_SPECS)}")
+    spec = PRESET_SPECS[name]
+    style = kw.get("style", "groot")
+    expert = {"num_layers": spec.expert_layers.get(style, spec.expert_layers["groot"]),
+              **fusion_expert_needs(kw.get("fusion", "gated")), **(expert_kw or {})}
+    sections = {"expert": from_dict(ActionExpertConfig, expert, base=spec.expert(), prefix="expert."),
+                "vggt": from_dict(VGGTConfig, vggt_kw or {}, base=spec.vggt(), prefix="vggt."),
+                "mllm": from_dict(MLLMConfig, mllm_kw or {}, base=spec.mllm(), prefix="mllm.")}
+    return PolicyConfig(**{**spec.fields, "preset": name, **sections, **kw})

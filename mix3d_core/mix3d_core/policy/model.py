@@ -1,6 +1,6 @@
 """VLAPolicy: VGGT (frozen) + MLLM + fusion scheme + DiT flow-matching action expert.
 
-The graph splits in three stages so ROS nodes can run them apart (DESIGN.md section 4):
+The graph splits in three stages so ROS nodes can run them apart (docs/architecture.md):
 
     geo  = policy.geometry(images)                     # geometry_node (None if not needed)
     cond = policy.encode(obs, geo=geo)                 # encoder_node: MLLM + fusion, once per obs
@@ -22,9 +22,10 @@ from mix3d_core.models.action_expert import ActionExpert
 from mix3d_core.models.mllm.encoder import MLLMOutput
 from mix3d_core.models.token_positions import GeoPositionCode
 
+from . import checkpoint
 from .backbones import GeometryEncoder, build_mllm
 from .config import PolicyConfig
-from .normalization import Normalizer
+from mix3d_core.processor.normalization import Normalizer
 
 logger = logging.getLogger(__name__)
 
@@ -228,12 +229,8 @@ class VLAPolicy(nn.Module):
 
     # ---- checkpoints ------------------------------------------------------------------------
     def save_pretrained(self, path: str) -> None:
-        from .checkpoint import save_policy
-
-        save_policy(self, path)
+        checkpoint.save_policy(self, path)
 
     @classmethod
     def from_pretrained(cls, path: str, map_location: str | torch.device = "cpu") -> "VLAPolicy":
-        from .checkpoint import load_policy
-
-        return load_policy(path, map_location)
+        return checkpoint.load_policy(cls, path, map_location)

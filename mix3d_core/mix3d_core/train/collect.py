@@ -1,6 +1,6 @@
 """Expert demonstrations -> episode bags, in-process (no ROS graph).
 
-The scripted expert drives `sim_bridge.SimEnv`; every control step writes /clock, the
+The environment's scripted expert (the MuJoCo sim's by default) drives it; every control step writes /clock, the
 observation (cameras, camera_info, joint states) and the expert's action as a one-step chunk
 stamped with that observation, between START/END episode events carrying task, seed and
 success; the final observation (after the last action) is written too, as the robot publishes it. Failed
@@ -8,7 +8,8 @@ expert episodes are kept (success = false in the END event and in ``metadata.yam
 can filter them. The live mode (`mix3d_ros.collect_live`) records the same topics from a real
 graph; both take their episode plan from :func:`plan_episodes`.
 
-sim_bridge is imported lazily: mix3d_core does not depend on it for anything else.
+The environment is found by name (`mix3d_core.envs.load_environment`): this module imports no
+robot package.
 """
 from __future__ import annotations
 
@@ -18,6 +19,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from tqdm import tqdm
+
+from mix3d_core.envs import DEFAULT_ENVIRONMENT, load_environment
 
 logger = logging.getLogger(__name__)
 EPISODE_T0_NS = 1_000_000_000  # bag time of an episode's first observation (sim time 0)
@@ -41,15 +44,13 @@ class EpisodeRecord:
     path: str
 
 
-def all_tasks() -> list[str]:
-    from sim_bridge.tasks import TASKS
-
-    return sorted(TASKS)
+def all_tasks(environment: str = DEFAULT_ENVIRONMENT) -> list[str]:
+    return sorted(load_environment(environment).tasks())
 
 
-def parse_tasks(spec: str) -> list[str]:
-    """``all`` or a comma list of task ids; an unknown id is an error naming it."""
-    known = all_tasks()
+def parse_tasks(spec: str, environment: str = DEFAULT_ENVIRONMENT) -> list[str]:
+    """``all`` or a comma list of task ids of `environment`; an unknown id is an error naming it."""
+    known = all_tasks(environment)
     if spec.strip() == "all":
         return known
     tasks = [t.strip() for t in spec.split(",") if t.strip()]
@@ -70,24 +71,17 @@ def plan_episodes(tasks: list[str], episodes: int, seed: int = 0) -> list[Episod
             for task in tasks for i in range(episodes)]
 
 
-def make_env(image_size: int, max_steps: int | None = None):
-    from sim_bridge.config import SimConfig
-    from sim_bridge.env import SimEnv
-
-    kw = {"image_width": image_size, "image_height": image_size, "render_depth": False}
-    if max_steps:
-        kw["max_steps"] = max_steps
-    return SimEnv(SimConfig(**kw))
+def make_env(image_size: int, max_steps: int | None = None, environment: str = DEFAULT_ENVIRONMENT):
+    """The collection env: RGB only (the bags hold no depth); max_steps None or 0 = its default."""
+    return load_environment(environment).make(image_size=image_size, render_depth=False, max_steps=max_steps or None)
 
 
 def record_episode(env, plan: EpisodePlan, out_dir: Path, writer_cfg=None) -> EpisodeRecord:
-    """One expert rollout written as the bag ``out_dir/<episode_id>``."""
-    from sim_bridge.expert import ScriptedExpert
-
+    """One expert rollout (`env.scripted_expert()`) written as the bag ``out_dir/<episode_id>``."""
     from mix3d_core.data import EpisodeBagWriter
 
     obs = env.reset(plan.task, plan.seed)
-    expert = ScriptedExpert(env)
+    expert = env.scripted_expert()
     expert.reset()
     success, done = False, False
     with EpisodeBagWriter(out_dir, plan.episode_id, writer_cfg) as w:
@@ -128,10 +122,11 @@ def prepare_output(tasks: list[str], episodes: int, out_dir: str | Path, seed: i
 
 
 def collect(tasks: list[str], episodes: int, out_dir: str | Path, *, seed: int = 0,
-            image_size: int = 224, max_steps: int | None = None) -> list[EpisodeRecord]:
+            image_size: int = 224, max_steps: int | None = None,
+            environment: str = DEFAULT_ENVIRONMENT) -> list[EpisodeRecord]:
     """In-process collection: one env reused across episodes (reset re-seeds everything)."""
     out, plans = prepare_output(tasks, episodes, out_dir, seed)
-    env = make_env(image_size, max_steps)
+    env = make_env(image_size, max_steps, environment)
     records: list[EpisodeRecord] = []
     try:
         bar = tqdm(plans, desc="collect", unit="episode")

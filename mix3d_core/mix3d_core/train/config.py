@@ -4,18 +4,26 @@ Precedence (lowest first): the dataclass defaults, the preset file ``configs/tra
 a user file (``--config``), then ``--set key=value`` overrides and the dedicated CLI flags. Every
 layer goes through :func:`apply_overrides`, so an unknown key or a value of the wrong type is an
 error that names the key (and the file it came from) instead of being silently dropped.
+
+``policy`` is a typed PolicyConfig (``--set policy.mllm.model_dir=...``); the layers collect its
+dotted keys and `train.policy_overrides` builds it from the policy preset after the last layer.
+Values convert through the one generic converter (`mix3d_core.dataclass_dict`).
 """
 from __future__ import annotations
 
 import dataclasses
 import difflib
 import json
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import yaml
+
+from mix3d_core.dataclass_dict import ConfigFieldError, DictConfig, convert, field_hints, type_name
+from mix3d_core.policy.config import PolicyConfig
+from mix3d_core.train.policy_overrides import (LEGACY_KEYS, PolicyOverrideError, build_policy_config,
+                                               flatten, legacy_value)
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 PRECISIONS = ("auto", "bf16", "fp32")
@@ -27,15 +35,15 @@ class ConfigError(ValueError):
 
 
 @dataclass(frozen=True)
-class TrainConfig:
+class TrainConfig(DictConfig):
     # what to train
-    preset: str = "tiny"                  # policy preset (mix3d_core.policy)
-    fusion: str = "gated"                 # fusion scheme name (mix3d_core.fusion registry)
+    preset: str = "tiny"                  # training + policy preset (configs/train_<preset>.yaml)
     data: tuple[str, ...] = ()            # episode-bag folders (or single bags); one path or a list,
                                           # so collections recorded apart train together
     out: str = ""                         # checkpoint directory
-    vggt_checkpoint: str = ""             # frozen VGGT weights (e.g. from `mix3d pretrain-geometry`)
-    policy: dict = field(default_factory=dict)  # extra keyword overrides for the policy preset
+    # the policy: fusion scheme (policy.fusion), frozen VGGT weights (policy.vggt_path, e.g. from
+    # `mix3d pretrain-geometry`), backbones (policy.mllm.*, policy.vggt.*), expert (policy.expert.*)
+    policy: PolicyConfig = field(default_factory=PolicyConfig.tiny)
     # optimisation (paper section 5: AdamW, MLLM 1e-5, expert + fusion 1e-4, warm-up + cosine)
     batch_size: int = 8                   # per process; global batch = batch_size x world size
     max_steps: int = 200
@@ -45,7 +53,7 @@ class TrainConfig:
     lr_mllm: float = 1e-5
     lr_expert: float = 1e-4               # action expert + fusion + any other trainable part
     weight_decay: float = 0.01
-    betas: tuple = (0.9, 0.95)
+    betas: tuple[float, float] = (0.9, 0.95)
     eps: float = 1e-8
     warmup_steps: int = 20
     min_lr_ratio: float = 0.1             # cosine decays to this fraction of the peak LR
@@ -73,6 +81,10 @@ class TrainConfig:
     ddp_find_unused: bool = True          # some fusion schemes leave parameters unused per step
 
     def __post_init__(self) -> None:
+        if not isinstance(self.policy, PolicyConfig):
+            raise ConfigError(f"train config: policy must be a PolicyConfig, got {type(self.policy).__name__}")
+        if self.policy.preset not in (self.preset, "custom"):
+            raise ConfigError(f"train config: preset {self.preset!r} with a {self.policy.preset!r} policy")
         positive = ("batch_size", "max_steps", "val_every", "log_every", "save_every")
         for name in positive:
             if getattr(self, name) < 1:
@@ -110,83 +122,49 @@ class TrainConfig:
     def full(cls, **overrides: Any) -> "TrainConfig":
         return load_config("full", overrides=overrides)
 
-    def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        d["betas"] = list(self.betas)
-        d["data"] = list(self.data)
-        return d
+    @property
+    def fusion(self) -> str:
+        """The policy's fusion scheme (it lives in `policy.fusion`)."""
+        return self.policy.fusion
 
 
 def _type_hints() -> dict[str, Any]:
-    return typing.get_type_hints(TrainConfig)
+    return field_hints(TrainConfig)
 
 
 def _coerce(key: str, value: Any, hint: Any, source: str) -> Any:
     """`value` as the field's type, or a ConfigError naming key, value and source."""
-    def bad(expect: str) -> ConfigError:
-        return ConfigError(f"{source}: {key}={value!r} is not a valid {expect}")
-
-    if hint is bool:
-        if isinstance(value, bool):
-            return value
-        if isinstance(value, str) and value.lower() in ("true", "false", "1", "0", "yes", "no"):
-            return value.lower() in ("true", "1", "yes")
-        raise bad("bool")
-    if hint is int:
-        if isinstance(value, bool) or not isinstance(value, (int, float, str)):
-            raise bad("int")
-        try:
-            f = float(value)
-        except ValueError:
-            raise bad("int") from None
-        if f != int(f):
-            raise bad("int")
-        return int(f)
-    if hint is float:
-        if isinstance(value, bool):
-            raise bad("float")
-        try:
-            return float(value)
-        except (TypeError, ValueError):
-            raise bad("float") from None
-    if hint is str:
-        if value is None:
-            return ""
-        if isinstance(value, (dict, list)):
-            raise bad("string")
-        return str(value)
-    if typing.get_args(hint) == (str, ...):  # a list of paths; one path alone is a list of one
-        if value is None or value == "":
-            return ()
-        if isinstance(value, (str, Path)):
-            return (str(value),)
-        if not isinstance(value, (list, tuple)) or not all(isinstance(v, (str, Path)) for v in value):
-            raise bad("path or list of paths")
-        return tuple(str(v) for v in value)
-    if hint is tuple or typing.get_origin(hint) is tuple:
-        if isinstance(value, str):
-            value = yaml.safe_load(value)
-        if not isinstance(value, (list, tuple)) or not all(
-                isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
-            raise bad("list of numbers")
-        return tuple(float(v) for v in value)
-    if hint is dict or typing.get_origin(hint) is dict:
-        if not isinstance(value, dict):
-            raise bad("mapping")
-        return dict(value)
-    raise ConfigError(f"{source}: {key} has an unsupported type {hint}")  # pragma: no cover
+    try:
+        return convert(value, hint, key, lenient=True)
+    except ConfigFieldError:
+        expect = "path or list of paths" if hint == tuple[str, ...] else type_name(hint)
+        raise ConfigError(f"{source}: {key}={value!r} is not a valid {expect}") from None
 
 
 def apply_overrides(base: dict[str, Any], overrides: dict[str, Any], source: str) -> dict[str, Any]:
     """Merge `overrides` into `base` (both plain dicts of TrainConfig fields) with checking.
 
-    ``policy.some_field`` keys go into the free-form ``policy`` mapping (checked by the policy).
+    ``policy`` holds the flat dotted policy keys collected so far (``policy.a.b`` keys, a
+    ``policy:`` mapping of a file, and the pre-typed-policy keys of `policy_overrides.LEGACY_KEYS`);
+    `load_config` turns them into the PolicyConfig after the last layer.
     """
     hints = _type_hints()
     out = dict(base)
     for key, value in overrides.items():
+        policy_kw: dict[str, Any] = {}
         if key.startswith("policy.") and len(key) > len("policy."):
-            out["policy"] = {**out.get("policy", {}), key[len("policy."):]: value}
+            policy_kw = flatten({key[len("policy."):]: value})
+        elif key == "policy":
+            if isinstance(value, PolicyConfig):
+                value = value.to_dict()
+            if not isinstance(value, dict):
+                raise ConfigError(f"{source}: policy={value!r} is not a valid mapping")
+            policy_kw = flatten(value)
+        elif key in LEGACY_KEYS:
+            policy_key, value = legacy_value(key, value)
+            policy_kw = {policy_key: value}
+        if policy_kw:
+            out["policy"] = {**out.get("policy", {}), **policy_kw}
             continue
         if key not in hints:
             close = difflib.get_close_matches(key, list(hints), n=3)
@@ -245,6 +223,10 @@ def load_config(preset: str = "tiny", *, files: list[str | Path] = (),
     for f in files:
         merged = apply_overrides(merged, read_config_file(f), str(f))
     merged = apply_overrides(merged, dict(overrides or {}), overrides_source)
+    try:
+        merged["policy"] = build_policy_config(merged["preset"], merged["policy"])
+    except PolicyOverrideError as exc:
+        raise ConfigError(f"{overrides_source if overrides else 'train config'}: {exc}") from None
     return TrainConfig(**merged)
 
 

@@ -12,13 +12,15 @@ Ground truth follows VGGT's training convention:
 - pose encoding "absT_quaR_FoV": [t (3), quaternion xyzw with w >= 0 (4), fov_h, fov_w].
 
 Object ground truth (for the object-centric head, `object_targets`): MuJoCo's segmentation
-render as one uint8 object label per pixel (`sim_bridge.cameras`: i + 1 = `object_names[i]`,
+render as one uint8 object label per pixel (`SceneRenderer`: i + 1 = `object_names[i]`,
 0 = none; 1 byte a pixel instead of a float mask per object), the world position of every object
 body (NaN for objects parked off the table) and the cameras' world poses, so that object centres
 can be projected into any view and predictions lifted back to world x/y.
 
 Renders are cached as `.npz` (plain arrays, loaded with allow_pickle=False); a cache whose stored
-generation settings differ from the requested ones is re-rendered.
+generation settings differ from the requested ones is re-rendered. Scenes come from an environment
+found by name (`mix3d_core.envs`; one with privileged scene state, `SceneEnvironment`), the
+MuJoCo sim by default.
 """
 from __future__ import annotations
 
@@ -35,6 +37,8 @@ import numpy as np
 import torch
 from torch import Tensor
 from tqdm import tqdm
+
+from mix3d_core.envs import DEFAULT_ENVIRONMENT, load_environment
 
 logger = logging.getLogger(__name__)
 
@@ -56,7 +60,7 @@ class RenderSpec:
     seed_base: int
     img_size: int = 112
     cameras: tuple[str, ...] = ("primary", "wrist")
-    tasks: tuple[str, ...] = ()  # empty = every task in sim_bridge.tasks.TASKS (task_ids index sorted names)
+    tasks: tuple[str, ...] = ()  # empty = every task of the environment (task_ids index sorted names)
     snapshots_per_episode: int = 4
     snapshot_every: int = 4  # expert steps between snapshots of one episode
     action_noise: float = 0.3  # Gaussian noise on the expert's motion, as a fraction of the step limits
@@ -135,44 +139,39 @@ def camera_targets(depth: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray,
     return T_first_cam.astype(np.float32), pose.astype(np.float32), scale
 
 
-def render_set(spec: RenderSpec, progress: bool = True) -> dict[str, np.ndarray]:
-    """Render `spec.num` multi-view samples in the sim (episode e uses sim seed spec.seed_base + e)."""
-    from sim_bridge.cameras import OBJECT_LABELS, CameraRig
-    from sim_bridge.config import SimConfig
-    from sim_bridge.env import SimEnv
-    from sim_bridge.tasks import TASKS
-
-    tasks = spec.tasks or tuple(sorted(TASKS))
-    unknown = [t for t in tasks if t not in TASKS]
+def render_set(spec: RenderSpec, progress: bool = True,
+               environment: str = DEFAULT_ENVIRONMENT) -> dict[str, np.ndarray]:
+    """Render `spec.num` multi-view samples (episode e uses env seed spec.seed_base + e)."""
+    backend = load_environment(environment)
+    known = backend.tasks()
+    tasks = spec.tasks or tuple(sorted(known))
+    unknown = [t for t in tasks if t not in known]
     if unknown:
-        raise ValueError(f"RenderSpec.tasks: unknown tasks {unknown}; choose from {sorted(TASKS)}")
+        raise ValueError(f"RenderSpec.tasks: unknown tasks {unknown}; choose from {sorted(known)}")
     n_steps = spec.snapshot_every * spec.snapshots_per_episode
-    # The env renders nothing (the expert reads only the end-effector pose): a rig of our own renders
-    # RGB, depth and labels at the snapshots alone, not at every expert step (4x fewer renders at
-    # snapshot_every=4; rendering dominates at 224 px). The expert generator is paused at each
-    # yield, so env.data is the snapshot's instant, the one SimEnv would have rendered.
-    cfg = SimConfig(image_width=spec.img_size, image_height=spec.img_size, cameras=spec.cameras,
-                    render=False, terminate_on_success=False, max_steps=n_steps + spec.snapshot_every)
-    env = SimEnv(cfg)
-    rig = CameraRig(env.model, env.index.camera_ids, spec.cameras, spec.img_size, spec.img_size,
-                    depth=True, shadows=cfg.shadows, segmentation=True)
+    # The env renders nothing (the expert reads only the end-effector pose): a renderer of our own
+    # renders RGB, depth and labels at the snapshots alone, not at every expert step (4x fewer
+    # renders at snapshot_every=4; rendering dominates at 224 px). The expert generator is paused
+    # at each yield, so the env is at the snapshot's instant, the one it would have rendered.
+    env = backend.make(image_size=spec.img_size, cameras=spec.cameras, render=False, terminate_on_success=False,
+                       max_steps=n_steps + spec.snapshot_every)
+    rig = env.scene_renderer(spec.cameras, spec.img_size)
+    labels = tuple(env.object_labels)
     out: dict[str, list] = {k: [] for k in ARRAY_KEYS if k != "object_names"}
     bar = tqdm(total=spec.num, desc=f"renders (seeds {spec.seed_base}+)", disable=not progress, unit="scene")
     try:
         shots = expert_snapshots(env, tasks, spec.seed_base, spec.snapshots_per_episode, spec.snapshot_every,
                                  spec.action_noise)
         for _, seed, step, task_index in itertools.islice(shots, spec.num):
-            images, depth = rig.render(env.data)
-            _append(out, images, depth, rig.camera_models(env.data), rig.render_segmentation(env.data), spec,
-                    seed, step, task_index)
-            out["obj_world"].append(np.array([env.object_position(n) if n in env.active_objects
-                                              else np.full(3, np.nan) for n in OBJECT_LABELS], np.float32))
+            images, depth, cameras, seg = rig.render()
+            _append(out, images, depth, cameras, seg, spec, seed, step, task_index)
+            out["obj_world"].append(env.object_positions())  # [O, 3] float32, NaN = parked
             bar.update(1)
     finally:
         bar.close()
         rig.close()
         env.close()
-    return {**{k: np.stack(v) for k, v in out.items()}, "object_names": np.array(OBJECT_LABELS)}
+    return {**{k: np.stack(v) for k, v in out.items()}, "object_names": np.array(labels)}
 
 
 def expert_snapshots(env, tasks: Sequence[str], seed_base: int, per_episode: int, every: int,
@@ -181,16 +180,14 @@ def expert_snapshots(env, tasks: Sequence[str], seed_base: int, per_episode: int
     episode e resets task `tasks[e % len(tasks)]` with sim seed seed_base + e and yields
     `per_episode` observations `every` steps apart, the first at a random step < `every` (so
     snapshot 0 is not always the home pose). The expert's motion gets Gaussian noise of
-    `action_noise` times the env's step limits. `env` must allow per_episode * every + every steps."""
-    from sim_bridge.expert import ScriptedExpert
-
-    cfg = env.cfg
-    noise_scale = np.array([cfg.max_delta_pos] * 3 + [cfg.max_delta_rot] * 3) * action_noise
+    `action_noise` times the env's step limits (`motion_limits`). `env` (a `SceneEnvironment`)
+    must allow per_episode * every + every steps."""
+    noise_scale = np.asarray(env.motion_limits) * action_noise  # [6]
     for e in itertools.count():
         seed, task_index = seed_base + e, e % len(tasks)
         rng = np.random.default_rng(seed)
         obs = env.reset(tasks[task_index], seed)
-        expert = ScriptedExpert(env)
+        expert = env.scripted_expert()
         expert.reset()
         first = int(rng.integers(0, every))
         for step in range(first + every * per_episode):
@@ -221,16 +218,20 @@ def _append(out: dict[str, list], images: dict, depths: dict, cameras: dict, seg
     out["task_ids"].append(np.int64(task_id))
 
 
-def load_or_render(spec: RenderSpec, cache_dir: str | Path, name: str, progress: bool = True) -> dict[str, np.ndarray]:
-    """The render set of `spec`, from `cache_dir/renders-{name}-{key}.npz` or rendered and cached there."""
-    path = Path(cache_dir) / f"renders-{name}-{spec.key()}.npz"
+def load_or_render(spec: RenderSpec, cache_dir: str | Path, name: str, progress: bool = True,
+                   environment: str = DEFAULT_ENVIRONMENT) -> dict[str, np.ndarray]:
+    """The render set of `spec`, from `cache_dir/renders-{name}-{key}.npz` or rendered and cached there.
+    Another environment's renders are cached as `renders-{environment}-{name}-{key}.npz`: the
+    default one keeps the names (and the caches) of runs from before environments had names."""
+    prefix = "renders" if environment == DEFAULT_ENVIRONMENT else f"renders-{environment}"
+    path = Path(cache_dir) / f"{prefix}-{name}-{spec.key()}.npz"
     if path.is_file():
         with np.load(path, allow_pickle=False) as z:
             if "spec_json" in z and str(z["spec_json"]) == spec.to_json() and all(k in z for k in ARRAY_KEYS):
                 logger.info("loaded %d cached renders from %s", spec.num, path)
                 return {k: z[k] for k in ARRAY_KEYS}
         logger.warning("render cache %s does not match the requested settings; re-rendering", path)
-    data = render_set(spec, progress=progress)
+    data = render_set(spec, progress=progress, environment=environment)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.stem + ".partial.npz")
     np.savez_compressed(tmp, spec_json=np.array(spec.to_json()), **data)

@@ -39,6 +39,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from mix3d_core.envs import DEFAULT_ENVIRONMENT
 from mix3d_core.models.vggt import VGGT, VGGTConfig, save_vggt
 
 from .geometry_data import RenderSpec, load_or_render, make_batch
@@ -290,17 +291,18 @@ class GeometryPretrainResult:
     object_head: ObjectHead | None = None  # `out/object_head.safetensors`; None when loss.object == 0
 
 
-def pretrain_geometry(cfg: GeometryPretrainConfig, out: str | Path, progress: bool = True) -> GeometryPretrainResult:
-    """Render (or load cached) scenes, train, evaluate on held-out seeds, write the checkpoint
-    and metrics into `out`."""
+def pretrain_geometry(cfg: GeometryPretrainConfig, out: str | Path, progress: bool = True,
+                      environment: str = DEFAULT_ENVIRONMENT) -> GeometryPretrainResult:
+    """Render (or load cached) scenes of `environment`, train, evaluate on held-out seeds, write the
+    checkpoint and metrics into `out`."""
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise NotADirectoryError(f"pretrain-geometry --out {out} exists and is not a directory")
     out.mkdir(parents=True, exist_ok=True)
     (out / "pretrain_config.json").write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
     t0 = time.perf_counter()
-    train = load_or_render(cfg.render_spec("train"), out, "train", progress)
-    heldout = load_or_render(cfg.render_spec("heldout"), out, "heldout", progress)
+    train = load_or_render(cfg.render_spec("train"), out, "train", progress, environment)
+    heldout = load_or_render(cfg.render_spec("heldout"), out, "heldout", progress, environment)
     render_s = time.perf_counter() - t0
 
     torch.manual_seed(cfg.seed)

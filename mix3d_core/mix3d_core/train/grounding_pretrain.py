@@ -35,6 +35,8 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
+from mix3d_core.envs import DEFAULT_ENVIRONMENT, load_environment
+
 from .geometry_pretrain import lr_factor
 
 logger = logging.getLogger(__name__)
@@ -93,22 +95,20 @@ class GroundingPretrainConfig:
         return d
 
 
-def render_scenes(cfg: GroundingPretrainConfig, num: int, seed_base: int, progress: bool = True) -> dict:
-    """`num` scene instants: images uint8 [N, V, h, w, 3] (resized exactly as the policy's inputs),
-    task index [N], labels float32 [N, 4] = world (x, y) of the source object and of the target,
-    state float32 [N, d_s] = the arm's joint positions at that instant (the policy's state input)."""
-    from sim_bridge.config import SimConfig
-    from sim_bridge.env import SimEnv
-    from sim_bridge.tasks import TASKS
-
-    from mix3d_core.obs import resize_rgb
+def render_scenes(cfg: GroundingPretrainConfig, num: int, seed_base: int, progress: bool = True,
+                  environment: str = DEFAULT_ENVIRONMENT) -> dict:
+    """`num` scene instants of `environment` (a `SceneEnvironment`): images uint8 [N, V, h, w, 3]
+    (resized exactly as the policy's inputs), task index [N], labels float32 [N, 4] = world (x, y)
+    of the source object and of the target, state float32 [N, d_s] = the arm's joint positions at
+    that instant (the policy's state input)."""
+    from mix3d_core.processor.image import resize_rgb
 
     from .geometry_data import expert_snapshots
 
-    tasks = sorted(TASKS)
-    sim_cfg = SimConfig(cameras=cfg.cameras, render_depth=False, terminate_on_success=False,
-                        max_steps=cfg.snapshot_every * (cfg.snapshots_per_episode + 1))
-    env = SimEnv(sim_cfg)
+    backend = load_environment(environment)
+    tasks = sorted(backend.tasks())
+    env = backend.make(cameras=cfg.cameras, render_depth=False, terminate_on_success=False,
+                       max_steps=cfg.snapshot_every * (cfg.snapshots_per_episode + 1))
     images, task_ids, labels, states = [], [], [], []
     bar = tqdm(total=num, desc=f"scenes (seeds {seed_base}+)", disable=not progress, unit="scene")
     try:
@@ -116,9 +116,8 @@ def render_scenes(cfg: GroundingPretrainConfig, num: int, seed_base: int, progre
                                  cfg.action_noise)
         for obs, _seed, _step, ti in itertools.islice(shots, num):
             images.append(np.stack([resize_rgb(obs.images[c], cfg.image_size) for c in cfg.cameras]))
-            task = env.task
-            labels.append(np.concatenate([env.object_position(task.source)[:2],
-                                          env.object_position(task.target)[:2]]).astype(np.float32))
+            source, target = env.task_objects()
+            labels.append(np.concatenate([source[:2], target[:2]]).astype(np.float32))
             task_ids.append(ti)
             states.append(np.asarray(obs.joint_positions, np.float32))
             bar.update(1)
@@ -130,26 +129,25 @@ def render_scenes(cfg: GroundingPretrainConfig, num: int, seed_base: int, progre
 
 
 def _render_chunk(args: tuple) -> dict:
-    cfg, num, seed_base = args
-    return render_scenes(cfg, num, seed_base, progress=False)
+    cfg, num, seed_base, environment = args
+    return render_scenes(cfg, num, seed_base, progress=False, environment=environment)
 
 
 def render_scenes_parallel(cfg: GroundingPretrainConfig, num: int, seed_base: int, workers: int,
-                           progress: bool = True) -> dict:
+                           progress: bool = True, environment: str = DEFAULT_ENVIRONMENT) -> dict:
     """`render_scenes` split over `workers` spawned processes; the same scenes in the same order.
     Episode e of the stream is seed seed_base + e, task e % len(tasks), independent of the rest, so
     a chunk that starts at an episode index divisible by the task count, with its seed base moved by
     that index, continues the stream exactly."""
-    from sim_bridge.tasks import TASKS
-
-    per_block = cfg.snapshots_per_episode * len(TASKS)      # scenes in one round of the tasks
+    n_tasks = len(load_environment(environment).tasks())
+    per_block = cfg.snapshots_per_episode * n_tasks      # scenes in one round of the tasks
     blocks = -(-num // per_block)
     workers = max(1, min(int(workers), blocks))
     if workers == 1:
-        return render_scenes(cfg, num, seed_base, progress)
+        return render_scenes(cfg, num, seed_base, progress, environment)
     # chunks of a few rounds each (not one per worker), so the progress bar moves
     step = max(1, min(8, blocks // workers))
-    chunks = [(cfg, min(step * per_block, num - b * per_block), seed_base + b * len(TASKS))
+    chunks = [(cfg, min(step * per_block, num - b * per_block), seed_base + b * n_tasks, environment)
               for b in range(0, blocks, step)]
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
@@ -168,18 +166,20 @@ def render_scenes_parallel(cfg: GroundingPretrainConfig, num: int, seed_base: in
 
 
 def load_or_render(cfg: GroundingPretrainConfig, out: Path, split: str, progress: bool = True,
-                   workers: int = 1) -> dict:
+                   workers: int = 1, environment: str = DEFAULT_ENVIRONMENT) -> dict:
     num = cfg.scenes if split == "train" else cfg.heldout
     base = cfg.seed_base + (0 if split == "train" else _HELDOUT_OFFSET)
+    # the default environment is left out of the key, so caches from before environments had names stay valid
+    named = {} if environment == DEFAULT_ENVIRONMENT else {"env": environment}
     spec = json.dumps({"v": _CACHE_VERSION, "num": num, "base": base, "size": cfg.image_size,
                        "cams": list(cfg.cameras), "snap": [cfg.snapshots_per_episode, cfg.snapshot_every],
-                       "noise": cfg.action_noise}, sort_keys=True)
+                       "noise": cfg.action_noise, **named}, sort_keys=True)
     path = out / f"scenes-{split}-{hashlib.sha1(spec.encode()).hexdigest()[:12]}.npz"
     if path.is_file():
         with np.load(path, allow_pickle=False) as z:
             logger.info("loaded %d cached scenes from %s", num, path)
             return {k: z[k] for k in ("images", "task_ids", "labels")}
-    data = render_scenes_parallel(cfg, num, base, workers, progress)
+    data = render_scenes_parallel(cfg, num, base, workers, progress, environment)
     tmp = path.with_name(path.stem + ".partial.npz")
     np.savez_compressed(tmp, **data)
     tmp.replace(path)
@@ -230,17 +230,17 @@ def heldout_error_cm(mllm, head, data: dict, instructions: list[str], mean: np.n
 
 
 def pretrain_grounding(cfg: GroundingPretrainConfig, out: str | Path, progress: bool = True,
-                       workers: int = 1) -> dict:
+                       workers: int = 1, environment: str = DEFAULT_ENVIRONMENT) -> dict:
     """`workers`: processes that render the scenes (the scenes do not depend on it)."""
     from mix3d_core.models.mllm import MLLMConfig, MLLMEncoder
-    from sim_bridge.tasks import TASKS
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "pretrain_config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
-    instructions = [TASKS[t].instruction for t in sorted(TASKS)]
-    train = load_or_render(cfg, out, "train", progress, workers)
-    held = load_or_render(cfg, out, "heldout", progress, workers)
+    task_text = load_environment(environment).tasks()
+    instructions = [task_text[t] for t in sorted(task_text)]
+    train = load_or_render(cfg, out, "train", progress, workers, environment)
+    held = load_or_render(cfg, out, "heldout", progress, workers, environment)
     mean, std = train["labels"].mean(0), train["labels"].std(0) + 1e-6               # [4]
     target = torch.from_numpy((train["labels"] - mean) / std).float()                 # [N, 4]
     # the same random init a policy built from PolicyConfig.tiny() gets (MLLMConfig.tiny(), seed 0)

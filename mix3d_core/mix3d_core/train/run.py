@@ -17,30 +17,14 @@ logger = logging.getLogger(__name__)
 
 
 def build_policy(cfg: TrainConfig):
-    from mix3d_core.policy import VLAPolicy, preset
+    """The untrained policy of `cfg.policy` (a VGGT path that does not exist is an error here,
+    before any backbone is built)."""
+    from mix3d_core.policy import VLAPolicy
 
-    kw: dict[str, Any] = dict(cfg.policy)
-    kw["fusion"] = cfg.fusion
-    if cfg.vggt_checkpoint:
-        if not Path(cfg.vggt_checkpoint).exists():
-            raise FileNotFoundError(f"vggt_checkpoint {cfg.vggt_checkpoint} does not exist")
-        kw["vggt_path"] = cfg.vggt_checkpoint
-    # "mllm.model_dir" style keys set one field of a nested backbone config (mllm / vggt dicts)
-    nested = {k: kw.pop(k) for k in list(kw) if "." in k}
-    try:
-        pcfg = preset(cfg.preset, **kw)
-        for key, value in nested.items():
-            part, _, field_name = key.partition(".")
-            sub = getattr(pcfg, part, None)
-            if part not in ("mllm", "vggt") or not isinstance(sub, dict) or field_name not in sub:
-                raise ConfigError(f"policy override {key!r}: only mllm.<field> / vggt.<field> of the "
-                                  f"preset's backbone configs can be set this way")
-            pcfg = pcfg.replace(**{part: {**sub, field_name: value}})
-    except ConfigError:
-        raise
-    except (TypeError, ValueError) as exc:  # an unknown policy.<key> override or a bad value
-        raise ConfigError(f"policy overrides {sorted(cfg.policy)}: {exc}") from None
-    return VLAPolicy(pcfg)
+    vggt_path = cfg.policy.vggt_path
+    if vggt_path and not Path(vggt_path).exists():
+        raise FileNotFoundError(f"policy.vggt_path (vggt_checkpoint) {vggt_path} does not exist")
+    return VLAPolicy(cfg.policy)
 
 
 def build_datasets(cfg: TrainConfig, policy_cfg):
@@ -99,8 +83,17 @@ def fit_normalizers(policy, train_ds) -> None:
     policy.fit_normalizers(actions[:, None], states)
 
 
+def _resume_view(saved: dict[str, Any]) -> dict[str, Any]:
+    """The saved trainer config (trainer_state.json) with `fusion` at the top, as configs saved
+    before the typed policy had it (migration: newer ones keep it in policy.fusion)."""
+    policy = saved.get("policy")
+    if isinstance(policy, dict) and "fusion" in policy:
+        return {**saved, "fusion": policy["fusion"]}
+    return saved
+
+
 def _check_resume_compatible(cfg: TrainConfig, info: dict[str, Any], ckpt: Path) -> None:
-    old = info.get("config", {})
+    old = _resume_view(info.get("config", {}))
     for key in ("preset", "fusion", "batch_size", "lr_mllm", "lr_expert", "warmup_steps"):
         if key in old and old[key] != getattr(cfg, key):
             logger.warning("resuming %s with %s=%r (checkpoint was trained with %r)",

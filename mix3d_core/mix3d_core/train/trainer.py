@@ -24,6 +24,7 @@ from tqdm import tqdm
 
 from mix3d_core.train import distributed as D
 from mix3d_core.train import state as S
+from mix3d_core.policy.checkpoint import write_training_info
 from mix3d_core.train.config import TrainConfig, save_config
 from mix3d_core.train.optim import build_optimizer, build_scheduler, group_lrs
 
@@ -140,7 +141,7 @@ class Trainer:
                 "step": self.step, "history": self.history, "val_history": self.val_history,
                 "config": self.cfg.to_dict(), "world_size": self.dist.world_size})
             save_config(self.cfg, tmp / "train_config.yaml")
-            (tmp / "training.json").write_text(json.dumps({**self.provenance, "step": self.step}, indent=2))
+            write_training_info(tmp, {**self.provenance, "step": self.step})
             with (tmp / "metrics.jsonl").open("w") as f:
                 for row in self.history + self.val_history:
                     f.write(json.dumps(row) + "\n")

@@ -16,15 +16,18 @@ from mcap_ros2.reader import read_ros2_messages
 from rosbags.highlevel import AnyReader
 
 from mix3d_core.data import BagError, BagReader, BagWriterConfig
-from mix3d_core.data import messages as M
+from mix3d_core import contract
 from mix3d_core.data import synthetic
-from mix3d_core.data.typestore import EPISODE_EVENT_MSG, mix3d_typestore
+from mix3d_core.contract import BUNDLED_MSGS, MIX3D_MSGS, mix3d_typestore
 
 REPO = Path(__file__).resolve().parents[3]
 
 
-def test_bundled_episode_event_matches_msg_package():
-    assert EPISODE_EVENT_MSG == (REPO / "ros2_ws/src/mix3d_msgs/msg/EpisodeEvent.msg").read_text()
+def test_bundled_msgs_match_msg_package():
+    assert tuple(BUNDLED_MSGS) == MIX3D_MSGS  # registered in this (dependency) order
+    for typename, text in BUNDLED_MSGS.items():
+        name = typename.rsplit("/", 1)[1]
+        assert text == (REPO / f"ros2_ws/src/mix3d_msgs/msg/{name}.msg").read_text(), typename
 
 
 def test_anyreader_and_mcap_ros2_agree(tmp_path):
@@ -33,26 +36,26 @@ def test_anyreader_and_mcap_ros2_agree(tmp_path):
     with AnyReader([bag], default_typestore=mix3d_typestore()) as r:
         counts = {t: i.msgcount for t, i in r.topics.items()}
         imgs_a = [(c.topic, bytes(r.deserialize(d, c.msgtype).data))
-                  for c, _, d in r.messages() if c.msgtype == M.IMAGE]
+                  for c, _, d in r.messages() if c.msgtype == contract.IMAGE]
     mcap_file = next(bag.glob("*.mcap"))
     counts_b: dict[str, int] = {}
     imgs_b = []
     for m in read_ros2_messages(str(mcap_file)):
         counts_b[m.channel.topic] = counts_b.get(m.channel.topic, 0) + 1
-        if m.schema.name == M.IMAGE:
+        if m.schema.name == contract.IMAGE:
             imgs_b.append((m.channel.topic, bytes(m.ros_msg.data)))
     assert counts == counts_b
-    assert counts[M.image_topic("primary")] == 5 and counts[M.ACTION_TOPIC] == 5
-    assert counts[M.EPISODE_TOPIC] == 2 and counts[M.JOINT_STATES_TOPIC] == 5
+    assert counts[contract.image_topic("primary")] == 5 and counts[contract.ACTION_TOPIC] == 5
+    assert counts[contract.EPISODE_TOPIC] == 2 and counts[contract.JOINT_STATES_TOPIC] == 5
     assert sorted(imgs_a) == sorted(imgs_b)
     expected = synthetic.frame(3, 1, (24, 32)).tobytes()
-    assert (M.image_topic("wrist"), expected) in imgs_a
+    assert (contract.image_topic("wrist"), expected) in imgs_a
     with BagReader(bag) as r:
         assert r.complete
         ep = r.episode()
         assert (ep.episode_id, ep.task, ep.seed, ep.success, ep.steps) == ("ep0", "pick_cube", 7, True, 5)
         assert r.custom_data["mix3d.success"] == "true"
-        acts = [M.action_chunk_to_array(r.decode(m))[0] for m in r.messages([M.ACTION_TOPIC])]
+        acts = [contract.action_chunk_to_array(r.decode(m))[0] for m in r.messages([contract.ACTION_TOPIC])]
         np.testing.assert_allclose(acts, [synthetic.action(s) for s in range(5)])
 
 
@@ -66,9 +69,9 @@ def test_truncated_copy_reads_up_to_last_chunk(tmp_path, caplog):
     with caplog.at_level(logging.WARNING):
         with BagReader(cut) as r:
             assert not r.complete
-            n = r.topics[M.image_topic("primary")][1]
+            n = r.topics[contract.image_topic("primary")][1]
             assert 1 <= n < 10
-            first = next(r.messages([M.image_topic("primary")]))
+            first = next(r.messages([contract.image_topic("primary")]))
             assert bytes(r.decode(first).data) == synthetic.frame(0, 0, (32, 32)).tobytes()
     assert "incomplete bag" in caplog.text
 
@@ -103,7 +106,7 @@ def test_sigkill_writer_midepisode(tmp_path):
     bag = tmp_path / "ep"
     assert not (bag / "metadata.yaml").exists()
     with BagReader(bag) as r:
-        n = r.topics[M.ACTION_TOPIC][1]
+        n = r.topics[contract.ACTION_TOPIC][1]
         # chunks are flushed every 50 ms (~5 steps of 10 ms): only the chunk in progress is lost
         assert 30 <= n <= last + 1 and last + 1 - n <= 10, (n, last)
         assert r.episode().task == "t" and r.episode().success is None

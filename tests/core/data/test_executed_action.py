@@ -8,12 +8,12 @@ import numpy as np
 import yaml
 
 from mix3d_core.data import BagDataset, DatasetConfig, synthetic
-from mix3d_core.data import messages as M
+from mix3d_core import contract
 from mix3d_core.data.bag_writer import EpisodeBagWriter
 from mix3d_core.data.episode_index import INDEX_VERSION, build_index
 
 HW = (16, 16)
-DT_NS = int(M.CONTROL_DT * 1e9)
+DT_NS = int(contract.CONTROL_DT * 1e9)
 
 
 def _plan(s: int) -> np.ndarray:
@@ -47,7 +47,7 @@ def _live_bag(root, executed: bool, holds: int = 1):
 
 def test_actions_are_the_executed_ones(tmp_path):
     bag, applied = _live_bag(tmp_path, executed=True)
-    idx = build_index(bag, M.DEFAULT_CAMERAS, 0, cache=False)
+    idx = build_index(bag, contract.DEFAULT_CAMERAS, 0, cache=False)
     assert idx.stamps.tolist() == sorted(applied)  # the held tick is not a step
     np.testing.assert_allclose(idx.actions, np.stack([applied[t] for t in sorted(applied)]), atol=1e-6)
     np.testing.assert_allclose(idx.state[0], synthetic.state(1), atol=1e-6)  # aligned with its observation
@@ -56,7 +56,7 @@ def test_actions_are_the_executed_ones(tmp_path):
 def test_old_live_bag_warns_and_uses_chunk_points(tmp_path, caplog):
     bag, _ = _live_bag(tmp_path, executed=False)
     with caplog.at_level(logging.WARNING, logger="mix3d_core.data.episode_index"):
-        idx = build_index(bag, M.DEFAULT_CAMERAS, 0, cache=False)
+        idx = build_index(bag, contract.DEFAULT_CAMERAS, 0, cache=False)
     assert "executed_action" in caplog.text and "may differ" in caplog.text
     assert idx.stamps.tolist() == [int(1e9) + s * DT_NS for s in (1, 3, 5, 7)]
     np.testing.assert_allclose(idx.actions[1], _plan(3)[0], atol=1e-6)
@@ -67,12 +67,12 @@ def test_collect_bags_index_as_before(tmp_path, caplog):
     per-bag index cache keeps its version (the existing caches stay valid)."""
     bag = synthetic.write_episode(tmp_path, "ep", steps=5, hw=HW)
     with caplog.at_level(logging.WARNING):
-        idx = build_index(bag, M.DEFAULT_CAMERAS, 0, cache=True)
+        idx = build_index(bag, contract.DEFAULT_CAMERAS, 0, cache=True)
     assert not caplog.records
     assert INDEX_VERSION == 2
     assert idx.stamps.tolist() == [int(1e9) + s * DT_NS for s in range(5)]
     np.testing.assert_allclose(idx.actions, np.stack([synthetic.action(s) for s in range(5)]), atol=1e-6)
-    np.testing.assert_allclose(build_index(bag, M.DEFAULT_CAMERAS, 0).actions, idx.actions)
+    np.testing.assert_allclose(build_index(bag, contract.DEFAULT_CAMERAS, 0).actions, idx.actions)
 
 
 def test_dataset_and_export_take_executed_actions(tmp_path):

@@ -44,3 +44,26 @@ def test_invalid_json_is_one_clear_error(tmp_path):
     (tmp_path / CONFIG_FILE).write_text('{"format": "mix3d-policy", ')
     with pytest.raises(ValueError, match="is not valid JSON"):
         load_config(tmp_path)
+
+
+REPO = __import__("pathlib").Path(__file__).resolve().parents[3]
+
+
+@pytest.mark.parametrize("name", ["mix3d_tiny_gated", "mix3d_tiny_none"])
+def test_shipped_checkpoint_configs_load_into_the_typed_tree(name):
+    from mix3d_core.models.mllm import MLLMConfig
+    from mix3d_core.models.vggt import VGGTConfig
+    from mix3d_core.policy import training_data_seeds
+
+    root = REPO / "checkpoints" / name
+    cfg = load_config(root)
+    assert isinstance(cfg.vggt, VGGTConfig) and isinstance(cfg.mllm, MLLMConfig)
+    assert cfg.fusion == name.rsplit("_", 1)[1]
+    raw = json.loads((root / CONFIG_FILE).read_text())
+    saved = {k: v for k, v in raw.items() if k not in ("format", "version")}
+    # the file reads into the tree and writes back as the same JSON (plus fields added since,
+    # at the defaults that keep old checkpoints' behaviour)
+    again = json.loads(json.dumps(cfg.to_dict()))
+    assert {k: again[k] for k in saved} == saved
+    assert set(again) - set(saved) <= {"geo_position"} and cfg.geo_position == "none"
+    assert len(training_data_seeds(root)) > 0  # the one training.json reader

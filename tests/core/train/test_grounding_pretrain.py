@@ -10,7 +10,7 @@ import torch
 
 from mix3d_core.cli.main import main as mix3d
 from mix3d_core.models.mllm import MLLMConfig
-from mix3d_core.train.config import ConfigError, TrainConfig
+from mix3d_core.train.config import ConfigError, load_config
 from mix3d_core.train.grounding_pretrain import GroundingPretrainConfig, render_scenes, render_scenes_parallel
 from mix3d_core.train.run import build_policy
 
@@ -55,13 +55,13 @@ def test_grounding_learns_object_positions(grounded):
 def test_grounded_mllm_becomes_the_policys_mllm(grounded):
     from mix3d_core.models.mllm import MLLMEncoder
 
-    cfg = TrainConfig(preset="tiny", fusion="none", policy={"mllm.model_dir": str(grounded)})
+    cfg = load_config("tiny", overrides={"policy.fusion": "none", "policy.mllm.model_dir": str(grounded)})
     policy = build_policy(cfg)
     saved = MLLMEncoder.from_pretrained(grounded)
     for (name, a), (_, b) in zip(policy.mllm.model.state_dict().items(), saved.model.state_dict().items()):
         assert torch.equal(a, b), name
-    with pytest.raises(ConfigError, match="mllm.<field>"):
-        build_policy(TrainConfig(preset="tiny", fusion="none", policy={"mllm.no_such_field": 1}))
+    with pytest.raises(ConfigError, match="policy.mllm.no_such_field"):
+        load_config("tiny", overrides={"policy.fusion": "none", "policy.mllm.no_such_field": 1})
 
 
 def test_rendering_in_several_processes_gives_the_same_scenes():
@@ -84,7 +84,7 @@ def test_mllm_view_size_gives_a_finer_token_grid_that_the_policy_keeps(tmp_path)
     imgs = torch.rand(1, 2, 3, 112, 112)                                      # [B, V, 3, h, w]
     default = MLLMEncoder.from_config(MLLMConfig.tiny())
     n_default = int(default.encode(imgs, ["pick"]).mask.sum())
-    policy = build_policy(TrainConfig(preset="tiny", fusion="none", policy={"mllm.model_dir": str(out)}))
+    policy = build_policy(load_config("tiny", overrides={"policy.fusion": "none", "policy.mllm.model_dir": str(out)}))
     # two views: 7x7 instead of 4x4 merged tokens each
     assert int(policy.mllm.encode(imgs, ["pick"]).mask.sum()) - n_default == 2 * (49 - 16)
     policy.save_pretrained(str(tmp_path / "ckpt"))  # the checkpoint's own MLLM copy resizes the same way

@@ -8,7 +8,7 @@ import pytest
 import yaml
 
 from mix3d_core.cli.main import main as mix3d
-from mix3d_core.data import messages as M
+from mix3d_core import contract
 
 pytest.importorskip("sim_bridge.sim_node")
 pytest.importorskip("mix3d_ros.recorder_node")
@@ -34,8 +34,8 @@ def test_live_and_in_process_record_the_same_episodes(tmp_path):
         (lc, lmeta), (ic, imeta) = _topics(live / eid), _topics(inproc / eid)
         # the live robot side (sim_node) also records what it executed; in-process collection
         # records its one-step chunks only (they are the executed actions)
-        assert set(lc) - {M.EXECUTED_ACTION_TOPIC} == set(ic), f"{eid}: topics differ"
-        assert lc[M.EXECUTED_ACTION_TOPIC] == int(lmeta["mix3d.steps"]), f"{eid}: one executed action per step"
+        assert set(lc) - {contract.EXECUTED_ACTION_TOPIC} == set(ic), f"{eid}: topics differ"
+        assert lc[contract.EXECUTED_ACTION_TOPIC] == int(lmeta["mix3d.steps"]), f"{eid}: one executed action per step"
         for topic in ("/camera/primary/image_raw", "/camera/wrist/image_raw", "/joint_states",
                       "/mix3d/action_chunk", "/clock", "/mix3d/episode"):
             assert lc[topic] == ic[topic], f"{eid}: {topic} has {lc[topic]} live vs {ic[topic]} in-process"

@@ -23,7 +23,8 @@ def test_layers_files_then_overrides(tmp_path):
     cfg = load_config("tiny", files=[y, j], overrides=parse_set(
         ["max_steps=7", "betas=[0.8, 0.9]", "policy.sparse_k=1", "precision=fp32"]))
     assert (cfg.batch_size, cfg.lr_expert, cfg.max_steps, cfg.betas) == (5, 2e-4, 7, (0.8, 0.9))
-    assert cfg.policy == {"style": "pi", "sparse_k": 1} and cfg.precision == "fp32"
+    assert (cfg.policy.style, cfg.policy.sparse_k, cfg.precision) == ("pi", 1, "fp32")
+    assert cfg.policy.expert.num_layers == 2  # the preset derives the pi-style depth from the style
 
 
 @pytest.mark.parametrize("item, needle", [
@@ -76,3 +77,33 @@ def test_data_is_one_path_or_several(tmp_path, capsys):
     assert load_config("tiny", files=[tmp_path / "saved.yaml"]).data == ("a", "b")
     assert mix3d(["train", "--print-config", "--data", "runs/a", "runs/b"]) == 0
     assert "data:\n- runs/a\n- runs/b\n" in capsys.readouterr().out
+
+
+def test_policy_is_typed_and_set_by_dotted_keys():
+    cfg = load_config("tiny", overrides=parse_set(
+        ["policy.mllm.model_dir=runs/mllm_v2", "precision=bf16", "freeze_mllm=true", "policy.expert.horizon=8"]))
+    assert (cfg.policy.mllm.model_dir, cfg.precision, cfg.freeze_mllm) == ("runs/mllm_v2", "bf16", True)
+    assert cfg.policy.expert.horizon == 8 and cfg.fusion == cfg.policy.fusion == "gated"
+    # a scheme's needs are data: ae_fusion's class declares its extra context, no name check
+    assert load_config("tiny", overrides={"policy.fusion": "ae_fusion"}).policy.expert.extra_cross_attn
+    for item, needle in (("policy.mllm.model_dri=x", "did you mean policy.mllm.model_dir"),
+                         ("policy.expert.horizon=abc", '"policy.expert.horizon": expected int'),
+                         ("policy.stlye=pi", "did you mean policy.style"),
+                         ("policy.fusion=nope", "fusion 'nope' unknown")):
+        with pytest.raises(ConfigError, match=needle.replace(".", r"\.")):
+            load_config("tiny", overrides=parse_set([item]))
+
+
+def test_train_configs_saved_before_the_typed_policy_still_load(tmp_path):
+    # a train_config.yaml as the trainer wrote it with a dict policy (runs/train_v2.sh's runs)
+    old = tmp_path / "train_config.yaml"
+    vggt = tmp_path / "vggt"
+    old.write_text(f"preset: tiny\nfusion: none\nvggt_checkpoint: {vggt}\npolicy:\n  mllm.model_dir: runs/m\n"
+                   "  expert_kw: {horizon: 8}\nprecision: bf16\nfreeze_mllm: true\n")
+    cfg = load_config("tiny", files=[old])
+    assert (cfg.policy.fusion, cfg.policy.vggt_path, cfg.policy.mllm.model_dir) == ("none", str(vggt), "runs/m")
+    assert cfg.policy.expert.horizon == 8 and cfg.precision == "bf16"
+    # and what the trainer writes now reads back as the same config
+    from mix3d_core.train.config import save_config
+    save_config(cfg, tmp_path / "new.yaml")
+    assert load_config("tiny", files=[tmp_path / "new.yaml"]) == cfg

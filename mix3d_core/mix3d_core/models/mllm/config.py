@@ -8,16 +8,17 @@ Two sources of a model:
 """
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
+
+from mix3d_core.dataclass_dict import DictConfig
 
 ARCHS = ("qwen3_vl", "qwen2_5_vl")
 DTYPES = ("float32", "bfloat16", "float16")
 
 
 @dataclass(frozen=True)
-class MLLMConfig:
+class MLLMConfig(DictConfig):
     """arch:             "qwen3_vl" (default) or "qwen2_5_vl"; for a `model_dir` the loaded
                          config.model_type decides and this is checked against it.
     model_dir:        local HF directory, or None for a random model built from the dims below.
@@ -150,18 +151,6 @@ class MLLMConfig:
             min_pixels=64 * 64, max_pixels=256 * 256, dtype="bfloat16",
         )
         return cls(**{**base, **overrides})
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "MLLMConfig":
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ValueError(f"MLLMConfig: unknown keys {sorted(unknown)}")
-        tuples = {"mrope_section", "deepstack_visual_indexes", "image_mean", "image_std", "tokenizer_corpus"}
-        return cls(**{k: tuple(v) if k in tuples and v is not None else v for k, v in d.items()})
 
     def hf_config(self, vocab_size: int, token_ids: dict[str, int]) -> Any:
         """The transformers config of a model built in code. `token_ids` maps the chat special

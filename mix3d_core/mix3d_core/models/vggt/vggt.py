@@ -5,11 +5,12 @@ official facebook/VGGT-1B checkpoint minus `track_head.*`.
 """
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any
 
 from torch import Tensor, nn
+
+from mix3d_core.dataclass_dict import DictConfig
 
 from .aggregator import PATCH_EMBEDS, Aggregator
 from .camera_head import CameraHead
@@ -18,7 +19,9 @@ from .dpt_head import DPTHead
 
 
 @dataclass(frozen=True)
-class VGGTConfig:
+class VGGTConfig(DictConfig):
+    """`to_dict` / `from_dict(d, base=...)` come from `DictConfig` (the field defaults are VGGT-1B)."""
+
     # Aggregator (official argument names)
     img_size: int = 518
     patch_size: int = 14
@@ -137,18 +140,6 @@ class VGGTConfig:
             rope_freq=self.rope_freq,
             init_values=self.init_values,
         )
-
-    def to_dict(self) -> dict[str, Any]:
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
-
-    @classmethod
-    def from_dict(cls, data: Mapping[str, Any], base: "VGGTConfig | None" = None) -> "VGGTConfig":
-        """Fields in `data` override `base` (default: full). Unknown keys are an error naming them."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - names)
-        if unknown:
-            raise ValueError(f"VGGTConfig: unknown keys {unknown}")
-        return dataclasses.replace(base or cls.full(), **dict(data))
 
 
 class VGGT(nn.Module):
