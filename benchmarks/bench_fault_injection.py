@@ -34,10 +34,10 @@ from pathlib import Path
 import numpy as np
 
 from fault_cases import INSTRUCTION, cases, kill_evidence
-from mix3d_ros import transport as tr
-from mix3d_ros.cpu_budget import thread_env
-from mix3d_ros.diagnostics import status_values
-from mix3d_ros.graph_tools import Probe, launcher_children as children, save_tiny_checkpoint
+from mix3d_ros import transport
+from mix3d_ros.graph.cpu_budget import thread_env
+from mix3d_ros.nodes.diagnostics import status_values
+from mix3d_ros.graph.graph_tools import Probe, launcher_children as children, save_tiny_checkpoint, stop_processes
 
 CHUNKS, JOINTS, DIAG, STATS = "/mix3d/action_chunk", "/joint_states", "/diagnostics", "/sim_node/stats"
 INJECTED = "fault_injection"  # frame_id of the chunks the bench publishes itself
@@ -50,16 +50,16 @@ class Bench:
         self.probe, self.up, self.work, self.logs, self.ckpt = probe, up, work, work / "logs", ckpt
         self.nonfinite = 0
         self.kill_stamp_ns = -1
-        probe.listen(tr.TRAJECTORY, CHUNKS, tr.qos_reliable(10), on_msg=self._check_chunk)
-        probe.listen(tr.JOINT_STATE, JOINTS, tr.qos_sensor())
-        probe.listen(tr.DIAGNOSTIC_ARRAY, DIAG, tr.qos_reliable(50))
-        probe.listen(tr.STRING, STATS, tr.qos_reliable(1, latched=True))
-        probe.listen("rosgraph_msgs/msg/Clock", "/clock", tr.qos_reliable(10))
-        self.js_pub = probe.publisher(tr.JOINT_STATE, JOINTS, tr.qos_sensor())
-        self.img_pub = probe.publisher(tr.IMAGE, "/camera/primary/image_raw", tr.qos_sensor())
-        self.wrist_pub = probe.publisher(tr.IMAGE, "/camera/wrist/image_raw", tr.qos_sensor())
-        self.instr_pub = probe.publisher(tr.STRING, "/mix3d/instruction", tr.qos_reliable(10, latched=True))
-        self.chunk_pub = probe.publisher(tr.TRAJECTORY, CHUNKS, tr.qos_reliable(10))
+        probe.listen(transport.TRAJECTORY, CHUNKS, transport.qos_reliable(10), on_msg=self._check_chunk)
+        probe.listen(transport.JOINT_STATE, JOINTS, transport.qos_sensor())
+        probe.listen(transport.DIAGNOSTIC_ARRAY, DIAG, transport.qos_reliable(50))
+        probe.listen(transport.STRING, STATS, transport.qos_reliable(1, latched=True))
+        probe.listen("rosgraph_msgs/msg/Clock", "/clock", transport.qos_reliable(10))
+        self.js_pub = probe.publisher(transport.JOINT_STATE, JOINTS, transport.qos_sensor())
+        self.img_pub = probe.publisher(transport.IMAGE, "/camera/primary/image_raw", transport.qos_sensor())
+        self.wrist_pub = probe.publisher(transport.IMAGE, "/camera/wrist/image_raw", transport.qos_sensor())
+        self.instr_pub = probe.publisher(transport.STRING, "/mix3d/instruction", transport.qos_reliable(10, latched=True))
+        self.chunk_pub = probe.publisher(transport.TRAJECTORY, CHUNKS, transport.qos_reliable(10))
 
     def _check_chunk(self, msg) -> None:
         # the bench's own (deliberately bad) chunks are the fault, not the graph's output
@@ -85,7 +85,7 @@ class Bench:
     def sim_ns(self, offset_s: float = 0.0) -> int:
         """The sim's clock (its stamps are sim time, not wall time) plus ``offset_s``, >= 0."""
         clocks = self.probe.get("/clock")
-        now = tr.stamp_ns(clocks[-1].clock) if clocks else 0
+        now = transport.stamp_ns(clocks[-1].clock) if clocks else 0
         return max(0, now + int(offset_s * S))
 
     def graph_names(self) -> list[str]:
@@ -97,7 +97,7 @@ class Bench:
         def first():
             return next((ts for ts, m in self.probe.timed(CHUNKS)
                          if ts > t and m.header.frame_id != INJECTED
-                         and tr.stamp_ns(m.header.stamp) > min_stamp_ns), None)
+                         and transport.stamp_ns(m.header.stamp) > min_stamp_ns), None)
         ok = self.probe.wait_for(lambda: first() is not None, timeout)
         return first() - t if ok else None
 
@@ -131,7 +131,7 @@ class Bench:
                 names, pos = make(k)
                 vel = np.zeros(0) if velocity is None else velocity
                 # camera_node attaches the newest joint state to observations, whatever its stamp
-                self.js_pub.publish(tr.msg_type(tr.JOINT_STATE)(header=tr.header(stamp()), name=list(names),
+                self.js_pub.publish(transport.msg_type(transport.JOINT_STATE)(header=transport.header(stamp()), name=list(names),
                                                          position=np.asarray(pos, float), velocity=vel,
                                                          effort=np.zeros(0)))
                 k += 1
@@ -154,17 +154,17 @@ class Bench:
             end = time.monotonic() + seconds
             while time.monotonic() < end:
                 t = self.sim_ns()
-                self.img_pub.publish(tr.image_msg(np.zeros((224, 224, 3), np.uint8), t))
-                self.wrist_pub.publish(tr.image_msg(np.zeros((224, 224, 3), np.uint8), t + int(skew_s * S)))
+                self.img_pub.publish(transport.image_msg(np.zeros((224, 224, 3), np.uint8), t))
+                self.wrist_pub.publish(transport.image_msg(np.zeros((224, 224, 3), np.uint8), t + int(skew_s * S)))
                 time.sleep(0.05)
             return time.monotonic()
         return inject
 
     def instruction(self, text):
         def inject(seconds):
-            self.instr_pub.publish(tr.msg_type(tr.STRING)(data=text))
+            self.instr_pub.publish(transport.msg_type(transport.STRING)(data=text))
             time.sleep(seconds)
-            self.instr_pub.publish(tr.msg_type(tr.STRING)(data=INSTRUCTION))
+            self.instr_pub.publish(transport.msg_type(transport.STRING)(data=INSTRUCTION))
             return time.monotonic()
         return inject
 
@@ -174,10 +174,10 @@ class Bench:
         def inject(seconds):
             end, k = time.monotonic() + seconds, 0
             while time.monotonic() < end:
-                self.instr_pub.publish(tr.msg_type(tr.STRING)(data=texts[k % len(texts)]))
+                self.instr_pub.publish(transport.msg_type(transport.STRING)(data=texts[k % len(texts)]))
                 k += 1
                 time.sleep(period)
-            self.instr_pub.publish(tr.msg_type(tr.STRING)(data=INSTRUCTION))
+            self.instr_pub.publish(transport.msg_type(transport.STRING)(data=INSTRUCTION))
             return time.monotonic()
         return inject
 
@@ -225,7 +225,7 @@ class Bench:
         while it runs; it is stopped `seconds` after it has started."""
         def inject(seconds):
             log = open(self.logs / f"extra_{name}.log", "w")
-            proc = subprocess.Popen([sys.executable, "-m", "mix3d_ros.action_node", "--ros-args", "-r",
+            proc = subprocess.Popen([sys.executable, "-m", "mix3d_ros.nodes.action_node", "--ros-args", "-r",
                                      f"__node:={name}", "-p", f"checkpoint:={self.ckpt}", "-p", "threads:=1"],
                                     stdout=log, stderr=subprocess.STDOUT, env={**os.environ, **thread_env(1)})
             text = lambda: (self.logs / f"extra_{name}.log").read_text()  # noqa: E731
@@ -243,7 +243,7 @@ class Bench:
         def inject(seconds):
             pid = children(self.up.pid)[node]
             js = self.probe.get(JOINTS)[-1]
-            q0, self.kill_stamp_ns = np.array(js.position[:6]), tr.stamp_ns(js.header.stamp)
+            q0, self.kill_stamp_ns = np.array(js.position[:6]), transport.stamp_ns(js.header.stamp)
             os.kill(pid, signal.SIGKILL)
             t = time.monotonic()
             self.kill_t_wall = time.time()
@@ -279,7 +279,7 @@ def main(argv=None) -> int:
     work = Path(tempfile.mkdtemp(prefix="bench_faults_"))
     ckpt = args.ckpt or save_tiny_checkpoint(str(work / "ckpt"), seed=2, action_scale=0.02)
     (work / "logs").mkdir()
-    up = subprocess.Popen([sys.executable, "-m", "mix3d_ros.cli_up", "sim_split", "--checkpoint", ckpt,
+    up = subprocess.Popen([sys.executable, "-m", "mix3d_ros.cli.up", "sim_split", "--checkpoint", ckpt,
                            "--set", "sim_node.max_steps=100000", "--log-dir", str(work / "logs")],
                           stdout=open(work / "up.log", "w"), stderr=subprocess.STDOUT, start_new_session=True)
     rows, t0 = [], time.monotonic()
@@ -303,17 +303,12 @@ def main(argv=None) -> int:
                 rows.append(row)
                 time.sleep(3.0)
     finally:
-        if up.poll() is None:
-            os.killpg(up.pid, signal.SIGINT)
-            try:
-                up.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                os.killpg(up.pid, signal.SIGKILL)
+        stop_processes([up], timeout=15)
     report = {"command": " ".join(["python", *sys.argv]), "note": args.note, "profile": "sim_split",
               "checkpoint": str(ckpt), "cores": os.cpu_count(), "load_avg_1m": os.getloadavg()[0],
               "wall_s": round(time.monotonic() - t0, 1), "startup_to_first_chunk_s": round(startup, 2),
               "summary": summarize(rows), "cases": rows,
-              "budget": next((ln.split("INFO mix3d_ros.launcher: ")[-1] for ln in (work / "up.log").read_text().splitlines()
+              "budget": next((ln.split("INFO mix3d_ros.graph.launcher: ")[-1] for ln in (work / "up.log").read_text().splitlines()
                               if "CPU budget" in ln), None)}
     text = json.dumps(report, indent=2)
     print(text)

@@ -4,38 +4,19 @@ Run: OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_fusion_schemes.py [--re
 """
 from __future__ import annotations
 
-import argparse
 import json
-import logging
-import statistics
-import time
 
 import torch
+from cpu_timing import median_ms, parse_cpu_args, tiny_obs
 
 from mix3d_core.fusion import list_fusions
 from mix3d_core.models.utils import count_parameters
 from mix3d_core.policy import PolicyConfig, VLAPolicy
 
 
-def latency_ms(policy: VLAPolicy, obs: dict, noise: torch.Tensor, repeats: int) -> float:
-    policy.sample_actions(obs, noise=noise)
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        policy.sample_actions(obs, noise=noise)
-        times.append(time.perf_counter() - t)
-    return statistics.median(times) * 1000.0
-
-
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--repeats", type=int, default=10)
-    args = ap.parse_args()
-    torch.set_num_threads(args.threads)
-    logging.basicConfig(level=logging.ERROR)
-    obs = {"images": torch.rand(1, 2, 3, 112, 112), "instruction": ["pick up the red cube"],
-           "state": torch.randn(1, 8)}
+    args = parse_cpu_args(__doc__, repeats=10)
+    obs = tiny_obs(PolicyConfig.tiny())
     rows = {}
     for name in ["none"] + [n for n in list_fusions() if n != "none"]:
         torch.manual_seed(0)
@@ -45,7 +26,7 @@ def main() -> None:
         rows[name] = {
             "fusion_trainable_params": count_parameters(policy.fusion, trainable_only=True),
             "policy_trainable_params": count_parameters(policy, trainable_only=True),
-            "sample_actions_ms": latency_ms(policy, obs, noise, args.repeats),
+            "sample_actions_ms": median_ms(lambda: policy.sample_actions(obs, noise=noise), args.repeats),
             "needs_vggt_at_inference": policy.fusion.needs_vggt_at_inference,
         }
     base = rows["none"]

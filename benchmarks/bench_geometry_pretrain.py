@@ -34,7 +34,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import torch
 
-    from mix3d_core.train.geometry_pretrain import GeometryPretrainConfig, pretrain_geometry
+    from mix3d_core.pretrain.geometry import GeometryPretrainConfig, pretrain_geometry
 
     torch.set_num_threads(args.threads)
     cfg = GeometryPretrainConfig.tiny(renders=args.renders, heldout=args.heldout, steps=args.steps,

@@ -21,8 +21,8 @@ import numpy as np
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
-from mix3d_ros import transport as tr  # noqa: E402
-from mix3d_ros.graph_tools import (  # noqa: E402
+from mix3d_ros import transport  # noqa: E402
+from mix3d_ros.graph.graph_tools import (  # noqa: E402
     Probe, fake_observation, node_command, save_tiny_checkpoint, stop_processes)
 
 S = 1_000_000_000
@@ -39,7 +39,7 @@ def direct(ckpt: str, iters: int, threads: int) -> dict:
     import torch
 
     from mix3d_core.policy import VLAPolicy
-    from mix3d_ros import policy_io
+    from mix3d_ros.nodes import policy_io
 
     torch.set_num_threads(threads)
     policy = VLAPolicy.from_pretrained(ckpt).eval()
@@ -47,7 +47,7 @@ def direct(ckpt: str, iters: int, threads: int) -> dict:
     for k in range(iters + 3):
         msg = fake_observation(k * S, seed=k)
         t0 = time.perf_counter()
-        images, names, q = tr.observation_arrays(msg)
+        images, names, q = transport.observation_arrays(msg)
         obs = policy_io.policy_obs(policy, images, names, "pick up the cube", q)
         t1 = time.perf_counter()
         policy.sample_actions(obs, noise=policy_io.noise_for(policy, k * S, 0))
@@ -76,9 +76,9 @@ def graph(exes: list[str], ckpt: str, iters: int, threads: int, log_dir: str, pe
     arrivals: dict[int, float] = {}
     try:
         with Probe("bench_graph_probe") as probe:
-            probe.listen(tr.TRAJECTORY, CHUNKS, tr.qos_reliable(10),
-                         on_msg=lambda m: arrivals.setdefault(tr.stamp_ns(m.header.stamp), time.perf_counter()))
-            pub = probe.publisher(tr.OBSERVATION, "/mix3d/observation", tr.qos_sensor())
+            probe.listen(transport.TRAJECTORY, CHUNKS, transport.qos_reliable(10),
+                         on_msg=lambda m: arrivals.setdefault(transport.stamp_ns(m.header.stamp), time.perf_counter()))
+            pub = probe.publisher(transport.OBSERVATION, "/mix3d/observation", transport.qos_sensor())
             k, deadline = 0, time.monotonic() + 120
             while not arrivals and time.monotonic() < deadline:  # start-up: model loads
                 pub.publish(fake_observation(k * S, seed=k))

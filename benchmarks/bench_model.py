@@ -7,13 +7,10 @@ Run: OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_model.py [--threads 1] 
 """
 from __future__ import annotations
 
-import argparse
 import json
-import logging
-import statistics
-import time
 
 import torch
+from cpu_timing import median_ms, parse_cpu_args, tiny_obs
 
 from mix3d_core.fusion import build_fusion
 from mix3d_core.models.action_expert import ActionExpert
@@ -22,16 +19,6 @@ from mix3d_core.policy import PolicyConfig, VLAPolicy
 from mix3d_core.policy.backbones import GeometryEncoder
 
 QWEN_VOCAB = 151936  # Qwen3-VL tokenizer size (the tiny offline tokenizer is smaller)
-
-
-def timed(fn, repeats: int) -> float:
-    fn()  # warm-up
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times) * 1000.0  # ms
 
 
 class _SpecialIds(dict):
@@ -45,8 +32,7 @@ class _SpecialIds(dict):
 def tiny_latency(repeats: int) -> dict:
     torch.manual_seed(0)
     policy = VLAPolicy(PolicyConfig.tiny(fusion="gated")).eval()
-    obs = {"images": torch.rand(1, 2, 3, 112, 112), "instruction": ["pick up the red cube"],
-           "state": torch.randn(1, 8)}
+    obs = tiny_obs(policy.config)
     c = policy.config.expert
     noise = torch.randn(1, c.horizon, c.action_dim)
     with torch.no_grad():
@@ -56,12 +42,12 @@ def tiny_latency(repeats: int) -> dict:
         s = policy.state_norm.normalize(obs["state"])
         tau = torch.zeros(1)
         ms = {
-            "vggt_ms": timed(lambda: policy.geometry(obs["images"]), repeats),
-            "mllm_ms": timed(lambda: policy.mllm.encode(obs["images"], obs["instruction"]), repeats),
-            "fusion_ms": timed(lambda: policy.fusion.fuse(out, geo), repeats),
-            "dit_step_ms": timed(lambda: policy.expert(noise, tau, s, cond), repeats),
-            "encode_ms": timed(lambda: policy.encode(obs), repeats),
-            "sample_actions_4_steps_ms": timed(lambda: policy.sample_actions(obs, noise=noise, num_steps=4), repeats),
+            "vggt_ms": median_ms(lambda: policy.geometry(obs["images"]), repeats),
+            "mllm_ms": median_ms(lambda: policy.mllm.encode(obs["images"], obs["instruction"]), repeats),
+            "fusion_ms": median_ms(lambda: policy.fusion.fuse(out, geo), repeats),
+            "dit_step_ms": median_ms(lambda: policy.expert(noise, tau, s, cond), repeats),
+            "encode_ms": median_ms(lambda: policy.encode(obs), repeats),
+            "sample_actions_4_steps_ms": median_ms(lambda: policy.sample_actions(obs, noise=noise, num_steps=4), repeats),
         }
     full = ms["sample_actions_4_steps_ms"]
     ms["fusion_over_sample_actions"] = ms["fusion_ms"] / full
@@ -103,12 +89,7 @@ def full_params(style: str) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--repeats", type=int, default=20)
-    args = ap.parse_args()
-    torch.set_num_threads(args.threads)
-    logging.basicConfig(level=logging.ERROR)
+    args = parse_cpu_args(__doc__, repeats=20)
     result = {
         "device": "cpu", "threads": args.threads, "repeats": args.repeats,
         "tiny_latency": tiny_latency(args.repeats),

@@ -59,7 +59,7 @@ def cosine(u: np.ndarray, v: np.ndarray) -> float:
 
 
 def perception_scenes(fit: int, test: int) -> tuple[dict, dict]:
-    from mix3d_core.train.grounding_pretrain import GroundingPretrainConfig, render_scenes
+    from mix3d_core.pretrain.grounding import GroundingPretrainConfig, render_scenes
 
     cfg = GroundingPretrainConfig()
     # seed ranges used by neither the demos, the evaluation plan nor `mix3d pretrain-mllm`
@@ -69,7 +69,7 @@ def perception_scenes(fit: int, test: int) -> tuple[dict, dict]:
 def last_token_features(mllm, scenes: dict, batch: int = 32) -> np.ndarray:
     import torch
 
-    from mix3d_core.train.grounding_pretrain import last_token_state, scene_batch
+    from mix3d_core.pretrain.grounding import last_token_state, scene_batch
     from sim_bridge.tasks import TASKS
 
     instr = [TASKS[t].instruction for t in sorted(TASKS)]

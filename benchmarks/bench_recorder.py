@@ -82,7 +82,7 @@ def _run(out: Path, mode: str, seconds: float, size: int) -> dict:
     from mix3d_core.data.bag_reader import BagReader
 
     env = os.environ | {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "OMP_NUM_THREADS": "1"}
-    rec = subprocess.Popen([sys.executable, "-m", "mix3d_ros.recorder_node", "--ros-args", "-p",
+    rec = subprocess.Popen([sys.executable, "-m", "mix3d_ros.nodes.recorder_node", "--ros-args", "-p",
                             f"out_dir:={out}", "-p", "queue_depth:=200"], env=env,
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:

@@ -100,7 +100,7 @@ def bench_node(seconds: float) -> dict:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
 
-        from sim_bridge.sim_node import SimNode
+        from sim_bridge.ros.sim_node import SimNode
     except ImportError as err:
         return {"node_rtf_error": f"sim_node unavailable: {err}"}
     out = {}

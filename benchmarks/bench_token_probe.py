@@ -13,7 +13,7 @@ put it, next to the error of always guessing the training mean (the baseline of 
   cross-attends: the last conditioning entry, plus AE-Fusion's extra context when there is one).
   Goal (issue 17): <= 1.5 cm for source and target.
 
-Scenes are scripted-expert snapshots (`grounding_pretrain.render_scenes`; the arm, the wrist view
+Scenes are scripted-expert snapshots (`pretrain.grounding.render_scenes`; the arm, the wrist view
 and a held object vary) with seeds far from the demos, the evaluation plan and the stand-in
 pretraining stages; rendered once at the camera's size and cached in `--cache` as npz.
 
@@ -47,7 +47,7 @@ def scene_set(num: int, seed_base: int, cameras: tuple[str, ...], cache: Path | 
     """images uint8 [N, V, S, S, 3] at the camera's own size S, task_ids [N], labels [N, 4], state [N, d_s]."""
     from sim_bridge.config import SimConfig
 
-    from mix3d_core.train.grounding_pretrain import GroundingPretrainConfig, render_scenes_parallel
+    from mix3d_core.pretrain.grounding import GroundingPretrainConfig, render_scenes_parallel
 
     size = SimConfig().image_width  # no resize at render: each consumer resizes to its own size
     cfg = GroundingPretrainConfig(image_size=size, cameras=cameras)

@@ -23,12 +23,12 @@ import numpy as np
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
-from mix3d_ros import transport as tr  # noqa: E402
+from mix3d_ros import transport  # noqa: E402
 
 MODES = tuple(os.environ.get("BENCH_MODES", "fast,plain").split(","))
 PAYLOADS = {
-    "image_150KB": (tr.IMAGE, (224, 224, 3), np.uint8),
-    "tensor_5MB": (tr.TENSOR, (1, 1280, 1024), np.float32),  # [B, N, C]
+    "image_150KB": (transport.IMAGE, (224, 224, 3), np.uint8),
+    "tensor_5MB": (transport.TENSOR, (1, 1280, 1024), np.float32),  # [B, N, C]
 }
 
 
@@ -37,12 +37,12 @@ def _topic(mode: str, payload: str) -> str:
 
 
 def _fast_msg(typename: str, arr: np.ndarray, t_ns: int):
-    return tr.image_msg(arr, t_ns) if typename == tr.IMAGE else tr.tensor_msg(arr, "bench", t_ns)
+    return transport.image_msg(arr, t_ns) if typename == transport.IMAGE else transport.tensor_msg(arr, "bench", t_ns)
 
 
 def _plain_msg(typename: str, arr: np.ndarray, t_ns: int):
-    cls = tr.rclpy_type(typename)
-    if typename == tr.IMAGE:
+    cls = transport.rclpy_type(typename)
+    if typename == transport.IMAGE:
         m = cls(height=arr.shape[0], width=arr.shape[1], encoding="rgb8", step=arr.shape[1] * 3,
                 data=arr.tobytes())
     else:
@@ -57,7 +57,7 @@ def run_sink() -> int:
 
     rclpy.init()
     node = rclpy.create_node("bench_transport_sink")
-    qos = tr.qos_reliable(depth=2)
+    qos = transport.qos_reliable(depth=2)
     ack = node.create_publisher(String, "/bench/ack", qos)
 
     def done(payload: str, mode: str, sent_ns: int, arr: np.ndarray) -> None:
@@ -67,15 +67,15 @@ def run_sink() -> int:
 
     for payload, (typename, shape, dtype) in PAYLOADS.items():
         def on_fast(msg, payload=payload, typename=typename):
-            arr = tr.image_array(msg) if typename == tr.IMAGE else tr.tensor_array(msg)
-            done(payload, "fast", tr.stamp_ns(msg.header.stamp), arr)
+            arr = transport.image_array(msg) if typename == transport.IMAGE else transport.tensor_array(msg)
+            done(payload, "fast", transport.stamp_ns(msg.header.stamp), arr)
 
         def on_plain(msg, payload=payload, typename=typename, dtype=dtype):
             arr = np.frombuffer(msg.data, dtype=np.dtype(dtype))
-            done(payload, "plain", tr.stamp_ns(msg.header.stamp), arr)
+            done(payload, "plain", transport.stamp_ns(msg.header.stamp), arr)
 
-        tr.raw_subscription(node, typename, _topic("fast", payload), on_fast, qos)
-        node.create_subscription(tr.rclpy_type(typename), _topic("plain", payload), on_plain, qos)
+        transport.raw_subscription(node, typename, _topic("fast", payload), on_fast, qos)
+        node.create_subscription(transport.rclpy_type(typename), _topic("plain", payload), on_plain, qos)
     print("ready", flush=True)
     try:
         while rclpy.ok():
@@ -104,13 +104,13 @@ def run_bench(iters: int, warmup: int = 3) -> dict:
         assert sink.stdout is not None and sink.stdout.readline().strip() == "ready"
         rclpy.init()
         node = rclpy.create_node("bench_transport_source")
-        qos = tr.qos_reliable(depth=2)
+        qos = transport.qos_reliable(depth=2)
         acks: list[dict] = []
         node.create_subscription(String, "/bench/ack", lambda m: acks.append(json.loads(m.data)), qos)
         pubs = {}
         for payload, (typename, _, _) in PAYLOADS.items():
-            pubs["fast", payload] = tr.RawPublisher(node, typename, _topic("fast", payload), qos)
-            pubs["plain", payload] = node.create_publisher(tr.rclpy_type(typename), _topic("plain", payload), qos)
+            pubs["fast", payload] = transport.RawPublisher(node, typename, _topic("fast", payload), qos)
+            pubs["plain", payload] = node.create_publisher(transport.rclpy_type(typename), _topic("plain", payload), qos)
         deadline = time.monotonic() + 20
         while time.monotonic() < deadline and not all(p.get_subscription_count() for p in pubs.values()):
             rclpy.spin_once(node, timeout_sec=0.05)
@@ -127,9 +127,9 @@ def run_bench(iters: int, warmup: int = 3) -> dict:
             local = []
             for _ in range(iters + warmup):
                 t0 = time.monotonic_ns()
-                raw = tr.serialize(_fast_msg(typename, arr, t0), typename)
-                m = tr.deserialize(raw, typename)
-                _ = tr.image_array(m) if typename == tr.IMAGE else tr.tensor_array(m)
+                raw = transport.serialize(_fast_msg(typename, arr, t0), typename)
+                m = transport.deserialize(raw, typename)
+                _ = transport.image_array(m) if typename == transport.IMAGE else transport.tensor_array(m)
                 local.append(time.monotonic_ns() - t0)
             entry = {"bytes": int(arr.nbytes), "memcpy": _stats(copies[warmup:]),
                      "fast_serialize_parse_no_dds": _stats(local[warmup:])}

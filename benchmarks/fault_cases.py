@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from mix3d_ros import transport as tr
+from mix3d_ros import transport
 
 S = 1_000_000_000
 NAMES = ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate",
@@ -43,12 +43,12 @@ def _edit(msg, **fields):
 
 def _raw_image(encoding: str, channels: int, stamp_ns: int):
     h = w = 224
-    return tr.msg_type(tr.IMAGE)(header=tr.header(stamp_ns), height=h, width=w, encoding=encoding, is_bigendian=0,
+    return transport.msg_type(transport.IMAGE)(header=transport.header(stamp_ns), height=h, width=w, encoding=encoding, is_bigendian=0,
                           step=w * channels, data=np.zeros(h * w * channels, np.uint8))
 
 
 def _empty_image():
-    return tr.msg_type(tr.IMAGE)(header=tr.header(0), height=0, width=0, encoding="rgb8", is_bigendian=0,
+    return transport.msg_type(transport.IMAGE)(header=transport.header(0), height=0, width=0, encoding="rgb8", is_bigendian=0,
                           step=0, data=np.zeros(0, np.uint8))
 
 
@@ -68,15 +68,15 @@ def cases(b) -> list[tuple[str, object, tuple | None]]:
         ("joint_states reordered (mapped by name)", js(lambda k: ([NAMES[i] for i in PERM], Q[PERM])), None),
         ("joint_states 7 names for 8 positions", js(lambda k: (NAMES[:7], Q)), ("diag", "action_node", "joint_names")),
         # defect 3: stamps
-        ("camera future stamp (+1 h)", img(lambda: tr.image_msg(_img(), _wall(3600))), ("diag", "camera_node", "future")),
-        ("camera past stamp (0.5 s old)", img(lambda: tr.image_msg(_img(), now(-0.5))), ("diag", "camera_node", "stale")),
+        ("camera future stamp (+1 h)", img(lambda: transport.image_msg(_img(), _wall(3600))), ("diag", "camera_node", "future")),
+        ("camera past stamp (0.5 s old)", img(lambda: transport.image_msg(_img(), now(-0.5))), ("diag", "camera_node", "stale")),
         ("camera pair skew 50 ms", b.image_pairs(0.05), ("diag", "camera_node", "skew")),
         # defect 7: silent acceptance or loss
-        ("camera size mismatch (crop)", img(lambda: _edit(tr.image_msg(_img(), 0), height=112)), ("diag", "camera_node", "bad_image")),
+        ("camera size mismatch (crop)", img(lambda: _edit(transport.image_msg(_img(), 0), height=112)), ("diag", "camera_node", "bad_image")),
         ("camera zero size", img(_empty_image), ("diag", "camera_node", "bad_image")),
-        ("camera 4000x4000", img(lambda: tr.image_msg(_img(4000, 4000), 0), 1.0), ("diag", "camera_node", "oversize")),
+        ("camera 4000x4000", img(lambda: transport.image_msg(_img(4000, 4000), 0), 1.0), ("diag", "camera_node", "oversize")),
         ("camera unsupported encoding 16UC1", img(lambda: _raw_image("16UC1", 2, 0)), ("diag", "camera_node", "bad_image")),
-        ("camera row step too small", img(lambda: _edit(tr.image_msg(_img(), 0), step=224)), ("diag", "camera_node", "bad_image")),
+        ("camera row step too small", img(lambda: _edit(transport.image_msg(_img(), 0), step=224)), ("diag", "camera_node", "bad_image")),
         # defect 5: instruction length
         ("instruction 100 kB", b.instruction("put the carrot on the plate " * 3600), ("diag", "encoder_node", "instruction_capped")),
         # the probe's sim_node cases: malformed chunks into the robot side
@@ -87,11 +87,11 @@ def cases(b) -> list[tuple[str, object, tuple | None]]:
     ]
     robot = [
         # stamps and clocks of a real robot: NTP steps, a camera restarted with a new clock
-        ("camera clock jump back 30 s", img(lambda: tr.image_msg(_img(), now(-30))), ("diag", "camera_node", "clock_jump")),
+        ("camera clock jump back 30 s", img(lambda: transport.image_msg(_img(), now(-30))), ("diag", "camera_node", "clock_jump")),
         # ahead by more than future_tolerance if the node clock is sim time; else the sim's frames
         # that follow are 2 s behind it: a clock jump
-        ("camera clock jump forward 2 s", img(lambda: tr.image_msg(_img(), now(2))), ("diag", "camera_node", "future|clock_jump")),
-        ("camera stamp zero (driver without a clock)", img(lambda: tr.image_msg(_img(), 0)), ("diag", "camera_node", "clock_jump")),
+        ("camera clock jump forward 2 s", img(lambda: transport.image_msg(_img(), now(2))), ("diag", "camera_node", "future|clock_jump")),
+        ("camera stamp zero (driver without a clock)", img(lambda: transport.image_msg(_img(), 0)), ("diag", "camera_node", "clock_jump")),
         ("joint_states stamped 1 h ahead", js(lambda k: (NAMES, Q), stamp=lambda: _wall(3600)), None),
         ("joint_states stamp zero", js(lambda k: (NAMES, Q), stamp=lambda: 0), None),
         # joint-state faults of real drivers
@@ -106,11 +106,11 @@ def cases(b) -> list[tuple[str, object, tuple | None]]:
         # camera faults: formats, content, rates
         ("camera bgr8 frames", img(lambda: _raw_image("bgr8", 3, now())), None),
         ("camera mono8 frames", img(lambda: _raw_image("mono8", 1, now())), None),
-        ("camera all-white frames", img(lambda: tr.image_msg(_img(value=255), now())), None),
-        ("camera 200 Hz burst", img(lambda: tr.image_msg(_img(), now()), 0.005), None),
-        ("camera truncated data", img(lambda: _edit(tr.image_msg(_img(), 0), data=np.zeros(1000, np.uint8))),
+        ("camera all-white frames", img(lambda: transport.image_msg(_img(value=255), now())), None),
+        ("camera 200 Hz burst", img(lambda: transport.image_msg(_img(), now()), 0.005), None),
+        ("camera truncated data", img(lambda: _edit(transport.image_msg(_img(), 0), data=np.zeros(1000, np.uint8))),
          ("diag", "camera_node", "bad_image")),
-        ("camera odd size 225x223", img(lambda: tr.image_msg(_img(223, 225), now())), None),
+        ("camera odd size 225x223", img(lambda: transport.image_msg(_img(223, 225), now())), None),
         # instructions from an operator / an LLM planner
         ("instruction changes mid-chunk (every 0.1 s)", b.instruction_changes(0.1), None),
         ("instruction empty", b.instruction(""), None),

@@ -7,13 +7,13 @@ package_name = "mix3d_ros"
 
 # Node executables: `ros2 run mix3d_ros <name>` on ROS installs, plain commands on pip installs.
 NODES = {
-    "plumbing_check": "mix3d_ros.plumbing:main",
-    "camera_node": "mix3d_ros.camera_node:main",
-    "geometry_node": "mix3d_ros.geometry_node:main",
-    "encoder_node": "mix3d_ros.encoder_node:main",
-    "action_node": "mix3d_ros.action_node:main",
-    "policy_node": "mix3d_ros.policy_node:main",
-    "recorder_node": "mix3d_ros.recorder_node:main",
+    "plumbing_check": "mix3d_ros.graph.plumbing:main",
+    "camera_node": "mix3d_ros.nodes.camera_node:main",
+    "geometry_node": "mix3d_ros.nodes.geometry_node:main",
+    "encoder_node": "mix3d_ros.nodes.encoder_node:main",
+    "action_node": "mix3d_ros.nodes.action_node:main",
+    "policy_node": "mix3d_ros.nodes.policy_node:main",
+    "recorder_node": "mix3d_ros.nodes.recorder_node:main",
 }
 
 setup(
@@ -34,12 +34,12 @@ setup(
     entry_points={
         "console_scripts": [f"{name} = {target}" for name, target in NODES.items()],
         # verbs of the `mix3d` command that need ROS live here, so mix3d_core never imports rclpy
-        "mix3d.verbs": ["plumbing-check = mix3d_ros.cli_verbs:register_plumbing_check",
-                        "up = mix3d_ros.cli_up:register",
-                        "record = mix3d_ros.cli_record:register_record",
-                        "replay = mix3d_ros.cli_record:register_replay",
-                        "demo = mix3d_ros.cli_demo:register"],
+        "mix3d.verbs": ["plumbing-check = mix3d_ros.cli.verbs:register_plumbing_check",
+                        "up = mix3d_ros.cli.up:register",
+                        "record = mix3d_ros.cli.record:register_record",
+                        "replay = mix3d_ros.cli.record:register_replay",
+                        "demo = mix3d_ros.cli.demo:register"],
         # `mix3d eval --mode <name>` runs these in-process (mix3d_core.cli.eval)
-        "mix3d.eval_modes": ["ros = mix3d_ros.graph_eval:run_from_cli"],
+        "mix3d.eval_modes": ["ros = mix3d_ros.graph.graph_eval:run_from_cli"],
     },
 )

@@ -2,12 +2,8 @@
 # The README's test command: set up (idempotent) and run the whole pytest suite, slow tests included.
 # Extra arguments go to pytest (e.g. scripts/run_tests.sh tests/core -k gated).
 set -euo pipefail
-ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-cd "$ROOT"
-bash scripts/bootstrap.sh
-# shellcheck disable=SC1091
-source scripts/env.sh
-export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST MUJOCO_GL=egl
+# shellcheck source=scripts/prepare.sh
+source "$(dirname "${BASH_SOURCE[0]}")/prepare.sh"
 args=(-q --durations=15)
 if [ "${CI:-}" = "true" ]; then
   export TQDM_DISABLE=1         # no progress bars in CI logs

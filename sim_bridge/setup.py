@@ -21,7 +21,7 @@ setup(
     license="Apache-2.0",
     python_requires=">=3.10",
     entry_points={
-        "console_scripts": ["sim_node = sim_bridge.sim_node:main"],
+        "console_scripts": ["sim_node = sim_bridge.ros.sim_node:main"],
         # how mix3d_core finds this sim without importing it (mix3d_core.envs.registry)
         "mix3d.environments": ["mujoco = sim_bridge.backend:MujocoBackend"],
     },

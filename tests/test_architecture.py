@@ -5,6 +5,10 @@
 - mix3d_core depends on no robot: no file imports `sim_bridge` or `rclpy`, in any form
   (`import`, `from ... import`, `importlib.import_module("...")`, `__import__("...")`,
   `importlib.util.find_spec("...")`); environments reach it through `mix3d_core.envs`;
+- sim_bridge keeps its ROS node apart: only `sim_bridge.ros` imports rclpy, a ROS message
+  package or mix3d_ros, so the sim (env, tasks, expert, chunk executor) runs without ROS;
+- the rooms of mix3d_ros import one way: cli -> graph -> nodes -> the package top
+  (docs/architecture.md, "Rooms and imports");
 - the file-size budget: no package file over 350 lines (its own test, `-k file_size_budget`).
 """
 from __future__ import annotations
@@ -18,6 +22,11 @@ REPO = Path(__file__).resolve().parents[1]
 PACKAGES = {"mix3d_core": REPO / "mix3d_core" / "mix3d_core", "mix3d_ros": REPO / "mix3d_ros" / "mix3d_ros",
             "sim_bridge": REPO / "sim_bridge" / "sim_bridge"}
 FORBIDDEN_IN_CORE = ("sim_bridge", "rclpy")
+# what only sim_bridge.ros may import: rclpy, the packages of generated ROS messages, mix3d_ros
+ROS_ONLY_IN_SIM_ROS = ("rclpy", "rcl_interfaces", "builtin_interfaces", "std_msgs", "sensor_msgs",
+                       "trajectory_msgs", "rosgraph_msgs", "mix3d_msgs", "mix3d_ros")
+# mix3d_ros rooms, lowest first: a module may import its own room and the rooms before it
+ROS_ROOMS = ("", "nodes", "graph", "cli")  # "" = the package top (transport, qos_bridge, input_guard)
 MAX_LINES = 350
 # calls whose first (string) argument names a module that gets imported or looked up
 _IMPORT_CALLS = {"import_module", "__import__", "find_spec"}
@@ -164,3 +173,36 @@ def test_file_size_budget_no_package_file_over_350_lines(package):
                   if (n := len(p.read_text().splitlines())) > MAX_LINES)
     assert not over, f"{package} files over {MAX_LINES} lines (split them by responsibility):\n" + \
         "\n".join(f"  {n:5d}  {p}" for n, p in reversed(over))
+
+
+def test_only_sim_bridge_ros_imports_ros():
+    offenders, ros_modules = [], 0
+    for module, path in MODULES.items():
+        if not module.startswith("sim_bridge"):
+            continue
+        if module == "sim_bridge.ros" or module.startswith("sim_bridge.ros."):
+            ros_modules += 1
+            continue
+        for name, line in imported_names(module, path):
+            if name.split(".")[0] in ROS_ONLY_IN_SIM_ROS:
+                offenders.append(f"{path.relative_to(REPO)}:{line} imports {name}")
+    assert ros_modules >= 2, "sim_bridge.ros (the sim node) not found; is the layout as expected?"
+    assert not offenders, ("only sim_bridge/ros/ may import ROS (rclpy, message packages, mix3d_ros); "
+                           "move the ROS code there:\n" + "\n".join(offenders))
+
+
+def _ros_room(module: str) -> int:
+    """Rank in ROS_ROOMS of a mix3d_ros module (its first subpackage, or the top)."""
+    parts = module.split(".")
+    room = parts[1] if len(parts) > 1 and parts[1] in ROS_ROOMS else ""
+    return ROS_ROOMS.index(room)
+
+
+def test_mix3d_ros_rooms_import_one_way():
+    graph = import_graph()
+    ros = {m: deps for m, deps in graph.items() if m.startswith("mix3d_ros.")}
+    assert {_ros_room(m) for m in ros} == set(range(len(ROS_ROOMS))), "a mix3d_ros room is missing"
+    upward = [f"{m} ({ROS_ROOMS[_ros_room(m)] or 'top'}) imports {d} ({ROS_ROOMS[_ros_room(d)] or 'top'})"
+              for m, deps in sorted(ros.items()) for d in sorted(deps)
+              if d.startswith("mix3d_ros.") and _ros_room(d) > _ros_room(m)]
+    assert not upward, "mix3d_ros imports run cli -> graph -> nodes -> top only:\n" + "\n".join(upward)

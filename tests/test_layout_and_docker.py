@@ -1,4 +1,5 @@
-"""Static checks: the repository layout of DESIGN.md section 1, and docker/ (no engine runs here)."""
+"""Static checks: the repository layout (docs/architecture.md, "Rooms and imports"), and docker/ (no engine
+runs here)."""
 from __future__ import annotations
 
 import os

@@ -190,6 +190,30 @@ def _bad(key: str, hint: Any, value: Any) -> ConfigFieldError:
     return ConfigFieldError(f'"{key}": expected {type_name(hint)}, got {_show(value)}')
 
 
+def require_at_least(cfg: Any, names: tuple[str, ...], minimum: int = 1) -> None:
+    """For a config's ``__post_init__``: ValueError "<Class>.<name> must be >= <minimum>, got <value>"
+    for the first field of `names` below `minimum`."""
+    for name in names:
+        value = getattr(cfg, name)
+        if value < minimum:
+            raise ValueError(f"{type(cfg).__name__}.{name} must be >= {minimum}, got {value}")
+
+
+def read_json_object(path: str | os.PathLike, label: str) -> dict[str, Any]:
+    """The JSON object in file `path` (which the caller has checked exists: its message says what
+    the file is for); ValueError "<label> '<path>' is not valid JSON: ..." or "... must hold a JSON
+    object" otherwise."""
+    with open(path, encoding="utf-8") as f:
+        text = f.read()
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{label} '{path}' is not valid JSON: {exc}") from exc
+    if not isinstance(data, dict):
+        raise ValueError(f"{label} '{path}' must hold a JSON object")
+    return data
+
+
 class DictConfig:
     """Mixin of the config dataclasses: ``cfg.to_dict()`` and ``Cls.from_dict(d, base=...)``
     through the one converter above (unknown keys and wrong types name the field)."""
@@ -205,4 +229,5 @@ class DictConfig:
             raise ConfigFieldError(f"{cls.__name__}: {exc}") from None
 
 
-__all__ = ["ConfigFieldError", "DictConfig", "convert", "field_hints", "from_dict", "to_dict", "type_name"]
+__all__ = ["ConfigFieldError", "DictConfig", "convert", "field_hints", "from_dict", "read_json_object",
+           "require_at_least", "to_dict", "type_name"]

@@ -3,7 +3,7 @@
 Starts the processes of profile "sim_policy" (config/sim_policy.yaml, the same file `mix3d up sim_policy`
 reads) with the profile's parameters; `checkpoint` fills every node's checkpoint parameter.
 """
-from mix3d_ros.launch_profile import profile_launch_description
+from mix3d_ros.graph.launch_profile import profile_launch_description
 
 
 def generate_launch_description():

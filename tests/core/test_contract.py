@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from mix3d_core import contract
-from mix3d_core.contract import qos as cq
+from mix3d_core.contract import qos as contract_qos
 
 REPO = Path(__file__).resolve().parents[2]
 PACKAGES = (REPO / "mix3d_core" / "mix3d_core", REPO / "mix3d_ros" / "mix3d_ros", REPO / "sim_bridge" / "sim_bridge")
@@ -92,17 +92,17 @@ def test_no_sim_bridge_or_rclpy_in_the_contract():
 
 
 def test_qos_table():
-    assert cq.for_topic(contract.image_topic("primary")) == cq.SENSOR_DATA
-    assert cq.for_topic(contract.camera_info_topic("wrist")) == cq.SENSOR_DATA
-    assert cq.for_topic(contract.ACTION_TOPIC) == cq.QosSpec(depth=1)
-    assert cq.for_topic(contract.INSTRUCTION_TOPIC).latched and cq.for_topic(contract.EPISODE_TOPIC).latched
-    assert cq.for_topic(contract.CLOCK_TOPIC).reliable  # see the comment in contract/qos.py
-    assert cq.for_topic("/some/other") == cq.DEFAULT
-    assert cq.from_bag(cq.to_bag(cq.EPISODE)) == cq.EPISODE
+    assert contract_qos.for_topic(contract.image_topic("primary")) == contract_qos.SENSOR_DATA
+    assert contract_qos.for_topic(contract.camera_info_topic("wrist")) == contract_qos.SENSOR_DATA
+    assert contract_qos.for_topic(contract.ACTION_TOPIC) == contract_qos.QosSpec(depth=1)
+    assert contract_qos.for_topic(contract.INSTRUCTION_TOPIC).latched and contract_qos.for_topic(contract.EPISODE_TOPIC).latched
+    assert contract_qos.for_topic(contract.CLOCK_TOPIC).reliable  # see the comment in contract/qos.py
+    assert contract_qos.for_topic("/some/other") == contract_qos.DEFAULT
+    assert contract_qos.from_bag(contract_qos.to_bag(contract_qos.EPISODE)) == contract_qos.EPISODE
     with pytest.raises(ValueError, match="depth"):
-        cq.QosSpec(depth=0)
+        contract_qos.QosSpec(depth=0)
     with pytest.raises(ValueError, match="reliability"):
-        cq.QosSpec(reliability="sometimes")
+        contract_qos.QosSpec(reliability="sometimes")
 
 
 def test_codec_round_trip_through_cdr():

@@ -33,19 +33,20 @@ def test_converted_profiles_match_ros_conventions():
 
 
 def test_sim_node_publishes_with_the_contract_qos():
-    from sim_bridge.sim_node import SimNode
+    from sim_bridge.ros.sim_node import SimNode
 
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     sim = SimNode(context=ctx, image_size=32, real_time_factor=0.0)
     probe = rclpy.create_node("contract_qos_probe", context=ctx)
     try:
-        pubs = {contract.CLOCK_TOPIC: sim._clock_pub, contract.JOINT_STATES_TOPIC: sim._js_pub,
-                contract.EPISODE_TOPIC: sim._event_pub, contract.INSTRUCTION_TOPIC: sim._instr_pub,
-                contract.EXECUTED_ACTION_TOPIC: sim._executed_pub,
-                contract.image_topic("primary"): sim._cam_pubs["primary"][0]}
-        for topic, pub in pubs.items():
-            assert pub.qos_profile == topic_qos(topic), topic
+        want_topics = {contract.CLOCK_TOPIC, contract.JOINT_STATES_TOPIC, contract.EPISODE_TOPIC,
+                       contract.INSTRUCTION_TOPIC, contract.EXECUTED_ACTION_TOPIC,
+                       contract.image_topic("primary"), contract.camera_info_topic("primary")}
+        assert want_topics <= set(sim.wire.pubs)
+        for topic, pub in sim.wire.pubs.items():
+            assert pub.pub.qos_profile == topic_qos(topic), topic
+        assert sim.wire.stats_pub.pub.qos_profile == topic_qos(contract.SIM_STATS_TOPIC)
         # and over DDS discovery (what another process sees; depth is not discovered)
         deadline = time.monotonic() + 10.0
         infos = []

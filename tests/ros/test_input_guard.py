@@ -72,7 +72,7 @@ def test_policy_io_chunk_msg_refuses_nan():
     torch = pytest.importorskip("torch")
     from types import SimpleNamespace
 
-    from mix3d_ros import policy_io
+    from mix3d_ros.nodes import policy_io
 
     cfg = SimpleNamespace(control_dt=0.2, action_names=("a",) * 7)
     policy = SimpleNamespace(config=cfg)

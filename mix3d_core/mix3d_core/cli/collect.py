@@ -36,7 +36,7 @@ def run(args) -> int:
         # The ROS side runs in a child process: the mix3d process itself never imports rclpy.
         import subprocess
 
-        cmd = [sys.executable, "-m", "mix3d_ros.collect_live", "--tasks", ",".join(tasks),
+        cmd = [sys.executable, "-m", "mix3d_ros.graph.collect_live", "--tasks", ",".join(tasks),
                "--episodes", str(args.episodes), "--out", args.out, "--seed", str(args.seed),
                "--image-size", str(args.image_size)]
         if args.max_steps:

@@ -2,16 +2,13 @@
 object-centric head on the last-layer patch tokens)."""
 from __future__ import annotations
 
-import json
-import sys
 from pathlib import Path
 
-from mix3d_core.envs import DEFAULT_ENVIRONMENT
+from .pretrain_common import LOOP_FLAGS, add_loop_arguments, add_run_arguments, flag_values, start_run
 
 _PROG = "mix3d pretrain-geometry"
 # flag attribute -> GeometryPretrainConfig field
-_FLAGS = {"renders": "renders", "heldout": "heldout", "steps": "steps", "batch_size": "batch_size",
-          "lr": "lr", "time_budget": "time_budget_min", "seed": "seed", "precision": "precision"}
+_FLAGS = {"renders": "renders", **LOOP_FLAGS, "precision": "precision"}
 
 
 def register(sub) -> None:
@@ -27,14 +24,8 @@ def register(sub) -> None:
     p.add_argument("--out", required=True, help="output directory (checkpoint, metrics, render cache)")
     p.add_argument("--config", metavar="FILE", help="JSON object of GeometryPretrainConfig fields")
     p.add_argument("--renders", type=int, help="training samples (scene instants; default 256)")
-    p.add_argument("--heldout", type=int, help="held-out samples from other sim seeds (default 32)")
-    p.add_argument("--steps", type=int, help="optimizer steps (default 1500)")
-    p.add_argument("--batch-size", type=int, help="scenes per step (default 4)")
-    p.add_argument("--lr", type=float, help="peak AdamW learning rate (default 1e-3)")
-    p.add_argument("--time-budget", type=float, metavar="MINUTES",
-                   help="stop training after this much wall time; the LR schedule follows the budget")
-    p.add_argument("--seed", type=int, help="seed of the model init, batches and sim scenes (default 0)")
-    p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's choice)")
+    add_loop_arguments(p, heldout_help="held-out samples from other sim seeds (default 32)", batch_default=4,
+                       seed_help="seed of the model init, batches and sim scenes (default 0)")
     p.add_argument("--object-weight", type=float, metavar="W",
                    help="weight of the object-centric head's loss (per-patch object masks + centre heatmaps "
                         "on the last-layer patch tokens; default 1.0); 0 trains no object head")
@@ -42,56 +33,27 @@ def register(sub) -> None:
                    help="fp32 (default) or bf16 autocast of the forward (losses in fp32; ~2.6x faster "
                         "on CPUs with AMX)")
     p.add_argument("--no-png", action="store_true", help="skip depth_predictions.png")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
-    p.add_argument("--env", default=DEFAULT_ENVIRONMENT,
-                   help="environment the scenes come from (a `mix3d.environments` entry point; default 'mujoco')")
+    add_run_arguments(p)
     p.set_defaults(func=run)
 
 
 def build_config(args):
     """GeometryPretrainConfig from --config and flags; ValueError names a bad key or value."""
-    from mix3d_core.train.geometry_pretrain import GeometryPretrainConfig, config_from_dict
+    from mix3d_core.dataclass_dict import read_json_object
+    from mix3d_core.pretrain.geometry_config import GeometryPretrainConfig
 
     data: dict = {}
     if args.config:
         path = Path(args.config)
         if not path.is_file():
             raise ValueError(f"--config {path}: no such file")
-        try:
-            data = json.loads(path.read_text())
-        except json.JSONDecodeError as err:
-            raise ValueError(f"--config {path}: not valid JSON ({err})") from err
-        if not isinstance(data, dict):
-            raise ValueError(f"--config {path}: must hold a JSON object")
-    for flag, key in _FLAGS.items():
-        if getattr(args, flag) is not None:
-            data[key] = getattr(args, flag)
+        data = read_json_object(path, "--config file")
+    data.update(flag_values(args, _FLAGS))
     if args.object_weight is not None:
         data["loss"] = {**data.get("loss", {}), "object": args.object_weight}
     if args.no_png:
         data["png_samples"] = 0
-    return config_from_dict(data) if data else GeometryPretrainConfig.tiny()
-
-
-def start_run(prog: str, args, build) -> tuple[object, Path] | None:
-    """Shared start of the pretraining verbs: (config from `build(args)`, output dir), with torch's
-    thread count set; None after printing why the arguments are rejected (nothing is written)."""
-    try:
-        if args.threads is not None and args.threads <= 0:
-            raise ValueError(f"--threads must be > 0, got {args.threads}")
-        cfg = build(args)
-    except (TypeError, ValueError) as exc:
-        print(f"{prog}: {exc}", file=sys.stderr)
-        return None
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        print(f"{prog}: --out {out} exists and is not a directory", file=sys.stderr)
-        return None
-    if args.threads:
-        import torch
-
-        torch.set_num_threads(args.threads)
-    return cfg, out
+    return GeometryPretrainConfig.from_dict(data, base=GeometryPretrainConfig.tiny())
 
 
 def run(args) -> int:
@@ -99,7 +61,7 @@ def run(args) -> int:
     if started is None:
         return 2
     cfg, out = started
-    from mix3d_core.train.geometry_pretrain import pretrain_geometry
+    from mix3d_core.pretrain.geometry import pretrain_geometry
 
     metrics = pretrain_geometry(cfg, out, progress=not args.quiet, environment=args.env).metrics
     d = metrics["heldout"]["depth"]

@@ -1,16 +1,11 @@
 """`mix3d pretrain-mllm`: ground the tiny MLLM in sim scenes (where is the object to pick / the target)."""
 from __future__ import annotations
 
-from mix3d_core.envs import DEFAULT_ENVIRONMENT
+from .pretrain_common import LOOP_FLAGS, add_loop_arguments, add_run_arguments, flag_values, start_run
 
 _PROG = "mix3d pretrain-mllm"
-
-
-# flag attribute -> GroundingPretrainConfig field; unset flags keep the dataclass defaults (the
-# help texts quote them; the dataclass is not imported here: registering a verb must not load torch)
-_FLAGS = {"scenes": "scenes", "heldout": "heldout", "steps": "steps", "batch_size": "batch_size", "lr": "lr",
-          "time_budget": "time_budget_min", "image_size": "image_size", "seed": "seed",
-          "mllm_view_size": "mllm_view_size"}
+# flag attribute -> GroundingPretrainConfig field
+_FLAGS = {"scenes": "scenes", **LOOP_FLAGS, "image_size": "image_size", "mllm_view_size": "mllm_view_size"}
 
 
 def register(sub) -> None:
@@ -24,44 +19,33 @@ def register(sub) -> None:
                     "MLLM (no head) to --out. Use it with `mix3d train --set policy.mllm.model_dir=OUT`.")
     p.add_argument("--out", required=True, help="output directory (MLLM, metrics.json, scene cache)")
     p.add_argument("--scenes", type=int, help="training scene instants (default 2400)")
-    p.add_argument("--heldout", type=int, help="held-out scenes (default 240)")
-    p.add_argument("--steps", type=int, help="optimizer steps (default 1500)")
-    p.add_argument("--batch-size", type=int, help="scenes per step (default 32)")
-    p.add_argument("--lr", type=float, help="peak AdamW LR (default 1e-3)")
-    p.add_argument("--time-budget", type=float, metavar="MINUTES",
-                   help="stop the training loop after this much wall time (the LR schedule follows it)")
+    add_loop_arguments(p, heldout_help="held-out scenes (default 240)", batch_default=32,
+                       seed_help="batch-order seed (default 0)")
     p.add_argument("--image-size", type=int, help="the policy's image size (default 224)")
     p.add_argument("--mllm-view-size", type=int, metavar="PX",
                    help="side the MLLM's image processor resizes each view to, a multiple of 32 (default: "
                         "the tiny preset's limit of 224 px = 49 visual tokens per 224 px view). Saved with "
                         "the MLLM, so policies trained from it resize the same way")
-    p.add_argument("--seed", type=int, help="batch-order seed (default 0)")
-    p.add_argument("--threads", type=int, help="torch CPU threads")
     p.add_argument("--workers", type=int, default=1,
                    help="processes that render the scenes (default 1; the scenes are the same for any count)")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
-    p.add_argument("--env", default=DEFAULT_ENVIRONMENT,
-                   help="environment the scenes come from (a `mix3d.environments` entry point; default 'mujoco')")
+    add_run_arguments(p)
     p.set_defaults(func=run)
 
 
 def _build(args):
-    from mix3d_core.train.grounding_pretrain import GroundingPretrainConfig
+    from mix3d_core.pretrain.grounding import GroundingPretrainConfig
 
     if args.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {args.workers}")
-    return GroundingPretrainConfig(**{key: getattr(args, flag) for flag, key in _FLAGS.items()
-                                      if getattr(args, flag) is not None})
+    return GroundingPretrainConfig(**flag_values(args, _FLAGS))
 
 
 def run(args) -> int:
-    from .pretrain_geometry import start_run
-
     started = start_run(_PROG, args, _build)
     if started is None:
         return 2
     cfg, out = started
-    from mix3d_core.train.grounding_pretrain import pretrain_grounding
+    from mix3d_core.pretrain.grounding import pretrain_grounding
 
     m = pretrain_grounding(cfg, out, progress=not args.quiet, workers=args.workers, environment=args.env)
     a, b = m["heldout"]["after"], m["heldout"]["before"]

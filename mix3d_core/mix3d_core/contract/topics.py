@@ -49,7 +49,7 @@ OBSERVATION_TOPIC = "/mix3d/observation"  # camera_node -> stages: synchronised 
 GEOMETRY_TOPIC = "/mix3d/geometry"  # geometry_node -> policy stage: VGGT tokens
 CONDITIONING_TOPIC = "/mix3d/conditioning"  # encoder_node -> action stage: fused MLLM tokens
 DIAGNOSTICS_TOPIC = "/diagnostics"
-PLUMBING_TENSOR_TOPIC = "/mix3d/plumbing/tensor"  # the transport self-test (mix3d_ros.plumbing)
+PLUMBING_TENSOR_TOPIC = "/mix3d/plumbing/tensor"  # the transport self-test (mix3d_ros.graph.plumbing)
 PLUMBING_IMAGE_TOPIC = "/mix3d/plumbing/image"
 
 # ------------------------------------------------------------------------------ the sim as robot

@@ -8,8 +8,8 @@ Alignment rule (what a training sample at control step t is):
   lack of a chunk (frame_id ``hold``) are not steps: nobody commanded them.
 * Otherwise (in-process ``mix3d collect`` bags, bags recorded before the robot published its
   executed actions) the control steps are the ``/mix3d/action_chunk`` messages by
-  ``header.stamp`` (the stamp of the observation the chunk was computed from, DESIGN.md section
-  3) and a[t] is the *first point* of step t's chunk.  The scripted expert writes one-point
+  ``header.stamp`` (the stamp of the observation the chunk was computed from; docs/architecture.md,
+  "Robot boundary contract") and a[t] is the *first point* of step t's chunk.  The scripted expert writes one-point
   chunks each step, so that is exactly the executed action.  A live policy's chunks overlap and
   the robot executes only some of their points, so a bag with multi-point chunks and no executed
   actions gets a warning: its actions are what was planned, not necessarily what was done.

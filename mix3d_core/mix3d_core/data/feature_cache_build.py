@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from mix3d_core.data import feature_cache as FC
+from mix3d_core.data import feature_cache
 
 logger = logging.getLogger(__name__)
 
@@ -35,9 +35,9 @@ def parse_shard(text: str) -> tuple[int, int]:
     try:
         i, n = (int(x) for x in text.split("/"))
     except ValueError:
-        raise FC.FeatureCacheError(f"--shard {text!r}: expected i/n, e.g. 0/2") from None
+        raise feature_cache.FeatureCacheError(f"--shard {text!r}: expected i/n, e.g. 0/2") from None
     if not 0 <= i < n:
-        raise FC.FeatureCacheError(f"--shard {text!r}: need 0 <= i < n")
+        raise feature_cache.FeatureCacheError(f"--shard {text!r}: need 0 <= i < n")
     return i, n
 
 
@@ -50,8 +50,8 @@ def _images(ds, e: int, lo: int, hi: int) -> torch.Tensor:
 
 def _half(name: str, x: torch.Tensor, bag: str) -> torch.Tensor:
     x = x.float()
-    if not torch.isfinite(x).all() or float(x.abs().max()) > FC._FP16_MAX:
-        raise FC.FeatureCacheError(f"{bag}: cached {name} is not finite or exceeds the fp16 range "
+    if not torch.isfinite(x).all() or float(x.abs().max()) > feature_cache._FP16_MAX:
+        raise feature_cache.FeatureCacheError(f"{bag}: cached {name} is not finite or exceeds the fp16 range "
                                    f"(max |x| = {float(x.abs().max()):.3g})")
     return x.half()
 
@@ -70,7 +70,7 @@ def compute_bag(policy, ds, e: int, kinds: Sequence[str], batch_size: int,
                 device: torch.device) -> dict[str, tuple[dict[str, torch.Tensor], dict[str, str]]]:
     """kind -> (tensors, extra shard metadata) for every step of episode e (policy in eval)."""
     ep = ds.episodes[e]
-    geo, layers, masks, info = [], [], {m: [] for m in FC.MLLM_MASKS}, {}
+    geo, layers, masks, info = [], [], {m: [] for m in feature_cache.MLLM_MASKS}, {}
     for lo in range(0, len(ep), batch_size):
         hi = min(lo + batch_size, len(ep))
         imgs = _images(ds, e, lo, hi).to(device)
@@ -79,7 +79,7 @@ def compute_bag(policy, ds, e: int, kinds: Sequence[str], batch_size: int,
         if "mllm" in kinds:
             out = policy.mllm.encode(imgs, [ep.instruction] * (hi - lo), num_layers=policy.config.cond_layers)
             layers.append(torch.stack(out.layers, dim=1).float().cpu())  # [b, N, L, D]
-            for name, m in zip(FC.MLLM_MASKS, (out.mask, out.visual_mask, out.inserted_mask)):
+            for name, m in zip(feature_cache.MLLM_MASKS, (out.mask, out.visual_mask, out.inserted_mask)):
                 masks[name].append(m.bool().cpu())  # [b, L]
             info = {"num_views": str(out.num_views), "visual_grid": json_grid(out.visual_grid),
                     "num_layers": str(len(out.layers))}
@@ -112,7 +112,7 @@ def build_feature_cache(policy, data_dirs: str | Path | Sequence[str | Path] = (
     """
     from mix3d_core.data.dataset import BagDataset, find_bags
 
-    kinds = FC.check_kinds(policy, tuple(kinds) if kinds is not None else FC.applicable_kinds(policy))
+    kinds = feature_cache.check_kinds(policy, tuple(kinds) if kinds is not None else feature_cache.applicable_kinds(policy))
     i, n = shard
     if dataset is None:
         ds = BagDataset(find_bags(data_dirs)[i::n], dataset_config(policy))
@@ -123,23 +123,23 @@ def build_feature_cache(policy, data_dirs: str | Path | Sequence[str | Path] = (
         ds = dataset
         mine = list(range(i, len(ds.episodes), n))
     device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
-    hashes = {k: FC.feature_hash(policy, k) for k in kinds}
+    hashes = {k: feature_cache.feature_hash(policy, k) for k in kinds}
     dirs: dict[tuple[str, Path], Path] = {}
 
     def shard_path(kind: str, ep) -> Path:
-        root = FC.cache_root(ep.bag)
+        root = feature_cache.cache_root(ep.bag)
         if (kind, root) not in dirs:
             digest, desc = hashes[kind]
-            dirs[kind, root] = FC.resolve_cache(root, kind, digest, desc, refuse_stale=refuse_stale,
+            dirs[kind, root] = feature_cache.resolve_cache(root, kind, digest, desc, refuse_stale=refuse_stale,
                                                 rebuild=rebuild)
             if prune:
-                FC.prune_stale(root, kind, digest)
+                feature_cache.prune_stale(root, kind, digest)
         return dirs[kind, root] / f"{ep.bag.name}.safetensors"
 
     todo = []
     for e in mine:
         ep = ds.episodes[e]
-        need = [k for k in kinds if rebuild or not FC.shard_ok(shard_path(k, ep), hashes[k][0], ep)]
+        need = [k for k in kinds if rebuild or not feature_cache.shard_ok(shard_path(k, ep), hashes[k][0], ep)]
         if need:
             todo.append((e, need))
     was_training = policy.training
@@ -151,8 +151,8 @@ def build_feature_cache(policy, data_dirs: str | Path | Sequence[str | Path] = (
             ep = ds.episodes[e]
             for kind, (tensors, extra) in compute_bag(policy, ds, e, need, batch_size, device).items():
                 meta = {"hash": hashes[kind][0], "kind": kind, "bag": ep.bag.name, "frames": str(len(ep)),
-                        "frames_key": FC.frames_key(ep), "format_version": str(FC.FORMAT_VERSION), **extra}
-                FC.write_shard(shard_path(kind, ep), tensors, meta)
+                        "frames_key": feature_cache.frames_key(ep), "format_version": str(feature_cache.FORMAT_VERSION), **extra}
+                feature_cache.write_shard(shard_path(kind, ep), tensors, meta)
             frames += len(ep)
     finally:
         policy.train(was_training)

@@ -16,7 +16,7 @@ from typing import Any, Sequence
 
 import torch
 
-from mix3d_core.data import feature_cache as FC
+from mix3d_core.data import feature_cache
 from mix3d_core.data.dataset import collate
 
 logger = logging.getLogger(__name__)
@@ -70,7 +70,7 @@ class CachedFeatureDataset(torch.utils.data.Dataset):
             mask = f.get_slice("mllm_mask")[t]  # [L]
             n = int(mask.nonzero().max()) + 1 if mask.any() else 0  # drop the bag's padding
             sample["mllm_layers"] = f.get_slice("mllm_layers")[t][:, :n]  # [N, n, D]
-            for name in FC.MLLM_MASKS:
+            for name in feature_cache.MLLM_MASKS:
                 sample[name] = f.get_slice(name)[t][:n]  # [n]
             meta = f.metadata()
             sample["mllm_num_views"] = int(meta["num_views"])
@@ -91,7 +91,7 @@ def collate_cached(samples: Sequence[dict]) -> dict:
         for b, s in enumerate(samples):
             layers[b, :, : s["mllm_layers"].shape[1]] = s["mllm_layers"]
         batch["mllm_layers"] = layers
-        for name in FC.MLLM_MASKS:
+        for name in feature_cache.MLLM_MASKS:
             m = torch.zeros(len(samples), L, dtype=torch.bool)  # [B, L]
             for b, s in enumerate(samples):
                 m[b, : s[name].shape[0]] = s[name]
@@ -109,7 +109,7 @@ def training_kinds(policy, freeze_mllm: bool) -> tuple[str, ...]:
         kinds.append("vggt")
     if freeze_mllm:
         kinds.append("mllm")
-    return FC.check_kinds(policy, kinds)
+    return feature_cache.check_kinds(policy, kinds)
 
 
 def shard_paths(policy, episodes, kinds: Sequence[str],
@@ -118,12 +118,12 @@ def shard_paths(policy, episodes, kinds: Sequence[str],
     `hashes` (kind -> digest) saves re-hashing the weights (seconds for a 4B MLLM)."""
     out: dict[str, list[Path]] = {}
     for kind in kinds:
-        digest = (hashes or {}).get(kind) or FC.feature_hash(policy, kind)[0]
+        digest = (hashes or {}).get(kind) or feature_cache.feature_hash(policy, kind)[0]
         paths = []
         for ep in episodes:
-            p = FC.cache_dir(FC.cache_root(ep.bag), kind, digest) / f"{ep.bag.name}.safetensors"
-            if not FC.shard_ok(p, digest, ep):
-                raise FC.FeatureCacheError(f"{kind} feature shard {p} is missing or does not match the "
+            p = feature_cache.cache_dir(feature_cache.cache_root(ep.bag), kind, digest) / f"{ep.bag.name}.safetensors"
+            if not feature_cache.shard_ok(p, digest, ep):
+                raise feature_cache.FeatureCacheError(f"{kind} feature shard {p} is missing or does not match the "
                                            f"bag / hash {digest}; build it with `mix3d cache-features`")
             paths.append(p)
         out[kind] = paths

@@ -2,7 +2,7 @@
 
 The loop (`run_plan`, `evaluate_episodes`) drives an `EpisodeRunner`, which runs one seeded
 episode and returns its `EpisodeResult`. `InProcessRunner` rolls a policy out in an environment
-in this process (`evaluate`); `mix3d_ros.graph_eval` supplies a runner that runs each episode
+in this process (`evaluate`); `mix3d_ros.graph.graph_eval` supplies a runner that runs each episode
 through the live ROS graph. Both get the same plan, seeds, progress, logging and report.
 """
 from __future__ import annotations

@@ -25,7 +25,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from mix3d_core.dataclass_dict import DictConfig
+from mix3d_core.dataclass_dict import DictConfig, require_at_least
 from mix3d_core.models.conditioning import Conditioning
 
 
@@ -49,10 +49,8 @@ class ActionExpertConfig(DictConfig):
     tau_sampling: str = "groot"  # "groot": tau = (0.999 - s) / 0.999; "literal": tau = 0.999 s
 
     def __post_init__(self) -> None:
-        for name in ("action_dim", "state_dim", "horizon", "hidden_dim", "num_layers",
-                     "num_heads", "cond_dim", "num_inference_steps"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"ActionExpertConfig.{name} must be >= 1, got {getattr(self, name)}")
+        require_at_least(self, ("action_dim", "state_dim", "horizon", "hidden_dim", "num_layers", "num_heads",
+                                "cond_dim", "num_inference_steps"))
         if self.hidden_dim % self.num_heads:
             raise ValueError(
                 f"ActionExpertConfig.hidden_dim ({self.hidden_dim}) must be divisible by "

@@ -25,7 +25,7 @@ from typing import Any
 import torch
 from safetensors.torch import load_file, save_file
 
-from mix3d_core.dataclass_dict import from_dict
+from mix3d_core.dataclass_dict import from_dict, read_json_object
 
 from .config import PolicyConfig
 
@@ -56,13 +56,7 @@ def save_policy(policy, path: str | Path) -> Path:
 def _read_json(path: Path, what: str) -> dict:
     if not path.is_file():
         raise FileNotFoundError(f"policy checkpoint '{path.parent}' has no {path.name} ({what})")
-    try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"policy checkpoint file '{path}' is not valid JSON: {exc}") from exc
-    if not isinstance(data, dict):
-        raise ValueError(f"policy checkpoint file '{path}' must hold a JSON object")
-    return data
+    return read_json_object(path, "policy checkpoint file")
 
 
 def _checkpoint_dir(path: str | Path) -> Path:

@@ -4,7 +4,7 @@ Resize (`resize_rgb`): OpenCV INTER_AREA when shrinking (anti-aliased), INTER_LI
 enlarging (area interpolation only replicates pixels there); whether a frame shrinks is judged on
 its height. Then uint8 -> float32 in [0, 1], views in the policy's camera order, channels first
 (`views_to_tensor`). Training data (`BagDataset.frame`), in-process evaluation (`policy_inputs`),
-camera_node (`prepare_view`) and the policy stages (`mix3d_ros.policy_io.preprocess`) all call
+camera_node (`prepare_view`) and the policy stages (`mix3d_ros.nodes.policy_io.preprocess`) all call
 these functions, so a frame reaches the model as the same tensor on every path; a view already
 at the target size passes through unchanged, so camera_node's resize and the stage's are one
 resize, not two (the graph sets camera_node's `image_size` to the policy's).

@@ -5,7 +5,7 @@ observation (cameras, camera_info, joint states) and the expert's action as a on
 stamped with that observation, between START/END episode events carrying task, seed and
 success; the final observation (after the last action) is written too, as the robot publishes it. Failed
 expert episodes are kept (success = false in the END event and in ``metadata.yaml``) so a user
-can filter them. The live mode (`mix3d_ros.collect_live`) records the same topics from a real
+can filter them. The live mode (`mix3d_ros.graph.collect_live`) records the same topics from a real
 graph; both take their episode plan from :func:`plan_episodes`.
 
 The environment is found by name (`mix3d_core.envs.load_environment`): this module imports no

@@ -8,8 +8,8 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
-from mix3d_core.train import distributed as D
-from mix3d_core.train import state as S
+from mix3d_core.train import distributed
+from mix3d_core.train import state as train_state
 from mix3d_core.train.config import ConfigError, TrainConfig
 from mix3d_core.train.trainer import Trainer, TrainResult
 
@@ -108,14 +108,14 @@ def run_training(cfg: TrainConfig, *, resume: bool = False) -> TrainResult:
     if not cfg.out:
         raise ConfigError("train config: out (the checkpoint directory) is required")
     out = Path(cfg.out)
-    info = D.setup(cfg.distributed)
+    info = distributed.setup(cfg.distributed)
     try:
         resume_state = None
-        if S.has_state(out):
+        if train_state.has_state(out):
             if not resume:
                 raise FileExistsError(f"{out} already holds a training checkpoint; pass --resume to "
                                       "continue it or choose another --out")
-            meta = S.load_state(out, optimizer=None, scheduler=None, restore_rng=False)
+            meta = train_state.load_state(out, optimizer=None, scheduler=None, restore_rng=False)
             _check_resume_compatible(cfg, meta, out)
             resume_state = {"dir": str(out)}
         elif resume:
@@ -149,4 +149,4 @@ def run_training(cfg: TrainConfig, *, resume: bool = False) -> TrainResult:
                         100 * result.data_wait_fraction, result.checkpoint)
         return result
     finally:
-        D.teardown(info)
+        distributed.teardown(info)

@@ -22,8 +22,8 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from mix3d_core.train import distributed as D
-from mix3d_core.train import state as S
+from mix3d_core.train import distributed
+from mix3d_core.train import state as train_state
 from mix3d_core.policy.checkpoint import write_training_info
 from mix3d_core.train.config import TrainConfig, save_config
 from mix3d_core.train.optim import build_optimizer, build_scheduler, group_lrs
@@ -72,14 +72,14 @@ def to_device(batch: dict[str, Any], device: torch.device) -> dict[str, Any]:
 
 class Trainer:
     def __init__(self, cfg: TrainConfig, policy: nn.Module, train_ds, val_ds, *,
-                 collate_fn: Callable, dist_info: D.DistInfo | None = None,
+                 collate_fn: Callable, dist_info: distributed.DistInfo | None = None,
                  resume_state: dict[str, Any] | None = None,
                  provenance: dict[str, Any] | None = None) -> None:
         self.cfg = cfg
         # what the checkpoint was trained on (e.g. the episode seeds, so evaluation can refuse
         # to score on them); written as training.json with every checkpoint
         self.provenance = provenance or {}
-        self.dist = dist_info or D.DistInfo("none", 0, 0, 1, torch.device("cpu"), None)
+        self.dist = dist_info or distributed.DistInfo("none", 0, 0, 1, torch.device("cpu"), None)
         self.policy = policy.to(self.dist.device)
         self.train_ds, self.val_ds, self.collate_fn = train_ds, val_ds, collate_fn
         self.out = Path(cfg.out)
@@ -104,12 +104,12 @@ class Trainer:
             self._init_deepspeed()
             self.model = None
         else:
-            self.model = D.wrap_ddp(_LossModule(self.policy), self.dist, find_unused=cfg.ddp_find_unused)
+            self.model = distributed.wrap_ddp(_LossModule(self.policy), self.dist, find_unused=cfg.ddp_find_unused)
         self._params = [p for p in self.policy.parameters() if p.requires_grad]
 
     # -- state ----------------------------------------------------------------------------------
     def _restore(self, ckpt: dict[str, Any]) -> None:
-        info = S.load_state(ckpt["dir"], optimizer=self.optimizer, scheduler=self.scheduler,
+        info = train_state.load_state(ckpt["dir"], optimizer=self.optimizer, scheduler=self.scheduler,
                             restore_rng=False)
         self.step = int(info["step"])
         self.history = list(info.get("history", []))
@@ -117,8 +117,8 @@ class Trainer:
         logger.info("resumed from %s at step %d (lr %s)", ckpt["dir"], self.step, group_lrs(self.optimizer))
 
     def _init_deepspeed(self) -> None:
-        deepspeed = D.require_deepspeed()
-        ds_cfg = D.load_deepspeed_config(self.cfg.deepspeed_config, batch_size=self.cfg.batch_size,
+        deepspeed = distributed.require_deepspeed()
+        ds_cfg = distributed.load_deepspeed_config(self.cfg.deepspeed_config, batch_size=self.cfg.batch_size,
                                          world_size=self.dist.world_size, grad_clip=self.cfg.grad_clip,
                                          bf16=self.amp_dtype is torch.bfloat16)
         self.engine, self.optimizer, _, self.scheduler = deepspeed.initialize(
@@ -137,7 +137,7 @@ class Trainer:
             # need DeepSpeed's pickle-based checkpoints), so a resumed DeepSpeed run restarts
             # the moments while step and LR schedule continue.
             opt = None if self.engine is not None else self.optimizer
-            S.save_state(tmp, optimizer=opt, scheduler=self.scheduler, meta={
+            train_state.save_state(tmp, optimizer=opt, scheduler=self.scheduler, meta={
                 "step": self.step, "history": self.history, "val_history": self.val_history,
                 "config": self.cfg.to_dict(), "world_size": self.dist.world_size})
             save_config(self.cfg, tmp / "train_config.yaml")
@@ -161,7 +161,7 @@ class Trainer:
     # -- data -----------------------------------------------------------------------------------
     def _loader(self) -> torch.utils.data.DataLoader:
         cfg = self.cfg
-        sampler = D.GlobalBatchSampler(len(self.train_ds), batch_size=cfg.batch_size,
+        sampler = distributed.GlobalBatchSampler(len(self.train_ds), batch_size=cfg.batch_size,
                                        rank=self.dist.rank, world_size=self.dist.world_size,
                                        seed=cfg.seed, start_batch=self.step)
         extra = {"prefetch_factor": cfg.prefetch_factor, "persistent_workers": True} \
@@ -211,7 +211,7 @@ class Trainer:
                 count += len(samples)
         self._train_mode()
         sums["_count"] = float(count)
-        totals = D.all_reduce_sum(sums, self.dist)
+        totals = distributed.all_reduce_sum(sums, self.dist)
         n = max(totals.pop("_count"), 1.0)
         return {k: v / n for k, v in totals.items()}
 
@@ -281,7 +281,7 @@ class Trainer:
                 if self.step % cfg.save_every == 0 and self.step < cfg.max_steps:
                     self.save()
                 over = cfg.time_budget_min > 0 and time.monotonic() - t_start >= cfg.time_budget_min * 60
-                if D.broadcast_flag(over, dist):
+                if distributed.broadcast_flag(over, dist):
                     stopped_by = "time_budget"
                     logger.info("time budget of %.2f min spent at step %d", cfg.time_budget_min, self.step)
                     break
@@ -309,7 +309,7 @@ class Trainer:
     def _log(self, window: list[dict[str, float]], lrs: dict[str, float], bar) -> None:
         keys = sorted({k for row in window for k in row})
         mean = {k: sum(r[k] for r in window if k in r) / sum(1 for r in window if k in r) for k in keys}
-        mean = D.all_reduce_mean(mean, self.dist)
+        mean = distributed.all_reduce_mean(mean, self.dist)
         row = {"step": self.step, **{f"lr_{k}": v for k, v in lrs.items()}, **mean}
         self.history.append(row)
         if self.dist.is_main:

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from mix3d_core.data import BagDataset, collate, synthetic
-from mix3d_core.data import feature_cache as FC
+from mix3d_core.data import feature_cache
 from mix3d_core.data.feature_cache_build import build_feature_cache, dataset_config
 from mix3d_core.data.feature_cache_data import collate_cached, open_feature_cache, training_kinds
 from mix3d_core.policy import PolicyConfig, VLAPolicy
@@ -47,7 +47,7 @@ def split(policy, bags):
 
 def close(cached: torch.Tensor, fresh: torch.Tensor) -> None:
     err = float((cached.float() - fresh.float()).abs().max())
-    assert err <= FC.TOLERANCE * float(fresh.abs().max()), err
+    assert err <= feature_cache.TOLERANCE * float(fresh.abs().max()), err
 
 
 def test_cached_vggt_tokens_equal_recomputed(policy, bags):
@@ -90,31 +90,31 @@ def test_cached_mllm_states_equal_recomputed(bags, style):
 def test_hash_changes_and_stale_cache_is_refused_then_rebuilt(bags):
     pol = make_policy()
     build_feature_cache(pol, bags, kinds=["vggt", "mllm"])
-    h_vggt, h_mllm = FC.feature_hash(pol, "vggt")[0], FC.feature_hash(pol, "mllm")[0]
+    h_vggt, h_mllm = feature_cache.feature_hash(pol, "vggt")[0], feature_cache.feature_hash(pol, "mllm")[0]
     tr, va = split(pol, bags)
     open_feature_cache(pol, tr, va, freeze_mllm=True)  # matching cache: accepted
 
     with torch.no_grad():  # a different VGGT checkpoint
         next(iter(pol.vggt.aggregator.parameters())).add_(1e-3)
-    assert FC.feature_hash(pol, "vggt")[0] != h_vggt and FC.feature_hash(pol, "mllm")[0] == h_mllm
-    with pytest.raises(FC.FeatureCacheError) as exc:
+    assert feature_cache.feature_hash(pol, "vggt")[0] != h_vggt and feature_cache.feature_hash(pol, "mllm")[0] == h_mllm
+    with pytest.raises(feature_cache.FeatureCacheError) as exc:
         open_feature_cache(pol, tr, va, freeze_mllm=True)
     msg = str(exc.value)
-    assert h_vggt in msg and FC.feature_hash(pol, "vggt")[0] in msg
+    assert h_vggt in msg and feature_cache.feature_hash(pol, "vggt")[0] in msg
     assert "rebuild_feature_cache=true" in msg and "weights" in msg
     train, _ = open_feature_cache(pol, tr, va, freeze_mllm=True, rebuild=True)
     close(collate_cached([train[0]])["geo"], pol.geometry(collate([tr[0]])["images"]))
 
     other = make_policy(image_size=70)  # a preprocessing change: same weights, new image size
-    assert FC.feature_hash(other, "vggt")[0] != FC.feature_hash(make_policy(), "vggt")[0]
+    assert feature_cache.feature_hash(other, "vggt")[0] != feature_cache.feature_hash(make_policy(), "vggt")[0]
     tr2, va2 = BagDataset(bags, dataset_config(other)).split(0.34, seed=0)
-    with pytest.raises(FC.FeatureCacheError, match="frames.image_size"):
+    with pytest.raises(feature_cache.FeatureCacheError, match="frames.image_size"):
         open_feature_cache(other, tr2, va2, freeze_mllm=True)
 
     with torch.no_grad():  # a different MLLM
         next(iter(pol.mllm.parameters())).mul_(1.01)
-    assert FC.feature_hash(pol, "mllm")[0] != h_mllm
-    with pytest.raises(FC.FeatureCacheError, match="mllm feature cache"):
+    assert feature_cache.feature_hash(pol, "mllm")[0] != h_mllm
+    with pytest.raises(feature_cache.FeatureCacheError, match="mllm feature cache"):
         open_feature_cache(pol, tr, va, freeze_mllm=True)
 
 
@@ -140,7 +140,7 @@ def test_build_resumes_splits_and_is_atomic(policy, bags):
     a = build_feature_cache(policy, bags, kinds=["vggt"], shard=(0, 2))
     b = build_feature_cache(policy, bags, kinds=["vggt"], shard=(1, 2))
     assert (a["built"], b["built"]) == (2, 1)
-    d = FC.cache_dir(bags / FC.CACHE_DIRNAME, "vggt", FC.feature_hash(policy, "vggt")[0])
+    d = feature_cache.cache_dir(bags / feature_cache.CACHE_DIRNAME, "vggt", feature_cache.feature_hash(policy, "vggt")[0])
     (d / ".ep1.safetensors.123.tmp").write_bytes(b"half a shard")  # an interrupted writer
     (d / "ep2.safetensors").write_bytes(b"truncated")  # not a complete shard: rebuilt
     again = build_feature_cache(policy, bags, kinds=["vggt"])
@@ -150,12 +150,12 @@ def test_build_resumes_splits_and_is_atomic(policy, bags):
 
 def test_hook_fusions_refuse_the_mllm_cache():
     pol = make_policy("mid_layer")
-    with pytest.raises(FC.FeatureCacheError, match="cannot be cached"):
+    with pytest.raises(feature_cache.FeatureCacheError, match="cannot be cached"):
         training_kinds(pol, freeze_mllm=True)
     assert training_kinds(pol, freeze_mllm=False) == ("vggt",)
-    assert FC.applicable_kinds(make_policy("none")) == ("mllm",)
-    with pytest.raises(FC.FeatureCacheError, match="never runs VGGT"):
-        FC.check_kinds(make_policy("none"), ["vggt"])
+    assert feature_cache.applicable_kinds(make_policy("none")) == ("mllm",)
+    with pytest.raises(feature_cache.FeatureCacheError, match="never runs VGGT"):
+        feature_cache.check_kinds(make_policy("none"), ["vggt"])
 
 
 def test_frozen_mllm_stays_fixed_while_the_expert_trains(bags, tmp_path):

@@ -62,6 +62,20 @@ def check_detach_restores(scheme, mllm, images, geo, changes_hidden: bool) -> No
     assert same != changes_hidden
 
 
+def run_inference_without_geo(name: str, mllm, images):
+    """Scheme `name` (an alignment-only one: no VGGT at inference) in eval mode, run with no
+    geometry; returns (scheme, MLLM output, conditioning), the scheme detached and holding no loss."""
+    scheme = make(name)
+    assert not scheme.needs_vggt_at_inference
+    scheme.attach(mllm)
+    scheme.eval()
+    with torch.no_grad():
+        out, cond = run(scheme, mllm, images, None)
+    scheme.detach()
+    assert scheme.aux_losses() == {}
+    return scheme, out, cond
+
+
 def check_one_step_trains_every_param(scheme, mllm, images, geo) -> None:
     scheme.attach(mllm)
     try:

@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import torch
 from mllm_scheme_checks import (B, C2, INSTRUCTIONS, V, check_detach_restores,  # noqa: F401
-                                check_one_step_trains_every_param, geo, images, make, mllm, run)
+                                check_one_step_trains_every_param, geo, images, make, mllm, run,
+                                run_inference_without_geo)
 
 from mix3d_core.fusion.spatial_forcing import geo_on_visual_grid, sincos_2d
 
@@ -37,14 +38,8 @@ def test_loss_in_training_and_mllm_unchanged(mllm, images, geo):
 
 
 def test_inference_without_geo(mllm, images):
-    s = make("spatial_forcing")
-    assert not s.needs_vggt_at_inference
-    s.attach(mllm)
-    s.eval()
-    with torch.no_grad():
-        out, cond = run(s, mllm, images, None)
-    s.detach()
-    assert s.aux_losses() == {} and s._captured is None
+    s, out, cond = run_inference_without_geo("spatial_forcing", mllm, images)
+    assert s._captured is None
     assert cond.tokens[0].shape == out.hidden.shape
 
 

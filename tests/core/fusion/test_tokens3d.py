@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import torch
 from mllm_scheme_checks import (B, D, INSTRUCTIONS, check_detach_restores,  # noqa: F401
-                                check_one_step_trains_every_param, geo, images, make, mllm, run)
+                                check_one_step_trains_every_param, geo, images, make, mllm, run,
+                                run_inference_without_geo)
 
 
 def test_token_appended_and_align_loss(mllm, images, geo):
@@ -30,14 +31,8 @@ def test_token_appended_and_align_loss(mllm, images, geo):
 
 
 def test_inference_without_geo(mllm, images):
-    s = make("tokens3d")
-    assert not s.needs_vggt_at_inference
-    s.attach(mllm)
-    s.eval()
-    with torch.no_grad():
-        out, cond = run(s, mllm, images, None)
-    s.detach()
-    assert s.aux_losses() == {} and out.inserted_mask.sum().item() == B
+    s, out, cond = run_inference_without_geo("tokens3d", mllm, images)
+    assert out.inserted_mask.sum().item() == B
     assert torch.isfinite(cond.tokens[0]).all()
 
 

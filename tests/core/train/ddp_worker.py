@@ -17,7 +17,7 @@ import torch
 from safetensors.torch import save_file
 from torch import nn
 
-from mix3d_core.train import distributed as D
+from mix3d_core.train import distributed
 from mix3d_core.train.config import load_config
 from mix3d_core.train.trainer import Trainer
 
@@ -60,7 +60,7 @@ def main() -> int:
     ap.add_argument("--real-data", default="")
     args = ap.parse_args()
     out = Path(args.out)
-    info = D.setup("auto")
+    info = distributed.setup("auto")
     world = info.world_size
     common = dict(max_steps=args.steps, batch_size=args.global_batch // world, num_workers=0,
                   warmup_steps=0, val_every=1000, save_every=1000, log_every=1, grad_clip=1.0)
@@ -87,7 +87,7 @@ def main() -> int:
                         for k, v in policy.state_dict().items() if v.is_floating_point()})
     save_file(tensors, str(out / f"rank{info.rank}_w{world}.safetensors"))
     (out / f"rank{info.rank}_w{world}.json").write_text(json.dumps(result))
-    D.teardown(info)
+    distributed.teardown(info)
     return 0
 
 

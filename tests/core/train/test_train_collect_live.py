@@ -10,8 +10,8 @@ import yaml
 from mix3d_core.cli.main import main as mix3d
 from mix3d_core import contract
 
-pytest.importorskip("sim_bridge.sim_node")
-pytest.importorskip("mix3d_ros.recorder_node")
+pytest.importorskip("sim_bridge.ros.sim_node")
+pytest.importorskip("mix3d_ros.nodes.recorder_node")
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 ARGS = ["--tasks", "carrot_on_plate", "--episodes", "2", "--seed", "3", "--image-size", "32",

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from mix3d_core.cli.main import main as mix3d
-from mix3d_core.train import state as S
+from mix3d_core.train import state as train_state
 
 pytestmark = pytest.mark.slow
 
@@ -30,7 +30,7 @@ def _train(bags, out, steps, *extra):
     rc = mix3d(["train", "--preset", "tiny", "--fusion", "gated", "--data", str(bags), "--out", str(out),
                 "--max-steps", str(steps), *COMMON, *extra])
     assert rc == 0
-    return json.loads((out / S.STATE_JSON).read_text())
+    return json.loads((out / train_state.STATE_JSON).read_text())
 
 
 def test_short_run_lowers_val_loss_and_resume_continues_schedule(bags, tmp_path):

@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from mix3d_core.dataclass_dict import DictConfig
+from mix3d_core.dataclass_dict import DictConfig, require_at_least
 
 ARCHS = ("qwen3_vl", "qwen2_5_vl")
 DTYPES = ("float32", "bfloat16", "float16")
@@ -77,15 +77,12 @@ class MLLMConfig(DictConfig):
             raise ValueError(f"MLLMConfig.arch must be one of {ARCHS}, got '{self.arch}'")
         if self.dtype not in DTYPES:
             raise ValueError(f"MLLMConfig.dtype must be one of {DTYPES}, got '{self.dtype}'")
-        for name in (
+        require_at_least(self, (
             "hidden_size", "num_hidden_layers", "num_attention_heads", "num_key_value_heads",
             "head_dim", "intermediate_size", "vision_depth", "vision_hidden_size",
             "vision_num_heads", "vision_intermediate_size", "patch_size", "spatial_merge_size",
             "temporal_patch_size", "num_position_embeddings", "min_pixels", "max_pixels",
-            "tokenizer_vocab_size",
-        ):
-            if getattr(self, name) < 1:
-                raise ValueError(f"MLLMConfig.{name} must be >= 1, got {getattr(self, name)}")
+            "tokenizer_vocab_size"))
         if self.num_attention_heads % self.num_key_value_heads:
             raise ValueError(
                 f"MLLMConfig.num_attention_heads ({self.num_attention_heads}) must be a multiple "

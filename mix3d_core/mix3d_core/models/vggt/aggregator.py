@@ -77,19 +77,9 @@ class Aggregator(nn.Module):
 
         def make_blocks() -> nn.ModuleList:
             return nn.ModuleList(
-                Block(
-                    dim=embed_dim,
-                    num_heads=num_heads,
-                    mlp_ratio=mlp_ratio,
-                    qkv_bias=qkv_bias,
-                    proj_bias=proj_bias,
-                    ffn_bias=ffn_bias,
-                    init_values=init_values,
-                    qk_norm=qk_norm,
-                    rope=self.rope,
-                )
-                for _ in range(depth)
-            )
+                Block(dim=embed_dim, num_heads=num_heads, mlp_ratio=mlp_ratio, qkv_bias=qkv_bias, proj_bias=proj_bias,
+                      ffn_bias=ffn_bias, init_values=init_values, qk_norm=qk_norm, rope=self.rope)
+                for _ in range(depth))
 
         self.frame_blocks = make_blocks()
         self.global_blocks = make_blocks()

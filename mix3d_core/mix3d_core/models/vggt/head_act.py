@@ -7,7 +7,9 @@ from torch import Tensor
 
 POSE_ACTS = ("linear", "inv_log", "exp", "relu")
 DENSE_ACTS = ("norm_exp", "norm", "exp", "relu", "inv_log", "xy_inv_log", "sigmoid", "linear")
-CONF_ACTS = ("expp1", "expp0", "sigmoid", "linear")
+# confidence [N, H, W] -> activated confidence [N, H, W]; "expp1" keeps c >= 1 (the aleatoric loss)
+_CONF_FNS = {"expp1": lambda c: 1 + c.exp(), "expp0": torch.exp, "sigmoid": torch.sigmoid, "linear": lambda c: c}
+CONF_ACTS = tuple(_CONF_FNS)
 
 
 def inverse_log_transform(y: Tensor) -> Tensor:
@@ -63,14 +65,6 @@ def activate_head(out: Tensor, activation: str = "norm_exp", conf_activation: st
     else:
         raise ValueError(f"unknown dense activation {activation!r}; choose one of {DENSE_ACTS}")
 
-    if conf_activation == "expp1":
-        conf_out = 1 + conf.exp()
-    elif conf_activation == "expp0":
-        conf_out = conf.exp()
-    elif conf_activation == "sigmoid":
-        conf_out = torch.sigmoid(conf)
-    elif conf_activation == "linear":
-        conf_out = conf
-    else:
+    if conf_activation not in _CONF_FNS:
         raise ValueError(f"unknown confidence activation {conf_activation!r}; choose one of {CONF_ACTS}")
-    return values, conf_out
+    return values, _CONF_FNS[conf_activation](conf)

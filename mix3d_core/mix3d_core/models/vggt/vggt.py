@@ -18,6 +18,11 @@ from .dinov2 import DINOV2_VARIANTS
 from .dpt_head import DPTHead
 
 
+# the VGGTConfig fields that are Aggregator arguments of the same name
+_AGGREGATOR_FIELDS = ("img_size", "patch_size", "embed_dim", "depth", "num_heads", "mlp_ratio", "num_register_tokens",
+                      "patch_embed", "aa_order", "aa_block_size", "qk_norm", "rope_freq", "init_values")
+
+
 @dataclass(frozen=True)
 class VGGTConfig(DictConfig):
     """`to_dict` / `from_dict(d, base=...)` come from `DictConfig` (the field defaults are VGGT-1B)."""
@@ -125,21 +130,7 @@ class VGGTConfig(DictConfig):
         return 2 * self.embed_dim
 
     def aggregator_kwargs(self) -> dict[str, Any]:
-        return dict(
-            img_size=self.img_size,
-            patch_size=self.patch_size,
-            embed_dim=self.embed_dim,
-            depth=self.depth,
-            num_heads=self.num_heads,
-            mlp_ratio=self.mlp_ratio,
-            num_register_tokens=self.num_register_tokens,
-            patch_embed=self.patch_embed,
-            aa_order=self.aa_order,
-            aa_block_size=self.aa_block_size,
-            qk_norm=self.qk_norm,
-            rope_freq=self.rope_freq,
-            init_values=self.init_values,
-        )
+        return {name: getattr(self, name) for name in _AGGREGATOR_FIELDS}
 
 
 class VGGT(nn.Module):

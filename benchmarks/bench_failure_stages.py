@@ -1,0 +1,135 @@
+"""Where a policy's episodes fail: reach, grasp or place, on training scenes and held-out scenes.
+
+A success rate alone does not say whether a policy misses the object by a centimetre or never
+goes near it. For every episode this rolls the policy out in the sim (in process, open-loop
+chunks as `mix3d eval`) and reads the sim's privileged state each step:
+
+- `min_ee_source_m`: the closest the gripper site came to the source object's centre;
+- `source_lift_m`: how high the source rose above its start (a grasp that held);
+- `final_source_target_xy_m`: the source's horizontal distance to the target at the end.
+
+Stages: `reached` = min_ee_source_m < --reach-m (default 3 cm), `lifted` = source_lift_m > 2 cm.
+Training seeds (seeds the demos were collected on) against held-out seeds tells a policy that has
+not fitted its data from one that does not generalise. Baseline in the same run: the scripted
+expert on the same seeds.
+
+    python benchmarks/bench_failure_stages.py --ckpt runs/v2_none --ckpt runs/v2_gated \
+        --episodes 8 --out benchmarks/results_failure_stages_<date>.json
+
+Not a product feature: the sim is read for object poses, which a real robot does not have.
+"""
+from __future__ import annotations
+
+import argparse
+import datetime
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from report_json import emit  # noqa: E402
+
+LIFT_M = 0.02
+
+
+def run_episode(env, policy, task: str, seed: int, source: str) -> dict:
+    from mix3d_core.eval.chunking import ChunkExecutor, ExecutionConfig
+
+    obs = env.reset(task, seed)
+    policy.reset(task, env.instruction, seed)
+    executor = ChunkExecutor(ExecutionConfig(), policy.horizon)
+    start = env.object_position(source).copy()  # [3] world
+    closest, lift, success, step, done = np.inf, 0.0, False, 0, False
+    while not done and step < env.cfg.max_steps:
+        if executor.needs_plan(step):
+            executor.add(step, policy.plan(obs))
+        p = env.object_position(source)  # [3]
+        closest = min(closest, float(np.linalg.norm(np.asarray(obs.ee_pose[:3]) - p)))
+        lift = max(lift, float(p[2] - start[2]))
+        obs, ok, done = env.step(executor.action(step))
+        step += 1
+        success = success or bool(ok)
+    src, tgt = env.task_objects()  # world [3] each
+    return {"task": task, "seed": seed, "success": success, "steps": step,
+            "min_ee_source_m": round(closest, 4), "source_lift_m": round(lift, 4),
+            "final_source_target_xy_m": round(float(np.linalg.norm((src - tgt)[:2])), 4)}
+
+
+def summarize(rows: list[dict], reach_m: float) -> dict:
+    n = len(rows)
+    if not n:
+        return {"episodes": 0}
+    col = {k: np.array([r[k] for r in rows], dtype=float)
+           for k in ("min_ee_source_m", "source_lift_m", "final_source_target_xy_m")}
+    return {"episodes": n,
+            "success": sum(r["success"] for r in rows) / n,
+            "reached": float(np.mean(col["min_ee_source_m"] < reach_m)),
+            "lifted": float(np.mean(col["source_lift_m"] > LIFT_M)),
+            "median_min_ee_source_m": float(np.median(col["min_ee_source_m"])),
+            "median_final_source_target_xy_m": float(np.median(col["final_source_target_xy_m"]))}
+
+
+def seed_plan(tasks: list[str], episodes: int, held_out_base: int) -> dict[str, list[tuple[str, int]]]:
+    """Training seeds 0..episodes-1 of each task (how `mix3d collect` numbers them) and the
+    held-out seeds `mix3d eval` uses (base + 10000 * task index + i)."""
+    return {"train": [(t, i) for t in tasks for i in range(episodes)],
+            "held_out": [(t, held_out_base + 10_000 * k + i) for k, t in enumerate(tasks) for i in range(episodes)]}
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--ckpt", action="append", required=True, help="policy checkpoint dir (repeatable)")
+    p.add_argument("--episodes", type=int, default=8, help="seeds per task and seed set")
+    p.add_argument("--seed-base", type=int, default=1_000_000, help="first held-out seed")
+    p.add_argument("--reach-m", type=float, default=0.03)
+    p.add_argument("--out", default=None, help="also write the JSON here")
+    p.add_argument("--note", default="", help="free text stored in the results file")
+    args = p.parse_args()
+
+    import torch
+
+    from mix3d_core.eval.adapters import ExpertChunkPolicy, VLAPolicyAdapter
+    from mix3d_core.policy import VLAPolicy
+    from mix3d_core.policy.checkpoint import training_data_seeds
+    from sim_bridge.config import SimConfig
+    from sim_bridge.env import SimEnv
+    from sim_bridge.tasks import TASKS
+
+    torch.set_num_threads(1)
+    tasks = list(TASKS)
+    plan = seed_plan(tasks, args.episodes, args.seed_base)
+    env = SimEnv(SimConfig(render_depth=False))
+    policies = {"scripted expert": ExpertChunkPolicy(env)}
+    for ck in args.ckpt:
+        seeds = set(training_data_seeds(ck) or [])
+        missing = sorted({s for _, s in plan["train"]} - seeds)
+        if seeds and missing:
+            print(f"warning: {ck} was not trained on seeds {missing[:5]}: its 'train' rows are not "
+                  "training scenes", file=sys.stderr)
+        policies[Path(ck).name] = VLAPolicyAdapter(VLAPolicy.from_pretrained(ck))
+    results, t0 = {}, time.perf_counter()
+    for label, policy in policies.items():
+        results[label] = {}
+        for split, pairs in plan.items():
+            rows = [run_episode(env, policy, t, s, TASKS[t].source) for t, s in pairs]
+            results[label][split] = {"summary": summarize(rows, args.reach_m),
+                                     "per_task": {t: summarize([r for r in rows if r["task"] == t], args.reach_m)
+                                                  for t in tasks},
+                                     "episodes": rows}
+            s = results[label][split]["summary"]
+            print(f"{label:>16} {split:>8}: success {s['success']:.0%}, reached {s['reached']:.0%}, "
+                  f"lifted {s['lifted']:.0%}, median closest {100 * s['median_min_ee_source_m']:.1f} cm",
+                  file=sys.stderr)
+    env.close()
+    emit({"benchmark": "failure_stages", "date": datetime.date.today().isoformat(),
+          "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]), "note": args.note,
+          "reach_m": args.reach_m, "lift_m": LIFT_M, "episodes_per_task": args.episodes,
+          "baseline": "scripted expert", "wall_s": round(time.perf_counter() - t0, 1),
+          "results": results}, args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,141 @@
+"""Base of the nodes that run a part of the policy: checkpoint loading, the stamp gate fed by
+observations, the latched instruction, and the internal topic names and QoS."""
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from mix3d_core import contract
+from mix3d_core.contract import ACTION_TOPIC, CONDITIONING_TOPIC, GEOMETRY_TOPIC, INSTRUCTION_TOPIC  # noqa: F401
+from mix3d_ros.nodes import policy_io
+from mix3d_ros import transport as tr
+from mix3d_ros.nodes.gating import StampGate
+from mix3d_ros.input_guard import WX250S_JOINTS, WX250S_LOWER, WX250S_UPPER, JointMapper, cap_instruction
+from mix3d_ros.nodes.params import Param, ParamError
+from mix3d_ros.qos_bridge import to_rclpy, topic_qos
+from mix3d_ros.nodes.stage import Stage
+
+INSTRUCTION_PARAMS = (
+    Param("instruction", str, "", "instruction used until one arrives on instruction_topic"),
+    Param("instruction_topic", str, INSTRUCTION_TOPIC, "latched std_msgs/String instruction"),
+    # a 100 kB instruction costs ~10 s per chunk on the tiny MLLM; task instructions are a line
+    Param("max_instruction_chars", int, 1000, "longer instructions are cut to this (0 = no cap)", min=0),
+    Param("max_instruction_tokens", int, 128, "then cut to this many tokenizer tokens (0 = no cap)", min=0),
+)
+JOINT_PARAMS = (
+    Param("joint_names", "str[]", list(WX250S_JOINTS), "joints of the policy state, in its order; "
+          "/joint_states is mapped by name"),
+    Param("joint_lower", "float[]", list(WX250S_LOWER), "lower joint limits (rad or m), per joint_names"),
+    Param("joint_upper", "float[]", list(WX250S_UPPER), "upper joint limits (rad or m), per joint_names"),
+    Param("joint_limit_margin", float, 0.1, "states beyond a limit by more than this are dropped", min=0.0),
+)
+NOISE_PARAMS = (
+    Param("noise_seed", int, -1, "flow noise seed; >= 0 makes noise a function of (seed, observation "
+          "stamp), so equal observations give equal chunks; -1 = random", min=-1),
+    Param("num_steps", int, 0, "Euler denoising steps (0 = the checkpoint's default)", min=0),
+    Param("action_topic", str, ACTION_TOPIC, "output action chunks (trajectory_msgs/JointTrajectory)"),
+)
+
+
+def internal_qos():
+    """Internal tensor topics: reliable, shallow (a stage only wants the newest work)."""
+    return to_rclpy(contract.qos.INTERNAL)
+
+
+class PolicyStage(Stage):
+    STAGE = "all"
+
+    def setup(self) -> None:
+        self.gate = StampGate(self.p["max_age"])
+        self.policy = policy_io.load_stage_policy(self.p["checkpoint"], self.STAGE, self.p["device"],
+                                                  self.p["threads"])
+        self.log.info(f"loaded {self.STAGE} stage of {self.p['checkpoint']} "
+                      f"(fusion {self.policy.config.fusion}, preset {self.policy.config.preset}, "
+                      f"{policy_io.torch_threads()} torch threads)")
+        self.joints = self._joint_mapper()
+        self.setup_stage()
+
+    def _joint_mapper(self) -> JointMapper:
+        names, d = self.p["joint_names"], self.policy.config.expert.state_dim
+        if len(names) != d:
+            raise ParamError(f"parameter 'joint_names' has {len(names)} joints, the policy state has {d}")
+        try:
+            return JointMapper(names, self.p["joint_lower"], self.p["joint_upper"], self.p["joint_limit_margin"])
+        except ValueError as exc:
+            raise ParamError(f"parameters 'joint_names' / 'joint_lower' / 'joint_upper': {exc}") from exc
+
+    def setup_stage(self) -> None:
+        """Subclasses create their topics here (self.policy and self.gate exist)."""
+
+    # --- observations -------------------------------------------------------------------------
+    def observation_arrays(self, msg) -> tuple[int, np.ndarray, list[str], np.ndarray]:
+        """(stamp, views [V, H, W, 3], view names, joint positions in policy order); feeds the
+        stamp gate. Raises `Rejected` for views or a joint state the policy must not see."""
+        stamp = tr.stamp_ns(msg.header.stamp)
+        images, names, _ = tr.observation_arrays(msg, self.p["max_image_pixels"])
+        q = self.joint_state(msg)
+        self.observe_stamp(stamp)
+        return stamp, images, names, q
+
+    def joint_state(self, msg) -> np.ndarray:
+        """The observation's joint positions mapped by name (Rejected if unusable)."""
+        return self.joints(msg.joint_state.name, msg.joint_state.position)
+
+    def observe_stamp(self, stamp: int) -> None:
+        """Only checked observations move the gate; a clock that jumped back resets it."""
+        jumped = self.gate.observe(stamp)
+        if jumped:
+            self.monitor.dropped("clock_jump", f"observation stamps went back by {jumped / 1e9:.3f} s")
+            self.warn("clock_jump", f"observation stamps went back by {jumped / 1e9:.3f} s (source "
+                      "restarted or clock reset): following the new clock")
+
+    def expect(self, topic: str) -> None:
+        self.monitor.expect(topic, self.p["missing_input_timeout"])
+
+    # --- instruction --------------------------------------------------------------------------
+    def subscribe_instruction(self) -> None:
+        self.raw_instruction = None
+        self.instruction = self._capped(self.p["instruction"])
+        self.subscribe(tr.STRING, self.p["instruction_topic"], self._on_instruction,
+                       topic_qos(INSTRUCTION_TOPIC), monitored=False)
+
+    def _capped(self, text: str) -> str:
+        tok = getattr(getattr(self.policy, "mllm", None), "tokenizer", None)
+        text, note = cap_instruction(
+            text, self.p["max_instruction_chars"], self.p["max_instruction_tokens"],
+            tokenize=(lambda t: tok.encode(t, add_special_tokens=False)) if tok is not None else None,
+            detokenize=(lambda ids: tok.decode(ids)) if tok is not None else None)
+        if note:
+            self.monitor.dropped("instruction_capped", note)
+            self.warn("instruction_capped", note)
+        return text
+
+    def _on_instruction(self, msg) -> None:
+        if msg.data == self.raw_instruction:
+            return
+        self.raw_instruction = msg.data
+        text = self._capped(msg.data)
+        if text != self.instruction:
+            self.log.info(f"instruction: {text[:200]!r}")
+        self.instruction = text
+
+    # --- outputs ------------------------------------------------------------------------------
+    def chunk_publisher(self):
+        return tr.RawPublisher(self.node, tr.TRAJECTORY, self.p["action_topic"], topic_qos(ACTION_TOPIC))
+
+    def denoise_and_publish(self, pub, cond, state, stamp: int, t0: float) -> None:
+        noise = policy_io.noise_for(self.policy, stamp, self.p["noise_seed"])
+        actions = self.policy.denoise(cond, state, noise, self.p["num_steps"] or None)  # [1, T, d_a]
+        pub.publish(policy_io.chunk_msg(self.policy, actions, stamp))
+        self.monitor.published(self.p["action_topic"], time.monotonic() - t0)
+
+    def state_tensor(self, q: np.ndarray) -> Any:
+        import torch
+
+        d = self.policy.config.expert.state_dim
+        if q.shape != (d,):
+            raise ValueError(f"observation joint state has {q.size} positions, the policy needs {d}")
+        return torch.from_numpy(q.astype(np.float32)).unsqueeze(0)  # [1, d_s]
+

@@ -1,0 +1,185 @@
+"""What every mix3d node shares: typed parameters, diagnostics, safe callbacks, the entry point.
+
+A node subclasses `Stage`, lists its `PARAMS`, and implements `setup()`. Callbacks wrapped with
+`self.safe(...)` never raise into the executor: an exception is logged, counted as a drop and
+the message is skipped, so one bad message cannot stop a node. `run_stage(cls)` is the console
+entry point: exit 0 on Ctrl-C, exit 2 with one line naming the problem when a parameter is missing
+or invalid (e.g. no `checkpoint`) or the checkpoint is unreadable (the traceback with --debug).
+"""
+from __future__ import annotations
+
+import abc
+import logging
+import os
+import sys
+import time
+import traceback
+from collections.abc import Callable
+from typing import Any
+
+from mix3d_core.contract import DIAGNOSTICS_TOPIC, OBSERVATION_TOPIC
+from mix3d_ros.nodes.diagnostics import StageMonitor
+from mix3d_ros.input_guard import LogThrottle, Rejected
+from mix3d_ros.nodes.params import Param, ParamError, declare_params
+from mix3d_ros import transport as tr
+
+COMMON_PARAMS = (
+    Param("observation_topic", str, OBSERVATION_TOPIC, "synchronised observations from camera_node"),
+    Param("max_age", float, 1.0, "drop inputs older than this (s) relative to the newest observation",
+          min=1e-3),
+    Param("missing_input_timeout", float, 2.0, "an input silent for this long (s) is reported missing",
+          min=0.05),
+    Param("diagnostics_period", float, 1.0, "seconds between /diagnostics messages", min=0.05),
+    # 8 MP (4K UHD): far above any policy input, far below what stalls a node on one frame
+    Param("max_image_pixels", int, 3840 * 2160, "images with more pixels are dropped (0 = no cap)", min=0),
+    Param("log_throttle", float, 2.0, "seconds between two log lines of one cause of dropped input",
+          min=0.0),
+)
+POLICY_PARAMS = (
+    Param("checkpoint", str, "", "policy checkpoint directory (VLAPolicy.save_pretrained)", required=True,
+          check=lambda v: None if os.path.isdir(v) else f"directory '{v}' does not exist"),
+    Param("device", str, "cpu", "torch device for the model"),
+    Param("threads", int, 0, "torch CPU threads (0 = torch default)", min=0),
+)
+
+
+class Stage(abc.ABC):
+    NAME = "stage"
+    PARAMS: tuple[Param, ...] = ()
+
+    def __init__(self, args: list[str] | None = None):
+        import rclpy
+
+        self.node = rclpy.create_node(self.NAME, cli_args=args)
+        self.log = self.node.get_logger()
+        self.p: dict[str, Any] = declare_params(self.node, COMMON_PARAMS + self.PARAMS)
+        self.throttle = LogThrottle(self.p["log_throttle"])
+        self.monitor = StageMonitor(self.NAME, self.monitored_inputs())
+        self.diag_pub = tr.RawPublisher(self.node, tr.DIAGNOSTIC_ARRAY, DIAGNOSTICS_TOPIC, tr.qos_reliable(10))
+        self.setup()
+        self.node.create_timer(self.p["diagnostics_period"], self.safe(self.publish_diagnostics))
+
+    # --- for subclasses ---------------------------------------------------------------------
+    def monitored_inputs(self) -> dict[str, float]:
+        """topic -> missing-input timeout (s) of the inputs this node needs."""
+        return {}
+
+    @abc.abstractmethod
+    def setup(self) -> None:
+        """Create the node's subscriptions, publishers and models (parameters are in self.p)."""
+
+    # --- helpers ----------------------------------------------------------------------------
+    def now_ns(self) -> int:
+        return self.node.get_clock().now().nanoseconds
+
+    def publish_diagnostics(self) -> None:
+        self.diag_pub.publish(self.monitor.to_msg(self.now_ns()))
+        for topic, age in self.monitor.missing_inputs().items():
+            self._explain_missing(topic, age)
+
+    def _explain_missing(self, topic: str, age: float) -> None:
+        # Publishers but no data: the transport (not the source) is losing the messages. The
+        # usual reasons are a message too large for it (a huge image is dropped by DDS without a
+        # word to either side) or incompatible QoS (reliable reader, best-effort writer).
+        try:
+            n = self.node.count_publishers(topic)
+        except Exception:  # noqa: BLE001 - graph queries fail while shutting down
+            return
+        # (3x the timeout: a publisher that is still starting up is not worth a warning)
+        if n and age > 3 * self.p["missing_input_timeout"]:
+            since = "ever" if age == float("inf") else f"for {age:.1f} s"
+            self.warn("no_data " + topic, f"{topic} has {n} publisher(s) but no message arrived {since}: "
+                      "either they publish nothing (still starting, or their own input is missing) or "
+                      "the messages are lost in transport: too large for it (e.g. an oversized image) "
+                      "or a QoS mismatch (reliability / durability) between publisher and subscriber")
+
+    def warn(self, cause: str, message: str, error: bool = False) -> None:
+        """Log ``message`` at most once per ``log_throttle`` s for this cause."""
+        line = self.throttle(cause, message)
+        if line is None:
+            return
+        # two call sites: rclpy refuses one call site logging at two severities
+        if error:
+            self.log.error(line)
+        else:
+            self.log.warn(line)
+
+    def reject(self, cause: str, message: str, error: bool = True) -> None:
+        """Count a dropped input on /diagnostics under ``cause`` and log it (throttled per cause)."""
+        self.monitor.dropped(cause, message)
+        self.warn(cause, f"dropped: {message}", error=error)
+
+    def safe(self, fn: Callable[..., Any]) -> Callable[..., Any]:
+        def wrapped(*a, **kw):
+            try:
+                return fn(*a, **kw)
+            except Rejected as exc:
+                self.reject(exc.cause, str(exc))
+            except Exception as exc:  # noqa: BLE001 - log, count, drop; the node keeps running
+                self.reject("error", f"{getattr(fn, '__name__', 'callback')} failed: {type(exc).__name__}: {exc}")
+            return None
+        return wrapped
+
+    def subscribe(self, typename: str, topic: str, callback: Callable[[Any], None], qos,
+                  monitored: bool = True):
+        """Raw (fast) subscription; parse failures count as bad_message, callback errors as error."""
+        safe_cb = self.safe(callback)
+
+        def on_msg(msg):
+            if monitored:
+                self.monitor.received(topic)
+            safe_cb(msg)
+
+        def on_error(exc, raw):
+            self.reject("bad_message", f"unparsable message on {topic}: {exc}")
+
+        return tr.raw_subscription(self.node, typename, topic, on_msg, qos, on_error=on_error)
+
+    def count_drops(self, drops: list[tuple[str, int, str]]) -> None:
+        for stream, stamp, reason in drops:
+            self.reject(reason, f"{reason} {stream} (stamp {stamp})", error=False)
+
+    def destroy(self) -> None:
+        self.node.destroy_node()
+
+
+def run_stage(cls: type[Stage], argv: list[str] | None = None) -> int:
+    """Console entry point of a node: spin until Ctrl-C / shutdown."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    argv = list(sys.argv if argv is None else argv)
+    # --debug (before --ros-args) or MIX3D_DEBUG=1: the traceback of a startup error
+    debug = "--debug" in argv[:argv.index("--ros-args")] if "--ros-args" in argv else "--debug" in argv
+    argv = [a for i, a in enumerate(argv) if a != "--debug" or ("--ros-args" in argv[:i])]
+    debug = debug or bool(os.environ.get("MIX3D_DEBUG"))
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    rclpy.init(args=argv)
+    stage = None
+    try:
+        try:
+            stage = cls()  # node parameters come from the --ros-args given to rclpy.init
+        except Exception as exc:  # noqa: BLE001 - bad input ends in one line; a bug is re-raised
+            from mix3d_core.cli.main import EXIT_BAD_INPUT, bad_input_types, one_line
+
+            # a bad parameter or a corrupt checkpoint fails the same way on every start, so it
+            # exits 2, which the launcher does not respawn
+            if not isinstance(exc, (ParamError, *bad_input_types())):
+                raise
+            if debug:
+                traceback.print_exc()
+            print(f"[{cls.NAME}] error: {one_line(exc)}", file=sys.stderr, flush=True)
+            logging.getLogger(cls.NAME).error("%s", one_line(exc))
+            return EXIT_BAD_INPUT
+        stage.log.info(f"{cls.NAME} started")
+        t0 = time.monotonic()
+        rclpy.spin(stage.node)
+        stage.log.info(f"{cls.NAME} stopping after {time.monotonic() - t0:.1f} s")
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if stage is not None:
+            stage.destroy()
+        rclpy.try_shutdown()
+    return 0

@@ -1,0 +1,219 @@
+"""`mix3d up <profile>`: profiles parse, the processes start with their parameters, Ctrl-C stops
+every child within 5 s, and killing the launcher leaves no orphans."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from importlib.metadata import entry_points
+from pathlib import Path
+
+import pytest
+import yaml
+
+from mix3d_ros.graph.launcher import list_profiles, load_profile
+
+pytestmark = pytest.mark.ros
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        out += [int(c) for c in (task / "children").read_text().split()]
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+def test_profiles_and_overrides():
+    assert {"sim_split", "sim_policy"} <= set(list_profiles())
+    assert any(ep.name == "up" for ep in entry_points(group="mix3d.verbs"))
+    prof = load_profile("sim_split", checkpoint="/ckpt", overrides=["sim_node.task=stack_blocks", "action_node.noise_seed=3"])
+    assert [p.executable for p in prof.processes] == ["sim_node", "camera_node", "geometry_node", "encoder_node",
+                                                      "action_node"]
+    by = {p.name: p.params for p in prof.processes}
+    assert by["geometry_node"]["checkpoint"] == by["action_node"]["checkpoint"] == "/ckpt"
+    assert by["sim_node"]["task"] == "stack_blocks" and by["action_node"]["noise_seed"] == 3
+    assert "checkpoint" not in by["camera_node"]
+    with pytest.raises(ValueError, match="node.param=value"):
+        load_profile("sim_split", overrides=["oops"])
+    with pytest.raises(FileNotFoundError, match="no profile 'nope'"):
+        load_profile("nope")
+
+
+def _up(args, **kw):
+    return subprocess.Popen([sys.executable, "-m", "mix3d_ros.cli.up", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True, **kw)
+
+
+def _light_profile(tmp_path):
+    path = tmp_path / "two_cams.yaml"
+    path.write_text(yaml.safe_dump({
+        "description": "two camera nodes",
+        "processes": [{"package": "mix3d_ros", "executable": "camera_node", "name": "cam_a"},
+                      {"package": "mix3d_ros", "executable": "camera_node", "name": "cam_b"}],
+        "parameters": {"cam_a": {"observation_topic": "/up_test/a"},
+                       "cam_b": {"observation_topic": "/up_test/b", "image_size": 64}}}))
+    return str(path)
+
+
+def _wait_children(pid, n, timeout=30):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        kids = _children(pid)
+        if len(kids) >= n:
+            return kids
+        time.sleep(0.1)
+    raise AssertionError(f"launcher started {_children(pid)} (wanted {n} processes)")
+
+
+def test_ctrl_c_stops_everything_within_5s(tmp_path):
+    up = _up([_light_profile(tmp_path)])
+    try:
+        kids = _wait_children(up.pid, 2)
+        time.sleep(4.0)  # nodes fully up (rclpy imported, spinning)
+        assert all(_alive(k) for k in kids)
+        t0 = time.monotonic()
+        os.killpg(up.pid, signal.SIGINT)  # what a terminal's Ctrl-C does
+        up.wait(timeout=10)
+        elapsed = time.monotonic() - t0
+        assert elapsed < 5.0 and not any(_alive(k) for k in kids), up.stdout.read()
+        assert up.returncode == 0
+    finally:
+        if up.poll() is None:
+            os.killpg(up.pid, signal.SIGKILL)
+
+
+def test_killed_launcher_leaves_no_orphans(tmp_path):
+    up = _up([_light_profile(tmp_path)])
+    kids = _wait_children(up.pid, 2)
+    time.sleep(2.0)
+    up.kill()  # SIGKILL: the launcher cannot clean up; the parent-death signal must
+    up.wait()
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline and any(_alive(k) for k in kids):
+        time.sleep(0.1)
+    leftover = [k for k in kids if _alive(k)]
+    for k in leftover:
+        os.kill(k, signal.SIGKILL)
+    assert not leftover, "children outlived a killed launcher"
+
+
+@pytest.mark.slow
+def test_up_sim_policy_drives_the_sim(tmp_path):
+    from mix3d_ros import transport as tr
+    from mix3d_ros.graph.graph_tools import Probe, save_tiny_checkpoint
+
+    pytest.importorskip("sim_bridge.ros.sim_node")
+    ckpt = save_tiny_checkpoint(str(tmp_path / "ckpt"), seed=2)
+    up = _up(["sim_policy", "--checkpoint", ckpt, "--set", "sim_node.image_size=112",
+              "--set", "sim_node.max_steps=100000", "--log-dir", str(tmp_path)],
+             env=os.environ | {"OMP_NUM_THREADS": "1"})
+    try:
+        with Probe("up_probe") as probe:
+            probe.listen(tr.TRAJECTORY, "/mix3d/action_chunk", tr.qos_reliable(10))
+            ok = probe.wait_for(lambda: len(probe.get("/mix3d/action_chunk")) >= 3, 120)
+        logs = "\n".join(p.read_text()[-2000:] for p in tmp_path.glob("*.log"))
+        assert ok, logs
+        kids = _children(up.pid)
+        assert len(kids) == 3
+        t0 = time.monotonic()
+        os.killpg(up.pid, signal.SIGINT)
+        up.wait(timeout=10)
+        assert time.monotonic() - t0 < 5.0 and not any(_alive(k) for k in kids)
+    finally:
+        if up.poll() is None:
+            os.killpg(up.pid, signal.SIGKILL)
+
+
+def test_launch_files_start_the_profile_processes(monkeypatch):
+    """Without the ROS launch packages installed here, stub them and check what the files build."""
+    import importlib.util
+    import types
+
+    class Rec:
+        def __init__(self, *a, **kw):
+            self.args, self.kw = a, kw
+
+    class Config(Rec):
+        def perform(self, context):
+            return "/ckpt"
+
+    stubs = {"launch": types.ModuleType("launch"), "launch.actions": types.ModuleType("launch.actions"),
+             "launch.substitutions": types.ModuleType("launch.substitutions"),
+             "launch_ros": types.ModuleType("launch_ros"), "launch_ros.actions": types.ModuleType("launch_ros.actions")}
+    stubs["launch"].LaunchDescription = Rec
+    stubs["launch.actions"].DeclareLaunchArgument = stubs["launch.actions"].OpaqueFunction = Rec
+    stubs["launch.substitutions"].LaunchConfiguration = Config
+    stubs["launch_ros.actions"].Node = Rec
+    for name, mod in stubs.items():
+        monkeypatch.setitem(sys.modules, name, mod)
+    root = Path(__file__).resolve().parents[3] / "mix3d_ros" / "launch"
+    for prof in ("sim_split", "sim_policy"):
+        spec = importlib.util.spec_from_file_location(prof, root / f"{prof}.launch.py")
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        ld = mod.generate_launch_description()
+        opaque = ld.args[0][1]
+        nodes = opaque.kw["function"](None)
+        expected = load_profile(prof, checkpoint="/ckpt").processes
+        assert [(n.kw["package"], n.kw["executable"]) for n in nodes] == [(p.package, p.executable) for p in expected]
+        assert [n.kw["parameters"] for n in nodes] == [[p.params] for p in expected]
+
+
+def test_cpu_budget_shares_the_cores_among_torch_stages():
+    """Issue 22 (defect 1): on 2 cores each split stage gets 1 thread, not torch's default 2."""
+    from mix3d_ros.graph.cpu_budget import thread_budget
+
+    two = load_profile("sim_split", checkpoint="/ckpt", cores=2)
+    assert two.budget == {"geometry_node": 1, "encoder_node": 1, "action_node": 1}
+    by = {p.name: p for p in two.processes}
+    assert by["action_node"].params["threads"] == 1 and by["action_node"].env["OMP_NUM_THREADS"] == "1"
+    assert "threads" not in by["sim_node"].params and "2 cores" in two.budget_line()
+    assert load_profile("sim_split", cores=16).budget["encoder_node"] == 5  # (16 - 1 robot side) // 3
+    assert load_profile("sim_policy", cores=8).budget == {"policy_node": 7}
+    # an explicit setting wins and counts against the rest
+    prof = load_profile("sim_split", cores=8, overrides=["encoder_node.threads=4"])
+    assert prof.budget == {"geometry_node": 1, "encoder_node": 4, "action_node": 1}
+    assert thread_budget([("a", "policy_node", {})], cores=1) == {"a": 1}
+
+
+def test_a_dead_child_is_respawned_with_back_off(tmp_path):
+    """Issue 22 (defect 6): `mix3d up` restarts a node that died; exit code 2 is not retried."""
+    path = tmp_path / "respawn.yaml"
+    path.write_text(yaml.safe_dump({
+        "description": "one camera node, one with a bad parameter",
+        "respawn": {"delay_s": 0.2, "max_delay_s": 1.0},
+        "processes": [{"package": "mix3d_ros", "executable": "camera_node", "name": "cam_a"},
+                      {"package": "mix3d_ros", "executable": "camera_node", "name": "cam_bad"}],
+        "parameters": {"cam_a": {"observation_topic": "/up_test/r"},
+                       "cam_bad": {"camera_names": ["a", "a"]}}}))
+    up = _up([str(path)])
+    try:
+        first = _wait_children(up.pid, 1)
+        time.sleep(6.0)  # cam_bad exits 2 (duplicate camera names); cam_a is up
+        kids = _children(up.pid)
+        assert len(kids) == 1
+        os.kill(kids[0], signal.SIGKILL)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not [k for k in _children(up.pid) if k != kids[0] and _alive(k)]:
+            time.sleep(0.1)
+        again = [k for k in _children(up.pid) if k != kids[0] and _alive(k)]
+        assert again, "the killed node was not respawned"
+        time.sleep(1.0)
+        os.killpg(up.pid, signal.SIGINT)
+        out, _ = up.communicate(timeout=15)
+        assert "cam_bad exited with code 2; not respawned" in out, out
+        assert "cam_a exited with code -9" in out and "respawning in 0.2 s" in out, out
+        assert first
+    finally:
+        if up.poll() is None:
+            os.killpg(up.pid, signal.SIGKILL)

@@ -1,0 +1,32 @@
+"""A node executable given a corrupt checkpoint exits 2 with one line on stderr (not a traceback,
+which only --debug prints); the launcher does not respawn exit 2 (issue 22, defect 8)."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+pytestmark = pytest.mark.ros
+
+
+def _start(ckpt, *extra):
+    return subprocess.run([sys.executable, "-m", "mix3d_ros.nodes.action_node", *extra, "--ros-args",
+                           "-p", f"checkpoint:={ckpt}"], capture_output=True, text=True, timeout=180,
+                          env={**os.environ, "OMP_NUM_THREADS": "1"})
+
+
+def test_corrupt_checkpoint_config_exits_2_with_one_line(tmp_path):
+    (tmp_path / "config.json").write_text('{"format": "mix3d-policy", ')
+    out = _start(tmp_path)
+    assert out.returncode == 2, out.stderr[-2000:]
+    lines = [ln for ln in out.stderr.splitlines() if ln.startswith("[action_node] error: ")]
+    assert len(lines) == 1 and "not valid JSON" in lines[0], out.stderr[-2000:]
+    assert "Traceback" not in out.stderr
+
+
+def test_debug_prints_the_traceback(tmp_path):
+    (tmp_path / "config.json").write_text('{"format": "mix3d-policy", ')
+    out = _start(tmp_path, "--debug")
+    assert out.returncode == 2 and "Traceback" in out.stderr, out.stderr[-2000:]
