@@ -69,9 +69,12 @@ class ExpertNode(Node):
             self._armed = False
 
     def _on_state(self, msg: JointState) -> None:
+        self.answer(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+
+    def answer(self, stamp_ns: int) -> None:
+        """One chunk for the observation stamped `stamp_ns` (at most one per stamp)."""
         from sim_bridge.rotations import mat_to_quat
 
-        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         with self._lock, self.sim._lock:
             # re-delivered or already-answered observations get no second chunk
             if not self._armed or self.sim.episode_done or stamp_ns <= self._last_stamp:
@@ -156,7 +159,15 @@ def collect_live(tasks: list[str], episodes: int, out_dir: str | Path, *, seed: 
             with sim._lock:
                 publish_obs(held.pop("obs"))
             accepted = sim.chunk_executor.stats.accepted
-            _wait(lambda: sim.chunk_executor.stats.accepted > accepted, 10.0, "the first action chunk")
+            try:
+                _wait(lambda: sim.chunk_executor.stats.accepted > accepted, 2.0, "the first action chunk")
+            except TimeoutError:
+                # joint states are best effort: on a loaded machine the one reset observation can be
+                # lost, and re-publishing it would record it twice; answer its stamp directly instead
+                logger.warning("no chunk 2 s after the reset observation of %s: answering it directly",
+                               plan.episode_id)
+                expert.answer(int(round(sim.newest_obs_stamp * 1e9)))  # the stamp as the sim wrote it
+                _wait(lambda: sim.chunk_executor.stats.accepted > accepted, 10.0, "the first action chunk")
             sim.start()
             _wait(lambda: sim.episode_done, episode_timeout, f"episode {plan.episode_id} to end")
             sim.stop()
