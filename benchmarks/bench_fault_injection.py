@@ -75,7 +75,8 @@ class Bench:
             for msg in reversed(self.probe.get(DIAG)):
                 got = status_values(msg, spec[1])
                 if got:
-                    return sum(int(got[2].get(f"drops_{c}", 0)) for c in spec[2].split("|"))
+                    # a dropped input (drops_<cause>) or a graph fault (faults_<cause>)
+                    return sum(int(got[2].get(f"drops_{c}", got[2].get(f"faults_{c}", 0))) for c in spec[2].split("|"))
             return 0
         if kind == "stats":
             msgs = self.probe.get(STATS)

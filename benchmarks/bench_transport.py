@@ -1,14 +1,17 @@
-"""Per-hop transport latency between two processes: fast path vs plain rclpy vs numpy memcpy.
+"""Per-hop transport latency between two processes: shared memory vs DDS (fast path, plain rclpy)
+vs numpy memcpy, and a 10,000-message stress run of the shared-memory link with a slow reader.
 
-A hop = a numpy array in the publishing process -> a numpy array (view) in the receiving process.
-Payloads: a 150 KB rgb8 image (224x224x3, sensor_msgs/Image) and a 5 MB float32 tensor
-(mix3d_msgs/Tensor). Modes:
+A hop = publish call in the publishing process -> a numpy array (view) in the receiving process.
+Payloads: a 150 KB rgb8 image (224x224x3, sensor_msgs/Image) and float32 tensors of 1, 5 and
+22 MB (mix3d_msgs/Tensor; 22 MB ~ the full preset's VGGT tokens for 2 views in fp32). Modes:
+  shm    mix3d_ros.shm_link: CDR serialised into a shared-memory slot, a small ShmRef over DDS,
+         the reader copies the slot out (checked against overwrite) and parses it (numpy views)
   fast   rosbags CDR -> Publisher.publish(bytes) -> raw subscription -> rosbags parse (numpy view)
   plain  rclpy message (data=bytes) -> publish -> typed subscription -> numpy.frombuffer
   memcpy one numpy copy of the same bytes (the floor)
 The sink stamps arrival with CLOCK_MONOTONIC (shared by processes on Linux) and acks each message,
 so messages never queue. Also reported: the fast path's serialise + parse cost without DDS.
-Prints one JSON object. Usage: python benchmarks/bench_transport.py [--iters 30]
+Prints one JSON object. Usage: python benchmarks/bench_transport.py [--iters 30] [--out F --note T]
 """
 from __future__ import annotations
 
@@ -24,12 +27,19 @@ import numpy as np
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 from mix3d_ros import transport  # noqa: E402
+from mix3d_ros.shm_link import LinkPublisher, LinkSubscription  # noqa: E402
 
-MODES = tuple(os.environ.get("BENCH_MODES", "fast,plain").split(","))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from report_json import emit  # noqa: E402
+
+MODES = tuple(os.environ.get("BENCH_MODES", "shm,fast,plain").split(","))
 PAYLOADS = {
     "image_150KB": (transport.IMAGE, (224, 224, 3), np.uint8),
-    "tensor_5MB": (transport.TENSOR, (1, 1280, 1024), np.float32),  # [B, N, C]
+    "tensor_1MB": (transport.TENSOR, (1, 256, 1024), np.float32),     # [B, N, C]
+    "tensor_5MB": (transport.TENSOR, (1, 1280, 1024), np.float32),
+    "tensor_22MB": (transport.TENSOR, (2, 1374, 2048), np.float32),   # 2 views x 1,374 tokens x 2,048
 }
+STRESS_TOPIC, STRESS_SHAPE = "/bench/stress", (128, 128)                # 64 KB float32
 
 
 def _topic(mode: str, payload: str) -> str:
@@ -74,8 +84,38 @@ def run_sink() -> int:
             arr = np.frombuffer(msg.data, dtype=np.dtype(dtype))
             done(payload, "plain", transport.stamp_ns(msg.header.stamp), arr)
 
+        def on_shm(msg, payload=payload, typename=typename):
+            arr = transport.image_array(msg) if typename == transport.IMAGE else transport.tensor_array(msg)
+            done(payload, "shm", transport.stamp_ns(msg.header.stamp), arr)
+
         transport.raw_subscription(node, typename, _topic("fast", payload), on_fast, qos)
         node.create_subscription(transport.rclpy_type(typename), _topic("plain", payload), on_plain, qos)
+        LinkSubscription(node, typename, _topic("shm", payload), on_shm, qos, mode="shm")
+    stress = {"ok": 0, "torn": 0, "drops": {}, "sequences": []}
+
+    def on_stress(msg):
+        k = len(stress["sequences"]) + 1
+        if k % 8 == 0:
+            time.sleep(0.002)                                   # the deliberately slow reader
+        a = transport.tensor_array(msg)
+        seq = int(transport.stamp_ns(msg.header.stamp))
+        stress["sequences"].append(seq)
+        stress["ok"] += 1
+        stress["torn"] += int(not np.all(a == np.float32(seq % 4093)))
+
+    def on_stress_drop(cause, detail):
+        n = int(detail.split(": ")[1].split()[0]) if cause == "missed" else 1
+        stress["drops"][cause] = stress["drops"].get(cause, 0) + n
+
+    LinkSubscription(node, transport.TENSOR, STRESS_TOPIC, on_stress, transport.qos_reliable(depth=1000),
+                     mode="shm", on_drop=on_stress_drop, count_gaps=True)
+
+    def report_stress(msg):
+        if msg.data == "stress_done":
+            seqs = stress["sequences"]
+            ack.publish(String(data=json.dumps({"stress": {k: v for k, v in stress.items() if k != "sequences"},
+                                                "received": len(seqs), "max_sequence": max(seqs, default=-1)})))
+    node.create_subscription(String, "/bench/control", report_stress, qos)
     print("ready", flush=True)
     try:
         while rclpy.ok():
@@ -94,7 +134,8 @@ def _stats(ns: list[int]) -> dict:
             "n": int(a.size)}
 
 
-def run_bench(iters: int, warmup: int = 3) -> dict:
+def run_bench(iters: int, warmup: int = 10, stress_n: int = 10_000) -> dict:
+    # warm-up >= the ring's 8 slots: the first write into each slot pays tmpfs page faults
     import rclpy
     from std_msgs.msg import String
 
@@ -109,6 +150,7 @@ def run_bench(iters: int, warmup: int = 3) -> dict:
         node.create_subscription(String, "/bench/ack", lambda m: acks.append(json.loads(m.data)), qos)
         pubs = {}
         for payload, (typename, _, _) in PAYLOADS.items():
+            pubs["shm", payload] = LinkPublisher(node, typename, _topic("shm", payload), qos, mode="shm")
             pubs["fast", payload] = transport.RawPublisher(node, typename, _topic("fast", payload), qos)
             pubs["plain", payload] = node.create_publisher(transport.rclpy_type(typename), _topic("plain", payload), qos)
         deadline = time.monotonic() + 20
@@ -138,7 +180,7 @@ def run_bench(iters: int, warmup: int = 3) -> dict:
                 for i in range(iters + warmup):
                     acks.clear()
                     t0 = time.monotonic_ns()
-                    msg = (_fast_msg if mode == "fast" else _plain_msg)(typename, arr, t0)
+                    msg = (_plain_msg if mode == "plain" else _fast_msg)(typename, arr, t0)
                     pubs[mode, payload].publish(msg)
                     end = time.monotonic() + 5
                     while not acks and time.monotonic() < end:
@@ -151,11 +193,14 @@ def run_bench(iters: int, warmup: int = 3) -> dict:
                         lats.append(a["latency_ns"])
                 entry[mode] = _stats(lats)
             mc = entry["memcpy"]["median_ms"]
-            entry["ratio_fast_over_memcpy"] = round(entry["fast"]["median_ms"] / mc, 2)
-            entry["ratio_plain_over_memcpy"] = round(entry["plain"]["median_ms"] / mc, 2)
+            for mode in MODES:
+                entry[f"ratio_{mode}_over_memcpy"] = round(entry[mode]["median_ms"] / mc, 2)
             entry["ratio_fast_no_dds_over_memcpy"] = round(entry["fast_serialize_parse_no_dds"]["median_ms"] / mc, 2)
-            entry["speedup_fast_over_plain"] = round(entry["plain"]["median_ms"] / entry["fast"]["median_ms"], 2)
+            if "shm" in MODES and "plain" in MODES:
+                entry["speedup_shm_over_plain"] = round(entry["plain"]["median_ms"] / entry["shm"]["median_ms"], 2)
             result[payload] = entry
+        if stress_n:
+            result["stress"] = _stress(node, acks, stress_n)
         node.destroy_node()
         rclpy.shutdown()
     finally:
@@ -163,20 +208,61 @@ def run_bench(iters: int, warmup: int = 3) -> dict:
             sink.stdin.close()
         sink.terminate()
         sink.wait(timeout=10)
-    big = result["tensor_5MB"]
-    result["goal_fast_within_3x_memcpy_ge_1MB"] = bool(big["ratio_fast_over_memcpy"] <= 3.0)
+    if "shm" in MODES:
+        ratios = {p: result[p]["ratio_shm_over_memcpy"] for p in ("tensor_1MB", "tensor_5MB", "tensor_22MB")}
+        result["goal_shm_within_3x_memcpy"] = {"ratios": ratios, "met": {p: r <= 3.0 for p, r in ratios.items()}}
     result["rmw"] = os.environ.get("RMW_IMPLEMENTATION", "default")
     return result
+
+
+def _stress(node, acks: list, n: int, rate_hz: float = 1000.0) -> dict:
+    """n messages at ``rate_hz`` into an 8-slot ring; the sink sleeps 2 ms on every 8th message."""
+    import rclpy
+    from std_msgs.msg import String
+
+    pub = LinkPublisher(node, transport.TENSOR, STRESS_TOPIC, transport.qos_reliable(depth=1000), mode="shm")
+    ctl = node.create_publisher(String, "/bench/control", transport.qos_reliable(depth=2))
+    end = time.monotonic() + 20
+    while time.monotonic() < end and not (pub.get_subscription_count() and ctl.get_subscription_count()):
+        rclpy.spin_once(node, timeout_sec=0.05)
+    t0 = time.monotonic()
+    for seq in range(n):
+        pub.publish(transport.tensor_msg(np.full(STRESS_SHAPE, seq % 4093, np.float32), "s", seq))
+        while time.monotonic() < t0 + (seq + 1) / rate_hz:
+            pass
+    wall = time.monotonic() - t0
+    time.sleep(3.0)     # let the reader drain what reached it
+    acks.clear()
+    ctl.publish(String(data="stress_done"))
+    end = time.monotonic() + 20
+    while not acks and time.monotonic() < end:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    got = acks[0]
+    drops = got["stress"]["drops"]
+    unaccounted = n - got["received"] - sum(drops.values())
+    return {"messages": n, "rate_hz": rate_hz, "bytes_each": int(np.prod(STRESS_SHAPE) * 4),
+            "publish_wall_s": round(wall, 3), "read_intact": got["stress"]["ok"],
+            "torn_reads": got["stress"]["torn"], "drops_reported": drops, "unaccounted": unaccounted,
+            "goal_met": bool(got["stress"]["torn"] == 0 and unaccounted == 0),
+            "what": "overwritten: the slot was rewritten before the slow reader copied it; missed: "
+                    "references DDS never delivered (gaps in the sequence); unaccounted: neither read "
+                    "nor reported (the last messages, after which no gap can be seen)"}
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--role", choices=["bench", "sink"], default="bench")
     parser.add_argument("--iters", type=int, default=30)
+    parser.add_argument("--stress", type=int, default=10_000, help="messages in the stress run (0 = skip)")
+    parser.add_argument("--out", default=None, help="also write the JSON here")
+    parser.add_argument("--note", default="", help="free text stored in the report")
     args = parser.parse_args()
     if args.role == "sink":
         return run_sink()
-    print(json.dumps(run_bench(args.iters), indent=2))
+    result = run_bench(args.iters, stress_n=args.stress)
+    result["command"] = "python benchmarks/bench_transport.py " + " ".join(sys.argv[1:])
+    result["note"] = args.note
+    emit(result, args.out)
     return 0
 
 

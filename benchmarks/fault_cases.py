@@ -128,8 +128,8 @@ def cases(b) -> list[tuple[str, object, tuple | None]]:
         ("sim_node frozen 2 s (robot driver stall)", b.freeze("sim_node"), None),
         ("CPU hog on one core", b.cpu_hog(), None),
         # graph mistakes: a second launch of the same node / two policies at once
-        ("duplicate node name (second action_node)", b.extra_node("action_node"), ("none",)),
-        ("two policy nodes publishing at once", b.extra_node("action_node_b"), ("none",)),
+        ("duplicate node name (second action_node)", b.extra_node("action_node"), ("diag", "action_node", "duplicate_node")),
+        ("two policy nodes publishing at once", b.extra_node("action_node_b"), ("diag", "action_node", "competing_publishers")),
     ]
     return issue + robot
 

@@ -28,6 +28,9 @@ def add_config_args(p) -> None:
                         "--set policy.mllm.model_dir=DIR "
                         "(frozen features: --set freeze_mllm=true --set feature_cache=true)")
     p.add_argument("--vggt", dest="vggt_checkpoint", help="frozen VGGT checkpoint directory")
+    p.add_argument("--cameras-from-data", action="store_true",
+                   help="set policy.camera_names to the cameras every bag of --data records "
+                        "(primary first), e.g. after import-lerobot of a dataset with other camera names")
 
 
 def config_from_args(args):
@@ -40,8 +43,16 @@ def config_from_args(args):
                       ("vggt_checkpoint", "policy.vggt_path")):
         if getattr(args, flag, None) is not None:
             overrides[key] = getattr(args, flag)
-    return load_config(args.preset, files=args.config, overrides=overrides,
-                       overrides_source="command line")
+    cfg = load_config(args.preset, files=args.config, overrides=overrides, overrides_source="command line")
+    if getattr(args, "cameras_from_data", False) and cfg.data:
+        import logging
+
+        from mix3d_core.data.dataset import dataset_cameras
+
+        overrides["policy.camera_names"] = list(dataset_cameras(cfg.data))
+        logging.getLogger(__name__).info("cameras from the data: %s", overrides["policy.camera_names"])
+        cfg = load_config(args.preset, files=args.config, overrides=overrides, overrides_source="command line")
+    return cfg
 
 
 def run(args) -> int:

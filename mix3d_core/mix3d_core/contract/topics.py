@@ -25,7 +25,8 @@ TENSOR = "mix3d_msgs/msg/Tensor"
 BUNDLE = "mix3d_msgs/msg/TensorBundle"
 OBSERVATION = "mix3d_msgs/msg/Observation"
 EPISODE_EVENT = "mix3d_msgs/msg/EpisodeEvent"
-MIX3D_MSGS = (TENSOR, BUNDLE, OBSERVATION, EPISODE_EVENT)
+SHM_REF = "mix3d_msgs/msg/ShmRef"  # where a same-host message lies in shared memory
+MIX3D_MSGS = (TENSOR, BUNDLE, OBSERVATION, EPISODE_EVENT, SHM_REF)
 
 # EpisodeEvent.event values (the constants of EpisodeEvent.msg)
 EVENT_START, EVENT_END, EVENT_STEP = 0, 1, 2
@@ -78,6 +79,20 @@ CONTROL_DT = 0.2  # seconds per control step (5 Hz); chunk point i is at time_fr
 
 def image_topic(camera: str) -> str:
     return f"{CAMERA_PREFIX}{camera}{IMAGE_SUFFIX}"
+
+
+def camera_of_topic(topic: str) -> str | None:
+    """The camera name of an image topic (`/camera/<name>/image_raw`), else None."""
+    if topic.startswith(CAMERA_PREFIX) and topic.endswith(IMAGE_SUFFIX):
+        name = topic[len(CAMERA_PREFIX): -len(IMAGE_SUFFIX)]
+        return name if name and "/" not in name else None
+    return None
+
+
+def cameras_of_topics(topics) -> list[str]:
+    """Camera names among `topics`, `primary` first (the policy's reference view), the rest sorted."""
+    names = sorted({c for t in topics if (c := camera_of_topic(t))})
+    return sorted(names, key=lambda n: n != DEFAULT_CAMERAS[0])
 
 
 def camera_info_topic(camera: str) -> str:

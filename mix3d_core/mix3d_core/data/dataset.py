@@ -93,6 +93,25 @@ def find_bags(paths: str | Path | Sequence[str | Path]) -> list[Path]:
     return out
 
 
+def dataset_cameras(paths: str | Path | Sequence[str | Path]) -> tuple[str, ...]:
+    """The cameras every bag under `paths` records (`primary` first, then sorted), for training on
+    a dataset with other camera names without listing them (`mix3d train --cameras-from-data`).
+    Unreadable bags are skipped here; the indexer reports them."""
+    from mix3d_core.data.bag_reader import open_bag
+
+    common: set[str] | None = None
+    for bag in find_bags(paths):
+        try:
+            with open_bag(bag) as r:
+                cams = set(contract.cameras_of_topics(r.topics))
+        except BagError:
+            continue
+        common = cams if common is None else common & cams
+    if not common:
+        raise BagError(f"no camera that every bag records under {', '.join(map(str, [paths] if isinstance(paths, (str, Path)) else paths))}")
+    return tuple(contract.cameras_of_topics(contract.image_topic(c) for c in common))
+
+
 class BagDataset(torch.utils.data.Dataset):
     # False when the frozen features the images would feed are cached (data.feature_cache_data):
     # samples then carry no "images" and nothing is decoded

@@ -147,7 +147,8 @@ def _scan(bag_dir: Path, files: list[Path], cameras, tolerance_ns: int) -> Episo
     if missing:
         # the usual cause is a dataset with other camera names: say which it has and how to train on it
         raise BagError(f"{bag_dir}: no images for camera(s) {missing}; the bag has cameras "
-                       f"{sorted(found_cams)}: train with --set policy.camera_names=[{','.join(sorted(found_cams))}]"
+                       f"{sorted(found_cams)}: train with --cameras-from-data or "
+                       f"--set policy.camera_names=[{','.join(sorted(found_cams))}]"
                        if found_cams else f"{bag_dir}: no images for camera(s) {missing}; the bag has no camera")
     for v in imgs:
         v.sort()

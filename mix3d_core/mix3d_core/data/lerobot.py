@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import logging
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -185,8 +185,43 @@ def _image_cell(root: Path, cell: dict) -> np.ndarray:
         return np.asarray(im.convert("RGB"))
 
 
-def import_lerobot(root: str | Path, out_bags: str | Path, *, stamp0_ns: int = 1_000_000_000) -> list[Path]:
-    """Write one bag per episode of a LeRobotDataset v3.x directory; returns the bag paths."""
+# features every LeRobot dataset has (bookkeeping) and the two we map to joint states and chunks
+_BOOKKEEPING = ("timestamp", "frame_index", "episode_index", "index", "task_index")
+_MAPPED = ("observation.state", "action")
+
+
+def plan_import(feats: Mapping[str, dict], camera_map: Mapping[str, str], skip_unknown: bool,
+                where: str = "dataset") -> tuple[list[str], list[str], list[str]]:
+    """(camera feature keys, our camera names for them, skipped feature keys) of a LeRobot
+    ``features`` table. Cameras are the image and video features (``use_videos`` False or True);
+    ``camera_map`` renames them (key or short name -> ours). A feature with no place in a bag is a
+    ValueError listing every feature found, unless ``skip_unknown`` (then it is returned as skipped)."""
+    video_keys = [k for k, f in feats.items() if f.get("dtype") in ("video", "image")]
+    if not video_keys:
+        raise ValueError(f"{where}: no image or video feature among {sorted(feats)}")
+    missing = [k for k in _MAPPED if k not in feats]
+    if missing:
+        raise ValueError(f"{where}: no {' or '.join(missing)} feature; features found: {sorted(feats)}")
+    unknown = [k for k in feats if k not in video_keys and k not in _MAPPED and k not in _BOOKKEEPING]
+    if unknown and not skip_unknown:
+        raise ValueError(f"{where}: features with no place in a mix3d bag: {unknown} (features found: "
+                         f"{sorted(feats)}); pass --skip-unknown to import without them")
+    short = [k.removeprefix("observation.images.").removeprefix("observation.") for k in video_keys]
+    unused = set(camera_map) - set(video_keys) - set(short)
+    if unused:
+        raise ValueError(f"{where}: --camera-map names {sorted(unused)}, but the cameras are {short} "
+                         f"(keys {video_keys})")
+    cams = [camera_map.get(k, camera_map.get(n, n)) for k, n in zip(video_keys, short)]
+    bad = [c for c in cams if not c or "/" in c]
+    if bad or len(set(cams)) != len(cams):
+        raise ValueError(f"{where}: camera names {cams} must be distinct and contain no '/'")
+    return video_keys, cams, unknown
+
+
+def import_lerobot(root: str | Path, out_bags: str | Path, *, stamp0_ns: int = 1_000_000_000,
+                   camera_map: Mapping[str, str] | None = None, skip_unknown: bool = False) -> list[Path]:
+    """Write one bag per episode of a LeRobotDataset v3.x directory; returns the bag paths.
+    ``camera_map`` renames cameras ({"top": "primary"}); see `plan_import` for what is refused."""
     root, out_bags = Path(root), Path(out_bags)
     info_path = root / "meta" / "info.json"
     try:
@@ -197,11 +232,10 @@ def import_lerobot(root: str | Path, out_bags: str | Path, *, stamp0_ns: int = 1
         raise ValueError(f"{info_path}: codebase_version {info.get('codebase_version')!r}, need v3.x")
     fps = int(info["fps"])
     feats = info["features"]
-    # cameras stored as videos (use_videos=True) or as images in the data table (use_videos=False)
-    video_keys = [k for k, f in feats.items() if f["dtype"] in ("video", "image")]
-    if not video_keys:
-        raise ValueError(f"{info_path}: no image or video feature among {sorted(feats)}")
-    cams = [k.removeprefix("observation.images.").removeprefix("observation.") for k in video_keys]
+    video_keys, cams, skipped = plan_import(feats, camera_map or {}, skip_unknown, where=str(info_path))
+    if skipped:
+        logger.warning("import-lerobot: skipped features with no place in a bag (--skip-unknown): %s",
+                       ", ".join(skipped))
     state_names = feats.get("observation.state", {}).get("names") or [f"joint_{i}" for i in
                                                                       range(feats["observation.state"]["shape"][0])]
     tasks = pq.read_table(root / "meta" / "tasks.parquet").to_pydict()

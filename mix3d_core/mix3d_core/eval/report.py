@@ -72,20 +72,10 @@ def write_report(summary: dict, out_dir: str | Path) -> tuple[Path, Path]:
 
 
 def write_video(frames: list[np.ndarray], path: str | Path, fps: float = 5.0) -> Path:
-    """MP4 (H.264 via PyAV) of one episode's frames."""
-    import av
+    """MP4 (H.264, yuv420p, as `mix3d_core.data.video` writes it) of one episode's frames,
+    cropped to even sides as yuv420p needs."""
+    from mix3d_core.data.video import write_video as encode
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     h, w = frames[0].shape[:2]
-    with av.open(str(path), mode="w") as container:
-        stream = container.add_stream("libx264", rate=int(round(fps)))
-        stream.width, stream.height = w - w % 2, h - h % 2
-        stream.pix_fmt = "yuv420p"
-        for f in frames:
-            frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(f[: stream.height, : stream.width]), format="rgb24")
-            for packet in stream.encode(frame):
-                container.mux(packet)
-        for packet in stream.encode():
-            container.mux(packet)
-    return path
+    encode(Path(path), (f[: h - h % 2, : w - w % 2] for f in frames), fps=max(1, int(round(fps))))
+    return Path(path)

@@ -3,7 +3,8 @@
 Starts recorder_node, sim_node, camera_node and the policy stack (the four-node split graph, or
 `policy_node` with --policy-node) as separate processes, runs N episodes round-robin over the
 four tasks (held-out seeds, the same `seed_base + 10000 * task_index + i` as `mix3d eval`),
-prints each episode's success and policy latency, records each episode as a rosbag2 (MCAP) bag,
+prints each episode's success and policy latency, records each episode as a rosbag2 (MCAP) bag
+and renders it as an MP4 (`videos/`, both cameras side by side, instruction and outcome drawn on it),
 and ends with a summary, where the bags are and the command that replays one. Every process is
 stopped at the end, on an error and on Ctrl-C. The episodes run in lockstep (see
 `mix3d_ros.graph.graph_eval`), so success rates match `mix3d eval` on the same seeds.
@@ -66,6 +67,17 @@ def _fmt_ms(x: float | None) -> str:
     return "—" if x is None else f"{x:.0f} ms"
 
 
+def _episode_video(bag: Path, out: Path) -> Path | None:
+    """The episode's MP4 (a failed render is logged; it never ends the demo)."""
+    from mix3d_core.data.episode_video import render_episode_video
+
+    try:
+        return render_episode_video(bag, out)[0]
+    except Exception as exc:  # noqa: BLE001 - a video is a by-product of the run
+        logger.warning("no video for %s: %s", bag, exc)
+        return None
+
+
 def run(args: argparse.Namespace) -> int:
     from mix3d_core.eval.chunking import ExecutionConfig
     from mix3d_core.eval.report import markdown_table, write_report
@@ -102,6 +114,8 @@ def run(args: argparse.Namespace) -> int:
           f"{'policy_node' if args.policy_node else 'geometry_node -> encoder_node -> action_node'}, "
           f"recorder_node); run folder {out}", flush=True)
 
+    videos: list[Path] = []
+
     def on_episode(i, r, bag) -> None:
         lat = [1000 * x for x in r.plan_latencies_s]
         mean = sum(lat) / len(lat) if lat else None
@@ -109,6 +123,11 @@ def run(args: argparse.Namespace) -> int:
               f"{'SUCCESS' if r.success else 'failure'}  steps {r.steps:>3}  "
               f"latency mean {_fmt_ms(mean)} max {_fmt_ms(max(lat) if lat else None)}  "
               f"({r.wall_s:.1f} s)  bag {bag.name if bag else '—'}", flush=True)
+        if bag is not None:
+            video = _episode_video(bag, out / "videos" / f"{Path(bag).name}.mp4")
+            if video is not None:
+                videos.append(video)
+                print(f"  video {video}", flush=True)
 
     # SIGTERM ends the run like Ctrl-C: the graph is stopped and the bags so far are kept
     old = signal.signal(signal.SIGTERM, _interrupt)
@@ -132,6 +151,8 @@ def run(args: argparse.Namespace) -> int:
     ok = sum(r.success for r in results)
     print(f"{ok}/{len(results)} episodes succeeded; wall time {wall:.1f} s; report {out / 'eval.json'}")
     print(f"{len(bags)} episode bags (rosbag2, MCAP) in {out / 'bags'}")
+    if videos:
+        print(f"{len(videos)} episode videos (MP4, cameras side by side) in {out / 'videos'}")
     if bags:
         print(f"replay one:  mix3d replay {bags[0]}")
         print(f"inspect it:  mix3d bag-info {bags[0]}    (ROS installs: ros2 bag play {bags[0]})")

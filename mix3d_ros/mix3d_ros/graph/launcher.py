@@ -226,6 +226,8 @@ class Launcher:
         """Stop every child (reverse start order); returns exit codes. All gone within kill_s."""
         t0 = time.monotonic()
         for sig, until in ((signal.SIGINT, self.grace_s), (signal.SIGTERM, self.kill_s - 0.3)):
+            if sig == signal.SIGTERM and self.alive():
+                logger.warning("%s still running %.1f s after Ctrl-C; sending SIGTERM", self.alive(), self.grace_s)
             self._signal_all(sig)
             while self.alive() and time.monotonic() - t0 < until:
                 time.sleep(0.05)

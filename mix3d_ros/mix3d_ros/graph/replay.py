@@ -195,7 +195,21 @@ class Player:
         self.reader.close()
 
 
+def render_video(bag: str, out: str) -> int:
+    from mix3d_core.data.episode_video import render_episode_video
+
+    try:
+        path, n = render_episode_video(bag, out)
+    except (BagError, OSError, ValueError) as exc:
+        print(f"mix3d replay: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {path} ({n} frames)", flush=True)
+    return 0
+
+
 def run(args: argparse.Namespace, ros_args: list[str] | None = None) -> int:
+    if getattr(args, "video", None):
+        return render_video(args.bag, args.video)
     try:
         cfg = ReplayConfig(rate=args.rate, loop=args.loop, start_offset_s=args.start_offset,
                            topics=tuple(args.topics), remap=parse_remaps(args.remap),

@@ -21,3 +21,6 @@ def add_replay_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--wait-for-subscribers", type=float, default=0.0, metavar="S",
                    help="wait up to S seconds for a subscriber on every topic before starting")
     p.add_argument("--delay", type=float, default=0.0, help="pause S seconds before starting")
+    p.add_argument("--video", default=None, metavar="OUT.mp4",
+                   help="render the bag as an MP4 instead of publishing it: every camera side by side, "
+                        "the instruction and the outcome drawn on it (no ROS graph needed)")

@@ -69,7 +69,7 @@ class CameraNode(Stage):
         names = self.p["camera_names"]
         if not names or len(set(names)) != len(names):
             raise ParamError(f"parameter 'camera_names' must be non-empty and unique, got {names}")
-        self.pub = tr.RawPublisher(self.node, tr.OBSERVATION, self.p["observation_topic"], tr.qos_sensor())
+        self.pub = self.output_publisher(tr.OBSERVATION, self.p["observation_topic"], tr.qos_sensor())
         self.joint: tuple[list[str], np.ndarray, int] | None = None
         self.subscribe(tr.JOINT_STATE, self.p["joint_states_topic"], self._on_joint, tr.qos_sensor(),
                        monitored=False)

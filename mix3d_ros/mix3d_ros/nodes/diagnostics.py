@@ -15,14 +15,18 @@ OK, WARN, ERROR, STALE = 0, 1, 2, 3
 
 # Why an input (or an output) was dropped, each counted separately: "stale" and "mismatch" come
 # from the stamp gate; "future", "skew" and "clock_jump" from camera stamps; the rest from
-# mix3d_ros.input_guard. "instruction_capped" counts inputs that were used, cut to their cap.
+# mix3d_ros.input_guard; "overwritten", "stale_link" and "shm_unavailable" from the shared-memory
+# links (mix3d_ros.shm_link). "instruction_capped" counts inputs that were used, cut to their cap.
 DROP_REASONS = ("stale", "mismatch", "bad_message", "error", "future", "skew", "clock_jump",
                 "joint_names", "nonfinite_input", "out_of_limits", "nonfinite_output", "bad_image",
-                "oversize", "instruction_capped")
+                "oversize", "instruction_capped", "overwritten", "stale_link", "shm_unavailable")
 # Causes that mean the inputs themselves are wrong (not a node's own failure): WARN while recent.
-_TIMING = ("stale", "mismatch", "future", "skew", "clock_jump")
+_TIMING = ("stale", "mismatch", "future", "skew", "clock_jump", "overwritten", "stale_link")
 _FAILED = ("error", "bad_message", "joint_names", "nonfinite_input", "out_of_limits",
-           "nonfinite_output", "bad_image", "oversize")
+           "nonfinite_output", "bad_image", "oversize", "shm_unavailable")
+# Mistakes in the graph around a node, found by looking at the ROS graph (not at messages):
+# another node with this node's name, or another publisher on an output that must have one.
+GRAPH_FAULTS = ("duplicate_node", "competing_publishers")
 
 
 class _Window:
@@ -73,6 +77,8 @@ class StageMonitor:
         self.drops: Counter[str] = Counter()
         self._last_drop: dict[str, float] = {}
         self.last_error = ""
+        self.faults: Counter[str] = Counter()        # onsets of each graph fault
+        self.active_faults: dict[str, str] = {}      # cause -> what is wrong now
 
     def expect(self, topic: str, timeout_s: float) -> None:
         """Report ``topic`` as missing when silent for ``timeout_s`` seconds."""
@@ -97,6 +103,21 @@ class StageMonitor:
         self._last_drop[reason] = self.clock()
         if detail:
             self.last_error = f"{reason}: {detail}"
+
+    def graph_fault(self, cause: str, detail: str | None) -> bool:
+        """Set (``detail``) or clear (None) a graph fault; True when it has just begun or changed
+        (e.g. a third publisher joined the second): each such event is counted and logged once."""
+        if cause not in GRAPH_FAULTS:
+            raise ValueError(f"unknown graph fault {cause!r}; one of {GRAPH_FAULTS}")
+        if detail is None:
+            self.active_faults.pop(cause, None)
+            return False
+        began = self.active_faults.get(cause) != detail
+        self.active_faults[cause] = detail
+        if began:
+            self.faults[cause] += 1
+            self.last_error = f"{cause}: {detail}"
+        return began
 
     def missing_inputs(self) -> dict[str, float]:
         """topic -> seconds since its last message (inf = never), for inputs past their timeout."""
@@ -130,10 +151,14 @@ class StageMonitor:
             values["latency_max_ms"] = f"{lat.max() * 1e3:.2f}"
         for reason in DROP_REASONS:
             values[f"drops_{reason}"] = str(self.drops[reason])
+        for cause in GRAPH_FAULTS:
+            values[f"faults_{cause}"] = str(self.faults[cause])
         missing = self.missing_inputs()
         values["missing_inputs"] = ",".join(sorted(missing))
         if self.last_error:
             values["last_error"] = self.last_error
+        if self.active_faults:  # two nodes acting as one: the robot may get conflicting commands
+            return ERROR, "graph fault: " + "; ".join(self.active_faults.values()), values
         if missing:
             parts = [f"{t} ({'never received' if a == float('inf') else f'{a:.1f} s ago'})"
                      for t, a in sorted(missing.items())]

@@ -31,7 +31,7 @@ class EncoderNode(PolicyStage):
 
     def setup_stage(self) -> None:
         self.subscribe_instruction()
-        self.pub = tr.RawPublisher(self.node, tr.BUNDLE, self.p["conditioning_topic"], internal_qos())
+        self.pub = self.output_publisher(tr.BUNDLE, self.p["conditioning_topic"], internal_qos())
         self.use_geo = self.policy.needs_geometry()
         self.expect(self.p["observation_topic"])
         if self.use_geo:

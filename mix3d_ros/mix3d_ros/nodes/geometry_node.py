@@ -28,7 +28,7 @@ class GeometryNode(PolicyStage):
                           "geometry_node idles (encoder_node works without it)")
             return
         self.expect(self.p["observation_topic"])
-        self.pub = tr.RawPublisher(self.node, tr.TENSOR, self.p["geometry_topic"], internal_qos())
+        self.pub = self.output_publisher(tr.TENSOR, self.p["geometry_topic"], internal_qos())
         self.subscribe(tr.OBSERVATION, self.p["observation_topic"], self._on_obs, tr.qos_sensor_latest())
 
     def _on_obs(self, msg) -> None:

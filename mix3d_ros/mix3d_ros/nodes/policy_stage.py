@@ -123,7 +123,7 @@ class PolicyStage(Stage):
 
     # --- outputs ------------------------------------------------------------------------------
     def chunk_publisher(self):
-        return tr.RawPublisher(self.node, tr.TRAJECTORY, self.p["action_topic"], topic_qos(ACTION_TOPIC))
+        return self.output_publisher(tr.TRAJECTORY, self.p["action_topic"], topic_qos(ACTION_TOPIC))
 
     def denoise_and_publish(self, pub, cond, state, stamp: int, t0: float) -> None:
         noise = policy_io.noise_for(self.policy, stamp, self.p["noise_seed"])

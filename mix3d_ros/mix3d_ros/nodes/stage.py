@@ -22,6 +22,10 @@ from mix3d_ros.nodes.diagnostics import StageMonitor
 from mix3d_ros.input_guard import LogThrottle, Rejected
 from mix3d_ros.nodes.params import Param, ParamError, declare_params
 from mix3d_ros import transport as tr
+from mix3d_ros.shm_link import MODES as LINK_MODES, LinkPublisher, LinkSubscription
+
+# message types that travel by shared memory between processes on one host
+LINK_TYPES = (tr.OBSERVATION, tr.TENSOR, tr.BUNDLE)
 
 COMMON_PARAMS = (
     Param("observation_topic", str, OBSERVATION_TOPIC, "synchronised observations from camera_node"),
@@ -34,6 +38,9 @@ COMMON_PARAMS = (
     Param("max_image_pixels", int, 3840 * 2160, "images with more pixels are dropped (0 = no cap)", min=0),
     Param("log_throttle", float, 2.0, "seconds between two log lines of one cause of dropped input",
           min=0.0),
+    Param("transport", str, "auto", "large internal messages (observations, geometry, conditioning): "
+          "auto = shared memory with readers on this host, DDS otherwise; shm or dds forces one",
+          choices=LINK_MODES),
 )
 POLICY_PARAMS = (
     Param("checkpoint", str, "", "policy checkpoint directory (VLAPolicy.save_pretrained)", required=True,
@@ -51,6 +58,7 @@ class Stage(abc.ABC):
         import rclpy
 
         self.node = rclpy.create_node(self.NAME, cli_args=args)
+        self._links: list = []
         self.log = self.node.get_logger()
         self.p: dict[str, Any] = declare_params(self.node, COMMON_PARAMS + self.PARAMS)
         self.throttle = LogThrottle(self.p["log_throttle"])
@@ -64,6 +72,20 @@ class Stage(abc.ABC):
         """topic -> missing-input timeout (s) of the inputs this node needs."""
         return {}
 
+    def exclusive_outputs(self) -> list[str]:
+        """Topics this node must be the only publisher of (a second one is a graph fault)."""
+        return list(getattr(self, "_exclusive", []))
+
+    def output_publisher(self, typename: str, topic: str, qos):
+        """The publisher of one of this node's outputs, which no other node may publish; large
+        internal messages go through shared memory to readers on this host (`transport`)."""
+        self._exclusive = [*getattr(self, "_exclusive", []), topic]
+        if typename in LINK_TYPES:
+            pub = LinkPublisher(self.node, typename, topic, qos, mode=self.p["transport"])
+            self._links.append(pub)
+            return pub
+        return tr.RawPublisher(self.node, typename, topic, qos)
+
     @abc.abstractmethod
     def setup(self) -> None:
         """Create the node's subscriptions, publishers and models (parameters are in self.p)."""
@@ -73,9 +95,30 @@ class Stage(abc.ABC):
         return self.node.get_clock().now().nanoseconds
 
     def publish_diagnostics(self) -> None:
+        self.check_graph()
         self.diag_pub.publish(self.monitor.to_msg(self.now_ns()))
         for topic, age in self.monitor.missing_inputs().items():
             self._explain_missing(topic, age)
+
+    def check_graph(self) -> None:
+        """Another node with this name (a second launch of it), or another publisher on an output
+        that must have one (two policies commanding one robot): ERROR on /diagnostics, logged."""
+        name, ns = self.node.get_name(), self.node.get_namespace()
+        try:
+            same = sum(1 for n, s in self.node.get_node_names_and_namespaces() if (n, s) == (name, ns))
+            # the names as remapped (--ros-args -r): what the publishers are really on
+            counts = {r: self.node.count_publishers(r)
+                      for r in (self.node.resolve_topic_name(t) for t in self.exclusive_outputs())}
+        except Exception:  # noqa: BLE001 - graph queries fail while shutting down
+            return
+        full = f"{ns.rstrip('/')}/{name}"
+        dup = f"{same} nodes are named {full}: a second launch of this node?" if same > 1 else None
+        if self.monitor.graph_fault("duplicate_node", dup):
+            self.log.error(f"{dup} Both act on the same topics; stop one (diagnostics: ERROR)")
+        many = [f"{t} has {n} publishers" for t, n in counts.items() if n > 1]
+        detail = "; ".join(many) + " (another policy is commanding too?)" if many else None
+        if self.monitor.graph_fault("competing_publishers", detail):
+            self.log.error(f"{detail}; the robot gets conflicting commands (diagnostics: ERROR)")
 
     def _explain_missing(self, topic: str, age: float) -> None:
         # Publishers but no data: the transport (not the source) is losing the messages. The
@@ -133,6 +176,11 @@ class Stage(abc.ABC):
         def on_error(exc, raw):
             self.reject("bad_message", f"unparsable message on {topic}: {exc}")
 
+        if typename in LINK_TYPES:  # a large internal message: shared memory on one host
+            link = LinkSubscription(self.node, typename, topic, on_msg, qos, mode=self.p["transport"],
+                                    on_error=on_error, on_drop=lambda cause, detail: self.reject(cause, detail))
+            self._links.append(link)
+            return link
         return tr.raw_subscription(self.node, typename, topic, on_msg, qos, on_error=on_error)
 
     def count_drops(self, drops: list[tuple[str, int, str]]) -> None:
@@ -140,11 +188,34 @@ class Stage(abc.ABC):
             self.reject(reason, f"{reason} {stream} (stamp {stamp})", error=False)
 
     def destroy(self) -> None:
+        for link in self._links:  # unlinks this node's shared-memory segments
+            link.destroy()
         self.node.destroy_node()
 
 
 def run_stage(cls: type[Stage], argv: list[str] | None = None) -> int:
-    """Console entry point of a node: spin until Ctrl-C / shutdown."""
+    """Console entry point of a node: spin until Ctrl-C / shutdown.
+
+    Run as a program (``argv`` None), the process ends as soon as the node has shut down: the
+    interpreter's own teardown of torch and transformers takes 1.2-1.5 s on a 2-core machine, which
+    made the stage nodes miss the 2 s a launcher gives them after Ctrl-C. Nothing is lost by
+    skipping it: the node is destroyed, rclpy is shut down and the logs are flushed first."""
+    rc = _spin_stage(cls, argv)
+    if argv is None:
+        try:  # finalise the DDS participant now, so peers see this node leave at once
+            import rclpy.utilities
+
+            rclpy.utilities.get_default_context().destroy()
+        except Exception:  # noqa: BLE001 - already finalised
+            pass
+        logging.shutdown()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(rc)
+    return rc
+
+
+def _spin_stage(cls: type[Stage], argv: list[str] | None) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException
 

@@ -11,6 +11,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/TensorBundle.msg"
   "msg/Observation.msg"
   "msg/EpisodeEvent.msg"
+  "msg/ShmRef.msg"
   "srv/ResetEpisode.srv"
   "srv/GetEpisodeStatus.srv"
   DEPENDENCIES std_msgs sensor_msgs

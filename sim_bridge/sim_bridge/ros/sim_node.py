@@ -19,6 +19,7 @@ A lockstep node publishes nothing before its first ~/reset: the task runner star
 from __future__ import annotations
 
 import queue
+import sys
 import threading
 import time
 import uuid
@@ -90,7 +91,9 @@ class SimNode(Node):
         self._thread.start()
         self._ready.wait()
         if self._init_error is not None:
-            raise RuntimeError(f"sim_node could not start the simulation: {self._init_error}") from self._init_error
+            # a bad parameter (unknown task, robot model) is bad input: ValueError, exit status 2
+            kind = ValueError if isinstance(self._init_error, (ValueError, KeyError, OSError)) else RuntimeError
+            raise kind(f"sim_node could not start the simulation: {self._init_error}") from self._init_error
 
     def _warn(self, cause: str, message: str, error: bool = False) -> None:
         """ROS log, throttled per cause: rclpy throttles per logger and call site, so each cause
@@ -303,9 +306,20 @@ class SimNode(Node):
         super().destroy_node()
 
 
-def main(args=None) -> None:
+def main(args=None) -> int:
     rclpy.init(args=args)
-    node = SimNode()
+    try:
+        node = SimNode()
+    except Exception as exc:  # noqa: BLE001 - a bad parameter ends in one line; a bug is re-raised
+        from rclpy.exceptions import InvalidParameterException, ParameterException
+
+        from mix3d_core.cli.main import EXIT_BAD_INPUT, bad_input_types, one_line
+
+        rclpy.try_shutdown()
+        if not isinstance(exc, (*bad_input_types(), ParameterException, InvalidParameterException)):
+            raise
+        print(f"[sim_node] error: {one_line(exc)}", file=sys.stderr, flush=True)
+        return EXIT_BAD_INPUT
     executor = MultiThreadedExecutor(num_threads=2)
     executor.add_node(node)
     node.start()
@@ -317,7 +331,8 @@ def main(args=None) -> None:
         node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -1,7 +1,7 @@
 """The README's main job (`mix3d demo`, what scripts/run_demo.sh runs) end to end on a live graph.
 
 N=1 episode of a tiny random checkpoint: the episode line, a bag that `BagReader` reads with the
-episode's task and seed, the replay command; Ctrl-C mid-run stops every process it started.
+episode's task and seed, the episode's MP4 (decoded, one frame per primary image), the replay command; Ctrl-C mid-run stops every process it started.
 """
 from __future__ import annotations
 
@@ -19,6 +19,7 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 pytest.importorskip("sim_bridge.ros.sim_node")
 
 from mix3d_core.data.bag_reader import BagReader  # noqa: E402
+from mix3d_core.data.video import read_video  # noqa: E402
 from mix3d_core import contract  # noqa: E402
 from mix3d_ros.graph.graph_tools import save_tiny_checkpoint  # noqa: E402
 
@@ -60,6 +61,12 @@ def test_demo_one_episode_leaves_a_readable_bag(ckpt, tmp_path):
         assert r.topics[contract.image_topic("primary")][1] == steps + 1
         assert r.topics[contract.ACTION_TOPIC][1] >= 1
     assert (out / "eval.json").is_file() and (out / "logs" / "sim_node.log").is_file()
+    # every node stopped on Ctrl-C: the launcher escalated to neither SIGTERM nor SIGKILL
+    assert "processes stopped in" in log and "sending SIGTERM" not in log and "did not stop" not in log, log
+    # one MP4 per episode, printed, one frame per recorded primary image
+    video = out / "videos" / f"{bag.name}.mp4"
+    assert f"video {video}" in proc.stdout
+    assert sum(1 for _ in read_video(video)) == steps + 1
 
 
 def _alive(pid: int) -> bool:

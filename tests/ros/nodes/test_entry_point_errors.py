@@ -30,3 +30,16 @@ def test_debug_prints_the_traceback(tmp_path):
     (tmp_path / "config.json").write_text('{"format": "mix3d-policy", ')
     out = _start(tmp_path, "--debug")
     assert out.returncode == 2 and "Traceback" in out.stderr, out.stderr[-2000:]
+
+
+@pytest.mark.parametrize("exe,params,word", [
+    ("sim_node", ["task:=nope"], "unknown task 'nope'"),
+    ("sim_node", ["seed:=abc"], "seed"),
+    ("recorder_node", ["chunk_size:=5"], "chunk_size"),
+])
+def test_robot_side_nodes_refuse_bad_parameters_in_one_line(exe, params, word):
+    args = [a for p in params for a in ("-p", p)]
+    out = subprocess.run([exe, "--ros-args", *args], capture_output=True, text=True, timeout=120,
+                         env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert out.returncode == 2, out.stderr[-2000:]
+    assert word in out.stderr and "Traceback" not in out.stderr, out.stderr[-2000:]
