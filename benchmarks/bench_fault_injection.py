@@ -115,7 +115,9 @@ class Bench:
                "nonfinite_on_boundary": self.nonfinite - nf0,
                "recovery_s": None if recovery is None else round(recovery, 2)}
         if spec:
-            got = self.evidence(spec) - before
+            after = self.evidence(spec)
+            got = after - before
+            row["evidence_before_after"] = [before, after]
             row["counted"] = {"none": "nothing detects it", "uplog": f"launcher log +{got}"}.get(
                 spec[0], f"{' '.join(map(str, spec[1:]))} +{got}")
             row["logged_and_counted"] = got > 0

@@ -74,7 +74,7 @@ def cases(b) -> list[tuple[str, object, tuple | None]]:
         # defect 7: silent acceptance or loss
         ("camera size mismatch (crop)", img(lambda: _edit(transport.image_msg(_img(), 0), height=112)), ("diag", "camera_node", "bad_image")),
         ("camera zero size", img(_empty_image), ("diag", "camera_node", "bad_image")),
-        ("camera 4000x4000", img(lambda: transport.image_msg(_img(4000, 4000), 0), 1.0), ("diag", "camera_node", "oversize")),
+        ("camera 4000x4000", img(lambda: transport.image_msg(_img(4000, 4000), 0), 1.0), ("diag", "camera_node", "oversize|lost_in_transport")),
         ("camera unsupported encoding 16UC1", img(lambda: _raw_image("16UC1", 2, 0)), ("diag", "camera_node", "bad_image")),
         ("camera row step too small", img(lambda: _edit(transport.image_msg(_img(), 0), step=224)), ("diag", "camera_node", "bad_image")),
         # defect 5: instruction length
@@ -89,8 +89,9 @@ def cases(b) -> list[tuple[str, object, tuple | None]]:
         # stamps and clocks of a real robot: NTP steps, a camera restarted with a new clock
         ("camera clock jump back 30 s", img(lambda: transport.image_msg(_img(), now(-30))), ("diag", "camera_node", "clock_jump")),
         # ahead by more than future_tolerance if the node clock is sim time; else the sim's frames
-        # that follow are 2 s behind it: a clock jump
-        ("camera clock jump forward 2 s", img(lambda: transport.image_msg(_img(), now(2))), ("diag", "camera_node", "future|clock_jump")),
+        # that follow are 2 s behind it: a clock jump; and a primary view 2 s ahead of the wrist
+        # view cannot be paired with it: skew
+        ("camera clock jump forward 2 s", img(lambda: transport.image_msg(_img(), now(2))), ("diag", "camera_node", "future|clock_jump|skew")),
         ("camera stamp zero (driver without a clock)", img(lambda: transport.image_msg(_img(), 0)), ("diag", "camera_node", "clock_jump")),
         ("joint_states stamped 1 h ahead", js(lambda k: (NAMES, Q), stamp=lambda: _wall(3600)), None),
         ("joint_states stamp zero", js(lambda k: (NAMES, Q), stamp=lambda: 0), None),

@@ -20,5 +20,6 @@ parameters:
     sync_tolerance: 0.01
   policy_node:
     checkpoint: ""
+    input: observation        # camera_node prepares the views (without it: input auto/topics)
     max_age: 1.0
     noise_seed: -1

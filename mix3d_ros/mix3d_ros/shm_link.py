@@ -196,7 +196,8 @@ class LinkSubscription:
 
     def __init__(self, node, typename: str, topic: str, callback: Callable[[Any], None], qos,
                  mode: str = "auto", on_error: Callable[[Exception, bytes], None] | None = None,
-                 on_drop: Callable[[str, str], None] | None = None, count_gaps: bool = False):
+                 on_drop: Callable[[str, str], None] | None = None, count_gaps: bool = False,
+                 event_callbacks=None):
         self.node, self.typename, self.topic, self.qos = node, typename, topic, qos
         self.mode = check_mode(mode)
         self.callback, self.on_error = callback, on_error
@@ -213,7 +214,7 @@ class LinkSubscription:
         self._shm_sub = None if mode == "dds" else tr.raw_subscription(
             node, SHM_REF, topic + SHM_SUFFIX, self._on_ref, qos, on_error=on_error)
         self._dds_sub = None if mode == "shm" else tr.raw_subscription(
-            node, typename, topic, self._on_plain, qos, on_error=on_error)
+            node, typename, topic, self._on_plain, qos, on_error=on_error, event_callbacks=event_callbacks)
 
     def _deliver(self, msg: Any, path: str) -> None:
         stamp = stamp_ns(msg.header.stamp)

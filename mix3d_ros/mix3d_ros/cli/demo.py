@@ -15,6 +15,7 @@ import argparse
 import logging
 import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -59,7 +60,11 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
+_INTERRUPTED = threading.Event()
+
+
 def _interrupt(signum, frame) -> None:
+    _INTERRUPTED.set()   # remembered: library code (PyAV's callbacks) may swallow the exception
     raise KeyboardInterrupt
 
 
@@ -128,9 +133,12 @@ def run(args: argparse.Namespace) -> int:
             if video is not None:
                 videos.append(video)
                 print(f"  video {video}", flush=True)
+        if _INTERRUPTED.is_set():
+            raise KeyboardInterrupt
 
-    # SIGTERM ends the run like Ctrl-C: the graph is stopped and the bags so far are kept
-    old = signal.signal(signal.SIGTERM, _interrupt)
+    # Ctrl-C and SIGTERM end the run: the graph is stopped and the bags so far are kept
+    _INTERRUPTED.clear()
+    old = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
     t0 = time.monotonic()
     try:
         results, bags = run_plan(cfg, plan, on_episode=on_episode)
@@ -142,7 +150,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"mix3d demo: {exc}", file=sys.stderr)
         return 1
     finally:
-        signal.signal(signal.SIGTERM, old)
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
     wall = time.monotonic() - t0
     summary = ros_summary(results, cfg, label=ckpt.name, seed_base=args.seed_base, bags=bags)
     summary["demo_wall_s"] = wall

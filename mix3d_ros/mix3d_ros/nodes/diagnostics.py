@@ -16,12 +16,15 @@ OK, WARN, ERROR, STALE = 0, 1, 2, 3
 # Why an input (or an output) was dropped, each counted separately: "stale" and "mismatch" come
 # from the stamp gate; "future", "skew" and "clock_jump" from camera stamps; the rest from
 # mix3d_ros.input_guard; "overwritten", "stale_link" and "shm_unavailable" from the shared-memory
-# links (mix3d_ros.shm_link). "instruction_capped" counts inputs that were used, cut to their cap.
+# links (mix3d_ros.shm_link); "lost_in_transport" from DDS's message-lost event.
+# "instruction_capped" counts inputs that were used, cut to their cap.
 DROP_REASONS = ("stale", "mismatch", "bad_message", "error", "future", "skew", "clock_jump",
                 "joint_names", "nonfinite_input", "out_of_limits", "nonfinite_output", "bad_image",
-                "oversize", "instruction_capped", "overwritten", "stale_link", "shm_unavailable")
+                "oversize", "instruction_capped", "overwritten", "stale_link", "shm_unavailable",
+                "lost_in_transport")
 # Causes that mean the inputs themselves are wrong (not a node's own failure): WARN while recent.
-_TIMING = ("stale", "mismatch", "future", "skew", "clock_jump", "overwritten", "stale_link")
+_TIMING = ("stale", "mismatch", "future", "skew", "clock_jump", "overwritten", "stale_link",
+           "lost_in_transport")
 _FAILED = ("error", "bad_message", "joint_names", "nonfinite_input", "out_of_limits",
            "nonfinite_output", "bad_image", "oversize", "shm_unavailable")
 # Mistakes in the graph around a node, found by looking at the ROS graph (not at messages):
@@ -84,6 +87,10 @@ class StageMonitor:
         """Report ``topic`` as missing when silent for ``timeout_s`` seconds."""
         self.inputs[topic] = float(timeout_s)
         self._in.setdefault(topic, _Window(self.window_s))
+
+    def forget(self, topic: str) -> None:
+        """Stop reporting ``topic`` as missing (the node now takes its input elsewhere)."""
+        self.inputs.pop(topic, None)
 
     def received(self, topic: str) -> None:
         now = self.clock()

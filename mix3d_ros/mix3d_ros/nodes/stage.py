@@ -176,12 +176,23 @@ class Stage(abc.ABC):
         def on_error(exc, raw):
             self.reject("bad_message", f"unparsable message on {topic}: {exc}")
 
+        def on_lost(info):
+            # DDS knows when a sample it was sent never arrived (e.g. an image too large for the
+            # transport, dropped in fragments): the only trace such a message leaves
+            self.reject("lost_in_transport", f"{info.total_count_change} message(s) on {topic} lost in "
+                        "transport (too large for it, or dropped by the network)", error=False)
+
+        from rclpy.event_handler import SubscriptionEventCallbacks
+
+        events = SubscriptionEventCallbacks(message_lost=self.safe(on_lost))
+
         if typename in LINK_TYPES:  # a large internal message: shared memory on one host
             link = LinkSubscription(self.node, typename, topic, on_msg, qos, mode=self.p["transport"],
-                                    on_error=on_error, on_drop=lambda cause, detail: self.reject(cause, detail))
+                                    on_error=on_error, on_drop=lambda cause, detail: self.reject(cause, detail),
+                                    event_callbacks=events)
             self._links.append(link)
             return link
-        return tr.raw_subscription(self.node, typename, topic, on_msg, qos, on_error=on_error)
+        return tr.raw_subscription(self.node, typename, topic, on_msg, qos, on_error=on_error, event_callbacks=events)
 
     def count_drops(self, drops: list[tuple[str, int, str]]) -> None:
         for stream, stamp, reason in drops:
