@@ -55,6 +55,8 @@ class Bench:
         probe.listen(transport.DIAGNOSTIC_ARRAY, DIAG, transport.qos_reliable(50))
         probe.listen(transport.STRING, STATS, transport.qos_reliable(1, latched=True))
         probe.listen("rosgraph_msgs/msg/Clock", "/clock", transport.qos_reliable(10))
+        # the sim's own primary frames: their stamps run ahead of /clock (stamped at the end of a step)
+        probe.listen(transport.IMAGE, "/camera/primary/image_raw", transport.qos_sensor())
         self.js_pub = probe.publisher(transport.JOINT_STATE, JOINTS, transport.qos_sensor())
         self.img_pub = probe.publisher(transport.IMAGE, "/camera/primary/image_raw", transport.qos_sensor())
         self.wrist_pub = probe.publisher(transport.IMAGE, "/camera/wrist/image_raw", transport.qos_sensor())
@@ -152,11 +154,14 @@ class Bench:
         return inject
 
     def image_pairs(self, skew_s: float):
-        """Both views, each pair `skew_s` apart (beyond camera_node's sync_tolerance)."""
+        """Both views, each pair `skew_s` apart (beyond camera_node's sync_tolerance), stamped
+        half a control period after the sim's newest frame, so they are neither stale nor
+        paired with the sim's own frames."""
         def inject(seconds):
             end = time.monotonic() + seconds
             while time.monotonic() < end:
-                t = self.sim_ns()
+                frames = self.probe.get("/camera/primary/image_raw")
+                t = (transport.stamp_ns(frames[-1].header.stamp) if frames else self.sim_ns()) + int(DT * S / 2)
                 self.img_pub.publish(transport.image_msg(np.zeros((224, 224, 3), np.uint8), t))
                 self.wrist_pub.publish(transport.image_msg(np.zeros((224, 224, 3), np.uint8), t + int(skew_s * S)))
                 time.sleep(0.05)

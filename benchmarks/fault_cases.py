@@ -56,17 +56,18 @@ def cases(b) -> list[tuple[str, object, tuple | None]]:
     """Stamps: the sim stamps with sim time, so stamps meant as "now" for the graph come from
     the sim's /clock (`b.sim_ns`); "ahead of this node's clock" cases use the wall clock, which
     is ahead of sim time."""
+    # joint-state faults are counted by camera_node, where /joint_states enters the split graph
     js, img, chunk, now = b.flood_joints, b.images, b.chunks, b.sim_ns
     issue = [
         # defect 2: NaN, inf or huge joint states (the policy used to turn them into NaN chunks)
-        ("joint_states NaN", js(lambda k: (NAMES, np.r_[np.nan, Q[1:]])), ("diag", "action_node", "nonfinite_input")),
-        ("joint_states inf", js(lambda k: (NAMES, np.r_[Q[:3], np.inf, Q[4:]])), ("diag", "action_node", "nonfinite_input")),
-        ("joint_states 1e6", js(lambda k: (NAMES, np.r_[1e6, Q[1:]])), ("diag", "action_node", "out_of_limits")),
+        ("joint_states NaN", js(lambda k: (NAMES, np.r_[np.nan, Q[1:]])), ("diag", "camera_node", "nonfinite_input")),
+        ("joint_states inf", js(lambda k: (NAMES, np.r_[Q[:3], np.inf, Q[4:]])), ("diag", "camera_node", "nonfinite_input")),
+        ("joint_states 1e6", js(lambda k: (NAMES, np.r_[1e6, Q[1:]])), ("diag", "camera_node", "out_of_limits")),
         # defect 4: joint names and order
-        ("joint_states missing joint", js(lambda k: (NAMES[:7], Q[:7])), ("diag", "action_node", "joint_names")),
-        ("joint_states renamed joint", js(lambda k: (("base",) + NAMES[1:], Q)), ("diag", "action_node", "joint_names")),
+        ("joint_states missing joint", js(lambda k: (NAMES[:7], Q[:7])), ("diag", "camera_node", "joint_names")),
+        ("joint_states renamed joint", js(lambda k: (("base",) + NAMES[1:], Q)), ("diag", "camera_node", "joint_names")),
         ("joint_states reordered (mapped by name)", js(lambda k: ([NAMES[i] for i in PERM], Q[PERM])), None),
-        ("joint_states 7 names for 8 positions", js(lambda k: (NAMES[:7], Q)), ("diag", "action_node", "joint_names")),
+        ("joint_states 7 names for 8 positions", js(lambda k: (NAMES[:7], Q)), ("diag", "camera_node", "joint_names")),
         # defect 3: stamps
         ("camera future stamp (+1 h)", img(lambda: transport.image_msg(_img(), _wall(3600))), ("diag", "camera_node", "future")),
         ("camera past stamp (0.5 s old)", img(lambda: transport.image_msg(_img(), now(-0.5))), ("diag", "camera_node", "stale")),
@@ -96,14 +97,14 @@ def cases(b) -> list[tuple[str, object, tuple | None]]:
         ("joint_states stamped 1 h ahead", js(lambda k: (NAMES, Q), stamp=lambda: _wall(3600)), None),
         ("joint_states stamp zero", js(lambda k: (NAMES, Q), stamp=lambda: 0), None),
         # joint-state faults of real drivers
-        ("joint_states -inf", js(lambda k: (NAMES, np.r_[Q[:5], -np.inf, Q[6:]])), ("diag", "action_node", "nonfinite_input")),
-        ("joint_states waist 10 rad (encoder wrap)", js(lambda k: (NAMES, np.r_[10.0, Q[1:]])), ("diag", "action_node", "out_of_limits")),
-        ("joint_states duplicate names", js(lambda k: (NAMES[:7] + ("waist",), Q)), ("diag", "action_node", "joint_names")),
-        ("joint_states empty message", js(lambda k: ((), np.zeros(0))), ("diag", "action_node", "joint_names")),
+        ("joint_states -inf", js(lambda k: (NAMES, np.r_[Q[:5], -np.inf, Q[6:]])), ("diag", "camera_node", "nonfinite_input")),
+        ("joint_states waist 10 rad (encoder wrap)", js(lambda k: (NAMES, np.r_[10.0, Q[1:]])), ("diag", "camera_node", "out_of_limits")),
+        ("joint_states duplicate names", js(lambda k: (NAMES[:7] + ("waist",), Q)), ("diag", "camera_node", "joint_names")),
+        ("joint_states empty message", js(lambda k: ((), np.zeros(0))), ("diag", "camera_node", "joint_names")),
         ("joint_states NaN velocity only", js(lambda k: (NAMES, Q), velocity=np.full(8, np.nan)), None),
         ("joint_states 1 kHz flood", js(lambda k: (NAMES, Q), period=0.001), None),
         ("joint_states alternating NaN / good", js(lambda k: (NAMES, Q if k % 2 else np.r_[np.nan, Q[1:]])),
-         ("diag", "action_node", "nonfinite_input")),
+         ("diag", "camera_node", "nonfinite_input")),
         # camera faults: formats, content, rates
         ("camera bgr8 frames", img(lambda: _raw_image("bgr8", 3, now())), None),
         ("camera mono8 frames", img(lambda: _raw_image("mono8", 1, now())), None),

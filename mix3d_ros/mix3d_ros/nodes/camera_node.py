@@ -23,6 +23,7 @@ import sys
 import numpy as np
 
 from mix3d_ros import transport as tr
+from mix3d_ros.nodes.joint_params import JOINT_PARAMS, joint_mapper
 from mix3d_ros.nodes.params import Param, ParamError
 from mix3d_ros.nodes.stage import Stage, run_stage
 from mix3d_ros.nodes.view_sync import VIEW_PARAMS, ViewSync, image_topics
@@ -30,7 +31,7 @@ from mix3d_ros.nodes.view_sync import VIEW_PARAMS, ViewSync, image_topics
 
 class CameraNode(Stage):
     NAME = "camera_node"
-    PARAMS = VIEW_PARAMS + (
+    PARAMS = VIEW_PARAMS + JOINT_PARAMS + (
         Param("source", str, "topics", "where views come from", choices=("topics", "opencv")),
         Param("devices", "str[]", ["0"], "opencv source per view: device index or video file path"),
         Param("image_size", int, 112, "square side the views are resized to (0 = keep size)", min=0),
@@ -47,7 +48,8 @@ class CameraNode(Stage):
 
     def setup(self) -> None:
         self.pub = self.output_publisher(tr.OBSERVATION, self.p["observation_topic"], tr.qos_sensor())
-        self.sync = ViewSync(self, self._publish_views, subscribe_images=self.p["source"] == "topics")
+        self.sync = ViewSync(self, self._publish_views, joint_mapper(self.p),
+                             subscribe_images=self.p["source"] == "topics")
         if self.p["source"] == "opencv":
             self._setup_opencv(self.p["camera_names"])
 

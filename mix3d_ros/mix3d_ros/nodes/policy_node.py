@@ -48,7 +48,7 @@ class PolicyNode(PolicyStage):
         if mode != "topics":
             self.subscribe(tr.OBSERVATION, self.p["observation_topic"], self._on_obs, tr.qos_sensor_latest())
         if mode != "observation":
-            self.sync = ViewSync(self, self._on_views, monitor_joints=True)
+            self.sync = ViewSync(self, self._on_views, self.joints, monitor_joints=True)
         if mode == "observation":
             self.expect(self.p["observation_topic"])
         self.node.create_timer(self.p["waiting_log_period"], self.safe(self._report_waiting))

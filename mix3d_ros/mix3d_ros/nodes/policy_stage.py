@@ -12,8 +12,9 @@ from mix3d_core.contract import ACTION_TOPIC, CONDITIONING_TOPIC, GEOMETRY_TOPIC
 from mix3d_ros.nodes import policy_io
 from mix3d_ros import transport as tr
 from mix3d_ros.nodes.gating import StampGate
-from mix3d_ros.input_guard import WX250S_JOINTS, WX250S_LOWER, WX250S_UPPER, JointMapper, cap_instruction
-from mix3d_ros.nodes.params import Param, ParamError
+from mix3d_ros.input_guard import JointMapper, cap_instruction
+from mix3d_ros.nodes.joint_params import JOINT_PARAMS, joint_mapper  # noqa: F401 - JOINT_PARAMS re-exported
+from mix3d_ros.nodes.params import Param
 from mix3d_ros.qos_bridge import to_rclpy, topic_qos
 from mix3d_ros.nodes.stage import Stage
 
@@ -23,13 +24,6 @@ INSTRUCTION_PARAMS = (
     # a 100 kB instruction costs ~10 s per chunk on the tiny MLLM; task instructions are a line
     Param("max_instruction_chars", int, 1000, "longer instructions are cut to this (0 = no cap)", min=0),
     Param("max_instruction_tokens", int, 128, "then cut to this many tokenizer tokens (0 = no cap)", min=0),
-)
-JOINT_PARAMS = (
-    Param("joint_names", "str[]", list(WX250S_JOINTS), "joints of the policy state, in its order; "
-          "/joint_states is mapped by name"),
-    Param("joint_lower", "float[]", list(WX250S_LOWER), "lower joint limits (rad or m), per joint_names"),
-    Param("joint_upper", "float[]", list(WX250S_UPPER), "upper joint limits (rad or m), per joint_names"),
-    Param("joint_limit_margin", float, 0.1, "states beyond a limit by more than this are dropped", min=0.0),
 )
 NOISE_PARAMS = (
     Param("noise_seed", int, -1, "flow noise seed; >= 0 makes noise a function of (seed, observation "
@@ -58,13 +52,7 @@ class PolicyStage(Stage):
         self.setup_stage()
 
     def _joint_mapper(self) -> JointMapper:
-        names, d = self.p["joint_names"], self.policy.config.expert.state_dim
-        if len(names) != d:
-            raise ParamError(f"parameter 'joint_names' has {len(names)} joints, the policy state has {d}")
-        try:
-            return JointMapper(names, self.p["joint_lower"], self.p["joint_upper"], self.p["joint_limit_margin"])
-        except ValueError as exc:
-            raise ParamError(f"parameters 'joint_names' / 'joint_lower' / 'joint_upper': {exc}") from exc
+        return joint_mapper(self.p, self.policy.config.expert.state_dim)
 
     def setup_stage(self) -> None:
         """Subclasses create their topics here (self.policy and self.gate exist)."""

@@ -1,6 +1,9 @@
 """Views from the robot's camera topics, paired by stamp, with the newest joint state: the one
 implementation behind camera_node (`source: topics`) and policy_node (`input: topics`).
 
+A joint state is checked where it enters the graph (`JointMapper`: names, finiteness, limits) and
+counted when it is bad; observations then carry no joint state until a good one arrives.
+
 Views are paired by stamp within `sync_tolerance`; the observation is stamped with the reference
 (first) view's stamp and published in stamp order. Stamps cannot latch it: a frame stamped more
 than `future_tolerance` ahead of the node's clock is dropped (and counted) before it can become
@@ -50,12 +53,13 @@ class ViewSync:
     """Subscribes a stage to the camera topics and `/joint_states`; calls ``emit`` with each
     synchronised set of views (raw RGB, not resized)."""
 
-    def __init__(self, stage, emit: Emit, subscribe_images: bool = True, monitor_joints: bool = False):
+    def __init__(self, stage, emit: Emit, joints, subscribe_images: bool = True, monitor_joints: bool = False):
         self.stage, self.p, self.emit = stage, stage.p, emit
         names = self.p["camera_names"]
         if not names or len(set(names)) != len(names):
             raise ParamError(f"parameter 'camera_names' must be non-empty and unique, got {names}")
         self.names = list(names)
+        self.joints = joints        # a JointMapper: a joint state is checked where it enters the graph
         self.joint: tuple[list[str], np.ndarray, int] | None = None
         self.last_published_ns = -1
         self.frames: dict[str, deque] = {n: deque(maxlen=10) for n in names}
@@ -71,7 +75,15 @@ class ViewSync:
                 stage.subscribe(tr.IMAGE, topic, lambda msg, n=name: self.on_image(n, msg), tr.qos_sensor())
 
     def on_joint(self, msg) -> None:
-        self.joint = (list(msg.name), np.array(msg.position, dtype=np.float64), tr.stamp_ns(msg.header.stamp))
+        names, pos = list(msg.name), np.array(msg.position, dtype=np.float64)
+        try:
+            self.joints(names, pos)
+        except Exception:
+            # counted by the subscription's safe wrapper; until a good state comes, observations
+            # carry none, so no stage acts on a state that is wrong or stale
+            self.joint = None
+            raise
+        self.joint = (names, pos, tr.stamp_ns(msg.header.stamp))
 
     def publish(self, views: dict[str, np.ndarray], stamp_ns: int, t0: float) -> None:
         self.last_published_ns = stamp_ns  # first: a view that fails to convert is not retried forever

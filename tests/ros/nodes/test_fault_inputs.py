@@ -224,3 +224,42 @@ def test_camera_rejects_malformed_and_oversized_images():
         wait_until(lambda: h.n(out) == 1, what="good observation")
     finally:
         h.close()
+
+
+def test_camera_checks_joint_states_where_they_enter_the_graph():
+    """A bad /joint_states is counted by camera_node on arrival (whatever the timing of the views),
+    and observations carry no joint state until a good one comes: no stage acts on it."""
+    h, pubs = _cam()
+    try:
+        out, js_pub = "/fc/obs", tr.RawPublisher(h.src, tr.JOINT_STATE, "/fc/js", tr.qos_sensor())
+        wait_until(lambda: js_pub.get_subscription_count() > 0, what="joint-state subscription")
+        q = np.zeros(8)
+
+        def js(names, pos):
+            js_pub.publish(tr.msg_type(tr.JOINT_STATE)(header=tr.header(1), name=list(names),
+                                                       position=np.asarray(pos, float), velocity=np.zeros(0),
+                                                       effort=np.zeros(0)))
+
+        js(WX250S_JOINTS, q)
+        time.sleep(0.2)
+        _pair(pubs, time.time_ns())
+        wait_until(lambda: h.n(out) == 1, what="observation with the good joint state")
+        assert list(h.got[out][-1].joint_state.name) == list(WX250S_JOINTS)
+        for names, pos, cause in [(WX250S_JOINTS, np.r_[np.nan, q[1:]], "nonfinite_input"),
+                                  (WX250S_JOINTS, np.r_[1e6, q[1:]], "out_of_limits"),
+                                  (WX250S_JOINTS[:7], q[:7], "joint_names")]:
+            before = h.drops(cause)
+            js(names, pos)
+            wait_until(lambda: h.drops(cause) == before + 1, what=f"{cause} counted on arrival")
+            n = h.n(out)
+            _pair(pubs, time.time_ns())
+            wait_until(lambda: h.n(out) == n + 1, what="the next observation")
+            assert len(h.got[out][-1].joint_state.name) == 0       # no (stale or bad) joint state
+        js(WX250S_JOINTS, q)
+        time.sleep(0.2)
+        n = h.n(out)
+        _pair(pubs, time.time_ns())
+        wait_until(lambda: h.n(out) == n + 1, what="observation after a good joint state")
+        assert list(h.got[out][-1].joint_state.name) == list(WX250S_JOINTS)
+    finally:
+        h.close()

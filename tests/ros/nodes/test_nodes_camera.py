@@ -86,7 +86,10 @@ def test_topic_views_are_synchronised_by_stamp():
 
     rclpy.init(args=["x", "--ros-args", "-p", "sync_tolerance:=0.005", "-p", "image_size:=16",
                      "-p", "observation_topic:=/test_sync/obs", "-p", "image_topics:=['/ts/a', '/ts/b']",
-                     "-p", "joint_states_topic:=/ts/joint_states"])
+                     "-p", "joint_states_topic:=/ts/joint_states",
+                     # the joints of this 2-joint test robot (camera_node checks a joint state on arrival)
+                     "-p", "joint_names:=['j0', 'j1']", "-p", "joint_lower:=[-1.0, -1.0]",
+                     "-p", "joint_upper:=[1.0, 1.0]"])
     try:
         cam = CameraNode()
         src = rclpy.create_node("ts_src")
