@@ -16,6 +16,7 @@ import pytest
 
 from mix3d_core import contract
 from mix3d_ros import transport as tr
+from mix3d_ros.graph.graph_tools import wait_until
 from mix3d_ros.shm_link import LinkPublisher, LinkSubscription
 from mix3d_ros.shm_ring import SHM_DIR
 
@@ -53,12 +54,7 @@ def graph():
 
 
 def _wait(pred, timeout=20.0, what="condition"):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return
-        time.sleep(0.02)
-    raise AssertionError(f"timed out waiting for {what}")
+    wait_until(pred, timeout, what)
 
 
 def _bundle(k: int, tokens: int = 512):

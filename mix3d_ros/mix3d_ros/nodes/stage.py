@@ -260,6 +260,11 @@ def _spin_stage(cls: type[Stage], argv: list[str] | None) -> int:
         stage.log.info(f"{cls.NAME} stopping after {time.monotonic() - t0:.1f} s")
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        # Ctrl-C shuts the context down from rclpy's signal handler; a spin caught between two
+        # waits then fails on the dead context: that is the shutdown, not an error
+        if rclpy.ok():
+            raise
     finally:
         if stage is not None:
             stage.destroy()

@@ -28,7 +28,7 @@ import numpy as np
 import rclpy
 from mix3d_msgs.srv import GetEpisodeStatus, ResetEpisode
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 
 from mix3d_core import contract
@@ -325,8 +325,13 @@ def main(args=None) -> int:
     node.start()
     try:
         executor.spin()
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        # Ctrl-C shuts the context down from rclpy's signal handler; an executor caught between
+        # two waits then fails on the dead context: that is the shutdown, not an error
+        if rclpy.ok():
+            raise
     finally:
         node.destroy_node()
         if rclpy.ok():

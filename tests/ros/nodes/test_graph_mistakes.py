@@ -72,5 +72,5 @@ def test_second_node_is_an_error_on_diagnostics(second_name, fault):
             assert probe.wait_for(cleared, 30)
         finally:
             stop_processes(procs)
-        out = first.stdout.read()
+        out = "".join(p.stdout.read() for p in procs)   # either node may be the first to see it
         assert ("nodes are named /camera_node" if fault == "duplicate" else "has 2 publishers") in out, out
