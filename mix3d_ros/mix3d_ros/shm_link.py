@@ -67,14 +67,15 @@ def _walk(msg: Any, visit) -> Any:
 
 
 def _byte_array_bytes(msg: Any) -> int:
-    total = [0]
-
-    def count(a: np.ndarray) -> np.ndarray:
-        total[0] += a.nbytes
-        return a
-
-    _walk(msg, count)
-    return total[0]
+    """Bytes in the message's uint8 arrays, without copying the tree as `_walk` does (this runs
+    on every auto-mode publish)."""
+    if isinstance(msg, np.ndarray):
+        return msg.nbytes if msg.dtype == np.uint8 else 0
+    if isinstance(msg, list):
+        return sum(_byte_array_bytes(m) for m in msg)
+    if dataclasses.is_dataclass(msg):
+        return sum(_byte_array_bytes(getattr(msg, f.name)) for f in dataclasses.fields(msg) if f.name != "__msgtype__")
+    return 0
 
 
 def _aligned(n: int) -> int:

@@ -27,7 +27,6 @@ import time
 from dataclasses import dataclass
 
 import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rosbags.interfaces import QosDurability, QosReliability
 
@@ -37,6 +36,7 @@ from mix3d_core.data.bag_writer import BagWriterConfig
 from mix3d_ros.nodes.episode_recorder import EpisodeRecorder, ReorderBuffer
 from mix3d_ros.nodes.params import Param, ParamError, declare_params
 from mix3d_ros.qos_bridge import describe, merged, stored_qos, to_rclpy
+from mix3d_ros.spin import spin_until_shutdown
 from mix3d_ros.transport import rclpy_type
 
 logger = logging.getLogger(__name__)
@@ -172,13 +172,7 @@ def main(argv: list[str] | None = None) -> int:
         rclpy.try_shutdown()
         return 2
     try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        if rclpy.ok():
-            raise
-        # a callback caught by the SIGTERM shutdown fails on the dead context: not an error
+        spin_until_shutdown(lambda: rclpy.spin(node))
     finally:
         node.close()
         node.destroy_node()

@@ -23,6 +23,7 @@ from mix3d_ros.input_guard import LogThrottle, Rejected
 from mix3d_ros.nodes.params import Param, ParamError, declare_params
 from mix3d_ros import transport as tr
 from mix3d_ros.shm_link import MODES as LINK_MODES, LinkPublisher, LinkSubscription
+from mix3d_ros.spin import spin_until_shutdown
 
 # message types that travel by shared memory between processes on one host
 LINK_TYPES = (tr.OBSERVATION, tr.TENSOR, tr.BUNDLE)
@@ -59,6 +60,7 @@ class Stage(abc.ABC):
 
         self.node = rclpy.create_node(self.NAME, cli_args=args)
         self._links: list = []
+        self._exclusive: list[str] = []
         self.log = self.node.get_logger()
         self.p: dict[str, Any] = declare_params(self.node, COMMON_PARAMS + self.PARAMS)
         self.throttle = LogThrottle(self.p["log_throttle"])
@@ -74,12 +76,12 @@ class Stage(abc.ABC):
 
     def exclusive_outputs(self) -> list[str]:
         """Topics this node must be the only publisher of (a second one is a graph fault)."""
-        return list(getattr(self, "_exclusive", []))
+        return list(self._exclusive)
 
     def output_publisher(self, typename: str, topic: str, qos):
         """The publisher of one of this node's outputs, which no other node may publish; large
         internal messages go through shared memory to readers on this host (`transport`)."""
-        self._exclusive = [*getattr(self, "_exclusive", []), topic]
+        self._exclusive.append(topic)
         if typename in LINK_TYPES:
             pub = LinkPublisher(self.node, typename, topic, qos, mode=self.p["transport"])
             self._links.append(pub)
@@ -256,15 +258,10 @@ def _spin_stage(cls: type[Stage], argv: list[str] | None) -> int:
             return EXIT_BAD_INPUT
         stage.log.info(f"{cls.NAME} started")
         t0 = time.monotonic()
-        rclpy.spin(stage.node)
-        stage.log.info(f"{cls.NAME} stopping after {time.monotonic() - t0:.1f} s")
-    except (KeyboardInterrupt, ExternalShutdownException):
+        if spin_until_shutdown(lambda: rclpy.spin(stage.node)):
+            stage.log.info(f"{cls.NAME} stopping after {time.monotonic() - t0:.1f} s")
+    except (KeyboardInterrupt, ExternalShutdownException):  # Ctrl-C while the node starts
         pass
-    except Exception:
-        # Ctrl-C shuts the context down from rclpy's signal handler; a spin caught between two
-        # waits then fails on the dead context: that is the shutdown, not an error
-        if rclpy.ok():
-            raise
     finally:
         if stage is not None:
             stage.destroy()

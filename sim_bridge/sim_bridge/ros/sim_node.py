@@ -28,10 +28,11 @@ import numpy as np
 import rclpy
 from mix3d_msgs.srv import GetEpisodeStatus, ResetEpisode
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 
 from mix3d_core import contract
+from mix3d_ros.spin import spin_until_shutdown
 
 from ..chunk_executor import ActionChunk, ChunkExecutor
 from ..config import SimConfig
@@ -324,14 +325,7 @@ def main(args=None) -> int:
     executor.add_node(node)
     node.start()
     try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        # Ctrl-C shuts the context down from rclpy's signal handler; an executor caught between
-        # two waits then fails on the dead context: that is the shutdown, not an error
-        if rclpy.ok():
-            raise
+        spin_until_shutdown(executor.spin)
     finally:
         node.destroy_node()
         if rclpy.ok():
