@@ -12,11 +12,14 @@ check and from recovery. Per case (JSON):
 - counted / logged_and_counted: the counter that records the case (a /diagnostics drop counter,
   sim_node's /sim_node/stats, or the launcher's respawn log line) and whether it went up; "not
   applicable" for valid or benign inputs.
-Kill cases also report the respawn timeline (process start, model loaded, first chunk) and the
+Kill cases also report the respawn timeline and what each step of it took (`respawn_timeline`
+in fault_cases.py: process start, interpreter + rclpy, imports, model load, first chunk) and the
 joint motion after the kill (blind motion, goal <= 2 control periods).
 
     OMP_NUM_THREADS=1 python benchmarks/bench_fault_injection.py --ckpt checkpoints/mix3d_tiny_gated \
         --out benchmarks/results_fault_injection_DATE.json --note "..."
+
+`--only SIGKILL` runs the kill / respawn cases alone (`--kill` picks the stages).
 """
 from __future__ import annotations
 
@@ -33,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fault_cases import INSTRUCTION, cases, kill_evidence
+from fault_cases import INSTRUCTION, cases, kill_evidence, respawn_timeline
 from mix3d_ros import transport
 from mix3d_ros.graph.cpu_budget import thread_env
 from mix3d_ros.nodes.diagnostics import status_values
@@ -263,15 +266,6 @@ class Bench:
         return inject
 
 
-def respawn_timeline(logs: Path, node: str, kill_wall: float) -> dict:
-    """Seconds after the kill: process start (launcher), model loaded and node started (its log)."""
-    text = (logs / f"{node}.log").read_text()
-    stamps = [float(m) for m in re.findall(r"\[(\d+\.\d+)\] \[[^\]]+\]: loaded ", text)]
-    started = [float(m) for m in re.findall(r"\[(\d+\.\d+)\] \[[^\]]+\]: \w+ started", text)]
-    after = lambda xs: next((round(x - kill_wall, 2) for x in xs if x > kill_wall), None)  # noqa: E731
-    return {"model_loaded_s": after(stamps), "node_started_s": after(started)}
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ckpt", default=None, help="checkpoint (default: a random tiny one)")
@@ -306,7 +300,7 @@ def main(argv=None) -> int:
                     continue
                 row = b.run_case(f"SIGKILL {node}", b.kill(node), 3.0, kill_evidence(node), kill=node)
                 row["blind_motion_rad_per_period"] = [round(x, 4) for x in b.blind]
-                row.update(respawn_timeline(work / "logs", node, b.kill_t_wall))
+                row.update(respawn_timeline(work, node, b.kill_t_wall, row["recovery_s"]))
                 row["respawned"] = node in children(up.pid)
                 rows.append(row)
                 time.sleep(3.0)

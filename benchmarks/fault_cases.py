@@ -13,7 +13,10 @@ the evidence says where the stack records the case:
 """
 from __future__ import annotations
 
+import re
 import time
+from datetime import datetime
+from pathlib import Path
 
 import numpy as np
 
@@ -138,3 +141,33 @@ def cases(b) -> list[tuple[str, object, tuple | None]]:
 
 def kill_evidence(node: str) -> tuple:
     return ("uplog", rf"{node} exited with code -9 after [\d.]+ s; respawning")
+
+
+def _after(stamps: list[float], t0: float) -> float | None:
+    return next((round(x - t0, 2) for x in stamps if x > t0), None)
+
+
+def respawn_timeline(work: Path, node: str, kill_wall: float, recovery_s: float | None) -> dict:
+    """When the respawned ``node`` reached each step (seconds after the kill) and what each step
+    took. The steps are timestamped lines: the launcher's "started <node>" (up.log), then the
+    node's own log: "loading the <stage> stage" (interpreter, node imports and rclpy are up),
+    "loaded ... in T s (import torch a s, ...)" (with the loader's own split of T), "<node>
+    started" (its topics exist); `recovery_s` is the first chunk after the kill."""
+    up = (work / "up.log").read_text()
+    text = (work / "logs" / f"{node}.log").read_text()
+    launched = [datetime.strptime(m, "%Y-%m-%d %H:%M:%S,%f").timestamp()
+                for m in re.findall(rf"^(\S+ \S+) INFO \S+: started {node} \(pid", up, re.M)]
+    ros = lambda what: [float(m) for m in re.findall(rf"\[(\d+\.\d+)\] \[[^\]]+\]: {what}", text)]  # noqa: E731
+    at = {"process_started_s": _after(launched, kill_wall), "loading_s": _after(ros("loading the "), kill_wall),
+          "model_loaded_s": _after(ros("loaded "), kill_wall), "node_started_s": _after(ros(r"\w+ started"), kill_wall)}
+    loads = [(float(t), part) for t, part in re.findall(r"\[(\d+\.\d+)\] \[[^\]]+\]: loaded .*? in [\d.]+ s \(([^;)]*)", text)]
+    split = next((part for t, part in loads if t > kill_wall), "")
+    steps = {k: float(v) for k, v in re.findall(r"([a-z +]+?) ([\d.]+) s(?:, |$)", split)}
+    span = lambda a, b: None if at[a] is None or at[b] is None else round(at[b] - at[a], 2)  # noqa: E731
+    phases = {"kill -> process start (launcher: notice + respawn delay)": at["process_started_s"],
+              "process start -> loading (interpreter, node imports, rclpy init)": span("process_started_s", "loading_s"),
+              **{f"loading: {k}": v for k, v in steps.items()},
+              "loaded -> started (publishers, subscriptions)": span("model_loaded_s", "node_started_s"),
+              "started -> first chunk (next input, first inference, downstream stages)":
+                  None if recovery_s is None or at["node_started_s"] is None else round(recovery_s - at["node_started_s"], 2)}
+    return at | {"respawn_phases_s": phases}

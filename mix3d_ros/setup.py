@@ -14,6 +14,7 @@ NODES = {
     "action_node": "mix3d_ros.nodes.action_node:main",
     "policy_node": "mix3d_ros.nodes.policy_node:main",
     "recorder_node": "mix3d_ros.nodes.recorder_node:main",
+    "ee_to_joint_node": "mix3d_ros.nodes.ee_to_joint_node:main",
 }
 
 setup(

@@ -3,12 +3,14 @@ interpreter and checks which heavy modules ended up in ``sys.modules``.
 
 transformers loads only when an MLLM is built, the physics library never loads in mix3d_core
 (environments come through `mix3d_core.envs`), a geometry stage loads no MLLM code and the
-action expert and the grounding stage load no VGGT code."""
+action expert and the grounding stage load no VGGT code. The split graph's geometry and action
+nodes load their part of a checkpoint without transformers."""
 from __future__ import annotations
 
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -43,6 +45,20 @@ CASES = {
 }
 
 
+# the split graph's stage nodes, each loading its part of a tiny checkpoint the way the node does
+# (the node module, then `load_stage_policy`): only the encoder stage may import transformers
+TINY = Path(__file__).resolve().parents[1] / "checkpoints" / "mix3d_tiny_gated"
+NODE_STAGES = {"geometry": "geometry_node", "action": "action_node", "encoder": "encoder_node"}
+
+
+def _stage_load(stage: str) -> str:
+    return (f"import mix3d_ros.nodes.{NODE_STAGES[stage]}\n"
+            "from mix3d_ros.nodes.policy_stage import load_stage_policy\n"
+            f"policy, _ = load_stage_policy({str(TINY)!r}, {stage!r}, threads=1)\n"
+            f"assert policy.parts == {{'geometry': {{'vggt'}}, 'action': {{'expert'}}, "
+            f"'encoder': {{'mllm', 'fusion'}}}}[{stage!r}], policy.parts")
+
+
 def loaded(code: str, names: tuple[str, ...]) -> list[str]:
     probe = f"{code}\nimport json, sys\nprint(json.dumps([n for n in {list(names)!r} if n in sys.modules]))"
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=300)
@@ -59,3 +75,18 @@ def test_stage_loads_only_what_it_runs(case):
 def test_the_probe_sees_a_loaded_module():
     """The check above can fail: building an MLLM-free part and then importing transformers shows up."""
     assert loaded("import transformers", ("transformers", "mujoco")) == ["transformers"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("stage", ["geometry", "action"])
+def test_a_respawned_geometry_or_action_stage_imports_no_transformers(stage):
+    """transformers is most of a stage's start-up (~6 s of a respawn on 2 cores): the stages that
+    run no MLLM load their part without it."""
+    assert loaded(_stage_load(stage), ("transformers", "mujoco", "sim_bridge")) == []
+
+
+@pytest.mark.slow
+def test_the_encoder_stage_loads_transformers_on_the_same_path():
+    """The same probe on the encoder stage, which builds the MLLM: transformers shows up, so the
+    checks above see the loading path they claim to."""
+    assert loaded(_stage_load("encoder"), ("transformers", "mujoco")) == ["transformers"]

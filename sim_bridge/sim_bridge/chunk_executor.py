@@ -100,6 +100,11 @@ class ChunkExecutor:
         return max(0, n_ticks - self._ticks)
 
     @property
+    def received_at(self) -> float:
+        """When the current chunk was accepted (-inf: none since the last clear)."""
+        return self._received_at
+
+    @property
     def active(self) -> bool:
         return self._remaining() > 0 and not self._tripped
 

@@ -4,10 +4,13 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+from mix3d_core.robot.safety import SafetyLimits
+
 ASSETS_DIR = Path(__file__).resolve().parent / "assets"
 DEFAULT_ROBOT_XML = ASSETS_DIR / "wx250s_like.xml"
 DEFAULT_SCENE_XML = ASSETS_DIR / "scene.xml"
 CONTROL_MODES = ("ee_delta", "joint_pos")
+_SAFE = SafetyLimits()  # the workspace box is the safety layer's (one number, SAFETY_PARAMS)
 CAMERA_NAMES = ("primary", "wrist")
 
 
@@ -38,8 +41,10 @@ class SimConfig:
     interp_fraction: float = 0.6  # share of a control period spent ramping joint targets
     max_delta_pos: float = 0.05  # m per control step, per axis
     max_delta_rot: float = 0.3  # rad per control step, per axis
-    workspace_min: tuple[float, float, float] = (0.08, -0.40, 0.012)
-    workspace_max: tuple[float, float, float] = (0.55, 0.40, 0.40)
+    # the box every end-effector target is clamped into, robot base frame; sim_node passes its
+    # safety parameters here, so the box it clamps with and the env's are the same numbers
+    workspace_min: tuple[float, float, float] = _SAFE.workspace_min
+    workspace_max: tuple[float, float, float] = _SAFE.workspace_max
     home_ee_pos: tuple[float, float, float] = (0.22, 0.0, 0.16)
     ik_damping: float = 0.02
     ik_iterations: int = 40

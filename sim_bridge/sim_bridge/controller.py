@@ -1,9 +1,16 @@
 """Arm control: damped least-squares IK on the gripper site, BridgeV2 7-D delta actions and
-joint-position actions turned into joint targets for the position actuators."""
+joint-position actions turned into joint targets for the position actuators.
+
+With a `SafetyFilter` (sim_node passes its own; the in-process env has none) the end-effector
+target is clamped into the workspace box by the filter, which counts it, and the joint targets
+go through its joint-limit and velocity clamp against the previous commanded joints.
+"""
 from __future__ import annotations
 
 import mujoco
 import numpy as np
+
+from mix3d_core.robot.safety import SafetyFilter
 
 from .config import SimConfig
 from .model import RobotIndex
@@ -65,24 +72,55 @@ class ArmController:
         return data.xmat[self._idx.base_body].reshape(3, 3)
 
     # actions ----------------------------------------------------------------------------------
-    def ee_delta_targets(self, data: mujoco.MjData, action: np.ndarray) -> tuple[np.ndarray, float]:
+    def ee_delta_targets(self, data: mujoco.MjData, action: np.ndarray,
+                         safety: SafetyFilter | None = None) -> tuple[np.ndarray, float]:
         """7-D [dx, dy, dz, droll, dpitch, dyaw, gripper] -> arm joint targets [6], gripper in [0, 1]."""
         cfg = self._cfg
         R_base = self.base_frame(data)
         dpos = R_base @ np.clip(action[:3], -cfg.max_delta_pos, cfg.max_delta_pos)
         drot = np.clip(action[3:6], -cfg.max_delta_rot, cfg.max_delta_rot)
         pos, rot = self.fk(self.q_cmd)
-        target_pos = np.clip(pos + dpos, cfg.workspace_min, cfg.workspace_max)
+        # the box is in the base frame (SAFETY_PARAMS): clamp there and come back to the world
+        base_pos = data.xpos[self._idx.base_body]
+        target_base = R_base.T @ (pos + dpos - base_pos)
+        target_base = (safety.clamp_workspace(target_base) if safety is not None
+                       else np.clip(target_base, cfg.workspace_min, cfg.workspace_max))
+        target_pos = R_base @ target_base + base_pos
         target_rot = R_base @ rpy_to_mat(drot) @ R_base.T @ rot
-        return self.ik(target_pos, target_rot, self.q_cmd), float(np.clip(action[6], 0.0, 1.0))
+        return self._safe(self.ik(target_pos, target_rot, self.q_cmd), safety), float(np.clip(action[6], 0.0, 1.0))
 
-    def joint_targets(self, action: np.ndarray) -> tuple[np.ndarray, float]:
+    def joint_targets(self, action: np.ndarray, safety: SafetyFilter | None = None) -> tuple[np.ndarray, float]:
         """7-D [6 arm joint positions, gripper] -> clamped arm targets [6], gripper in [0, 1]."""
-        return np.clip(action[:6], self._lo, self._hi), float(np.clip(action[6], 0.0, 1.0))
+        return self._safe(action[:6], safety), float(np.clip(action[6], 0.0, 1.0))
+
+    def _safe(self, q: np.ndarray, safety: SafetyFilter | None) -> np.ndarray:
+        """Joint targets clamped to the joint limits; with a safety layer, by it (counted), and
+        also to its velocity limit per control period against the commanded joints."""
+        if safety is None:
+            return self.clamp_arm(q)
+        return safety.clamp_joints(q, self.q_cmd, self._cfg.control_dt, self._lo, self._hi)
+
+    def clamp_arm(self, q: np.ndarray) -> np.ndarray:
+        """Arm joint values [..., 6] clamped to the joint limits."""
+        return np.clip(q, self._lo, self._hi)
 
     def gripper_ctrl(self, g: float) -> np.ndarray:
         return self._idx.gripper_closed + g * (self._idx.gripper_open - self._idx.gripper_closed)
 
+    def gripper_fraction(self, ctrl: np.ndarray) -> float:
+        """Finger actuator targets [k] -> the gripper command in [0, 1] (0 closed, 1 open)."""
+        closed, opened = self._idx.gripper_closed, self._idx.gripper_open
+        return float(np.clip(np.mean((np.asarray(ctrl) - closed) / (opened - closed)), 0.0, 1.0))
+
+    def clamp_fingers(self, ctrl: np.ndarray) -> np.ndarray:
+        """Finger actuator targets [..., k] clamped to the range between closed and open."""
+        closed, opened = self._idx.gripper_closed, self._idx.gripper_open
+        return np.clip(ctrl, np.minimum(closed, opened), np.maximum(closed, opened))
+
     def write_ctrl(self, data: mujoco.MjData, q_arm: np.ndarray, gripper: float) -> None:
+        self.write_joint_ctrl(data, q_arm, self.gripper_ctrl(gripper))
+
+    def write_joint_ctrl(self, data: mujoco.MjData, q_arm: np.ndarray, fingers: np.ndarray) -> None:
+        """Position-actuator targets: arm joints [6] and finger joints [k] (the gripper actuators)."""
         data.ctrl[self._idx.arm_actuators] = q_arm
-        data.ctrl[self._idx.gripper_actuators] = self.gripper_ctrl(gripper)
+        data.ctrl[self._idx.gripper_actuators] = fingers

@@ -10,10 +10,12 @@ import logging
 import mujoco
 import numpy as np
 
+from mix3d_core.robot.safety import SafetyFilter
+
 from .cameras import OBJECT_LABELS, CameraRig
 from .config import SimConfig
 from .controller import ArmController
-from .model import build_model
+from .model import ROBOT_PREFIX, build_model
 from .objects import OBJECTS
 from .rotations import mat_to_quat, top_down
 from .tasks import TaskSpec, apply_placement, get_task, placed_now, sample_placement
@@ -28,10 +30,15 @@ class SimEnv:
     `step` takes the 7-D BridgeV2 action (or, with control_mode="joint_pos", 6 arm joint positions
     + gripper), runs `cfg.substeps` physics steps while ramping the joint targets, and reports
     success once the task's placement check has held for `success_hold_steps` control steps.
+    `follow` instead takes a joint target for every physics step (a trajectory controller's).
+
+    `safety` (sim_node's `SafetyFilter`; None in-process, where the limits are the config's
+    clips) clamps the workspace target and the joint targets of `step`, and counts each clamp.
     """
 
-    def __init__(self, config: SimConfig | None = None) -> None:
+    def __init__(self, config: SimConfig | None = None, safety: SafetyFilter | None = None) -> None:
         self.cfg = config or SimConfig()
+        self.safety = safety
         self.model, self.index = build_model(self.cfg)
         self.data = mujoco.MjData(self.model)
         self.controller = ArmController(self.model, self.index, self.cfg)
@@ -55,6 +62,13 @@ class SimEnv:
     @property
     def instruction(self) -> str:
         return self.task.instruction
+
+    @property
+    def gripper_joint_names(self) -> list[str]:
+        """The finger joints the gripper actuators drive, in actuator order (`follow`'s fingers)."""
+        joints = self.model.actuator_trnid[self.index.gripper_actuators, 0]
+        return [mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_JOINT, int(j)).removeprefix(ROBOT_PREFIX)
+                for j in joints]
 
     def reset(self, task: str | None = None, seed: int = 0) -> Observation:
         if task is not None:
@@ -85,10 +99,22 @@ class SimEnv:
         if action.shape != (7,) or not np.all(np.isfinite(action)):
             raise ValueError(f"SimEnv.step: action must be 7 finite numbers, got shape {action.shape}: {action}")
         if self.cfg.control_mode == "ee_delta":
-            q_target, grip = self.controller.ee_delta_targets(self.data, action)
+            q_target, grip = self.controller.ee_delta_targets(self.data, action, self.safety)
         else:
-            q_target, grip = self.controller.joint_targets(action)
+            q_target, grip = self.controller.joint_targets(action, self.safety)
         return self._advance(q_target, grip)
+
+    def follow(self, arm: np.ndarray, fingers: np.ndarray) -> StepResult:
+        """One control period with a target per physics step: arm joints [substeps, 6] and finger
+        joints [substeps, k] (the gripper actuators' joints), each clamped to its range."""
+        n, k = self.cfg.substeps, len(self.index.gripper_actuators)
+        arm, fingers = np.asarray(arm, dtype=np.float64), np.asarray(fingers, dtype=np.float64)
+        if arm.shape != (n, 6) or fingers.shape != (n, k) or not (np.all(np.isfinite(arm))
+                                                                   and np.all(np.isfinite(fingers))):
+            raise ValueError(f"SimEnv.follow: targets must be finite [{n}, 6] and [{n}, {k}], got "
+                             f"{arm.shape} and {fingers.shape}")
+        self._track(self.controller.clamp_arm(arm), self.controller.clamp_fingers(fingers))
+        return self._finish_step()
 
     def hold(self, gripper: float | None = None) -> StepResult:
         """One control period keeping the commanded joint positions: what the robot side does when
@@ -99,6 +125,9 @@ class SimEnv:
 
     def _advance(self, q_target: np.ndarray, grip: float) -> StepResult:
         self._run(q_target, grip)
+        return self._finish_step()
+
+    def _finish_step(self) -> StepResult:
         self.step_count += 1
         self._hold = self._hold + 1 if placed_now(self.model, self.data, self.index, self.task) else 0
         self.success = self._hold >= self.cfg.success_hold_steps
@@ -116,12 +145,18 @@ class SimEnv:
         q_start = self.controller.q_cmd.copy()
         n = self.cfg.substeps
         ramp = max(1, int(round(self.cfg.interp_fraction * n)))
-        for i in range(n):
-            a = min(1.0, (i + 1) / ramp)
-            self.controller.write_ctrl(self.data, q_start + a * (q_target - q_start), grip)
-            mujoco.mj_step(self.model, self.data)
-        self.controller.q_cmd = q_target.copy()
+        a = np.minimum(1.0, (np.arange(n) + 1) / ramp)[:, None]  # [n, 1]
+        self._track(q_start + a * (q_target - q_start), np.tile(self.controller.gripper_ctrl(grip), (n, 1)))
+        self.controller.q_cmd = q_target.copy()  # exactly the target, not the ramp's last float
         self.controller.gripper_cmd = grip
+
+    def _track(self, arm: np.ndarray, fingers: np.ndarray) -> None:
+        """One physics step per row of arm [n, 6] and finger [n, k] actuator targets."""
+        for q, f in zip(arm, fingers):
+            self.controller.write_joint_ctrl(self.data, q, f)
+            mujoco.mj_step(self.model, self.data)
+        self.controller.q_cmd = arm[-1].copy()
+        self.controller.gripper_cmd = self.controller.gripper_fraction(fingers[-1])
 
     def _solve_home(self) -> np.ndarray:
         """Home = a top-down pose above the table, by IK from the robot file's home keyframe or,

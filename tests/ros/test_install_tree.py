@@ -25,7 +25,7 @@ START_ARGS: dict[str, list[str]] = {
 # checkpoint): exit code and a word their message must contain.
 EXPECTED_EXIT: dict[str, tuple[int, str]] = {
     exe: (2, "checkpoint") for exe in ("geometry_node", "encoder_node", "action_node", "policy_node")
-}
+} | {"ee_to_joint_node": (2, "robot_description_path")}
 
 
 def _console_scripts(pkg: str) -> list[str]:

@@ -97,18 +97,24 @@ SIM_STATS = reliable(10, latched=True)
 DIAGNOSTICS = reliable(10)
 INTERNAL = reliable(2)  # tensor topics between stages: reliable, shallow (only the newest work)
 DEFAULT = reliable(10)
+ESTOP = reliable(1, latched=True)  # a node that starts late still learns that the robot is stopped
+CONTROLLER = reliable(1)  # a JTC acts on the newest trajectory only
 
 _BY_TOPIC = {_t.JOINT_STATES_TOPIC: SENSOR_DATA, _t.ACTION_TOPIC: ACTION,
              _t.EXECUTED_ACTION_TOPIC: EXECUTED, _t.INSTRUCTION_TOPIC: INSTRUCTION,
              _t.EPISODE_TOPIC: EPISODE, _t.CLOCK_TOPIC: CLOCK, _t.OBSERVATION_TOPIC: SENSOR_DATA,
              _t.GEOMETRY_TOPIC: INTERNAL, _t.CONDITIONING_TOPIC: INTERNAL,
-             _t.DIAGNOSTICS_TOPIC: DIAGNOSTICS, _t.SIM_STATS_TOPIC: SIM_STATS}
+             _t.DIAGNOSTICS_TOPIC: DIAGNOSTICS, _t.SIM_STATS_TOPIC: SIM_STATS,
+             _t.ESTOP_TOPIC: ESTOP, _t.ARM_CONTROLLER_TOPIC: CONTROLLER,
+             _t.GRIPPER_CONTROLLER_TOPIC: CONTROLLER}
 
 
 def for_topic(topic: str) -> QosSpec:
     """The profile a topic is published with (DEFAULT for topics the contract does not name)."""
     if topic.startswith(_t.CAMERA_PREFIX):
         return SENSOR_DATA
+    if topic.endswith("/joint_trajectory"):  # any controller's name: /<controller>/joint_trajectory
+        return CONTROLLER
     return _BY_TOPIC.get(topic, DEFAULT)
 
 

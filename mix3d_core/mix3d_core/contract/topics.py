@@ -15,6 +15,7 @@ JOINT_STATE = "sensor_msgs/msg/JointState"
 TRAJECTORY = "trajectory_msgs/msg/JointTrajectory"
 TRAJECTORY_POINT = "trajectory_msgs/msg/JointTrajectoryPoint"
 STRING = "std_msgs/msg/String"
+BOOL = "std_msgs/msg/Bool"
 HEADER = "std_msgs/msg/Header"
 TIME = "builtin_interfaces/msg/Time"
 DURATION = "builtin_interfaces/msg/Duration"
@@ -44,6 +45,12 @@ CLOCK_TOPIC = "/clock"
 CAMERA_PREFIX = "/camera/"
 IMAGE_SUFFIX = "/image_raw"
 CAMERA_INFO_SUFFIX = "/camera_info"
+# the emergency stop: latched std_msgs/Bool, True = stop, False = released; every node that
+# enforces the safety layer (mix3d_core.robot.safety) listens, and its ~/estop services publish here
+ESTOP_TOPIC = "/mix3d/estop"
+# ros2_control's JointTrajectoryController listens on /<controller>/joint_trajectory
+ARM_CONTROLLER_TOPIC = "/arm_controller/joint_trajectory"
+GRIPPER_CONTROLLER_TOPIC = "/gripper_controller/joint_trajectory"
 
 # --------------------------------------------------------------- policy graph (internal topics)
 OBSERVATION_TOPIC = "/mix3d/observation"  # camera_node -> stages: synchronised views + joints

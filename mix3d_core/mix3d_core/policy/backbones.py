@@ -36,15 +36,13 @@ class GeometryEncoder(nn.Module):
         return self.config.feature_dim
 
     def grid_side(self, image_size: int) -> int:
-        """Patches per side of a square view of `image_size` px (after the resize in forward)."""
-        return self._side(image_size) // self.config.patch_size
+        return grid_side(self.config, image_size)
 
     def tokens_per_view(self, image_size: int) -> int:
-        return self.grid_side(image_size) ** 2
+        return grid_side(self.config, image_size) ** 2
 
     def _side(self, n: int) -> int:
-        p = self.config.patch_size
-        return max(p, int(round(n / p)) * p)
+        return _resized_side(self.config, n)
 
     def forward(self, images: Tensor) -> Tensor:
         b, v, _, h, w = images.shape
@@ -78,6 +76,17 @@ class GeometryEncoder(nn.Module):
         return cls(vcfg, load_aggregator(cfg.vggt_path, vcfg))
 
 
+def _resized_side(vcfg: VGGTConfig, n: int) -> int:
+    p = vcfg.patch_size
+    return max(p, int(round(n / p)) * p)
+
+
+def grid_side(vcfg: VGGTConfig, image_size: int) -> int:
+    """Patches per side of a square view of `image_size` px (after the resize in forward). From
+    the config alone: the stages that do not run VGGT size their fusion with it."""
+    return _resized_side(vcfg, image_size) // vcfg.patch_size
+
+
 def load_aggregator(path: str, vcfg: VGGTConfig) -> Aggregator:
     """The aggregator of the VGGT checkpoint at `path` (via `load_vggt`)."""
     from mix3d_core.models.vggt import load_vggt
@@ -92,4 +101,4 @@ def build_mllm(cfg: "PolicyConfig") -> MLLMEncoder:
     return MLLMEncoder.from_config(cfg.mllm)
 
 
-__all__ = ["GeometryEncoder", "build_mllm", "load_aggregator"]
+__all__ = ["GeometryEncoder", "build_mllm", "grid_side", "load_aggregator"]

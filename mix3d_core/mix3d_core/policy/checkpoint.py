@@ -11,6 +11,9 @@
 Fusion schemes change the MLLM only through hooks that `attach` re-registers, so the MLLM files
 stay a plain transformers checkpoint.
 
+A stage of the split graph loads only its parts (`parts.py`): it reads only their tensors, and
+without the MLLM it reads the MLLM's width from `mllm/config.json` (`read_mllm_dims`).
+
 This module is the only place that validates a checkpoint directory and reads its files; it
 never imports the model (`VLAPolicy.from_pretrained` passes its class in), so the two do not
 import each other.
@@ -19,15 +22,18 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors import safe_open
+from safetensors.torch import save_file
 
 from mix3d_core.dataclass_dict import from_dict, read_json_object
 
 from .config import PolicyConfig
+from .parts import PARTS, MLLMDims, check_parts, part_of
 
 logger = logging.getLogger(__name__)
 
@@ -115,21 +121,47 @@ def _checked_weights(root: Path) -> Path:
     return weights
 
 
-def load_policy(policy_cls, path: str | Path, map_location: str | torch.device = "cpu"):
-    """A `policy_cls` (VLAPolicy, passed in so this module never imports the model) restored from
-    the checkpoint directory `path`, in eval mode."""
-    from mix3d_core.models.mllm import MLLMEncoder
+def read_mllm_dims(path: str | Path) -> MLLMDims:
+    """The MLLM's width and depth from its saved transformers config (`mllm/config.json`), the
+    values the loaded model would report, read as JSON: a stage without the MLLM imports no
+    transformers to learn them."""
+    cfg_file = _checkpoint_dir(path) / MLLM_DIR / "config.json"
+    raw = _read_json(cfg_file, "the MLLM's transformers config")
+    # Qwen-VL configs nest the decoder's dims in text_config; older saves had them at top level
+    text = raw.get("text_config") if isinstance(raw.get("text_config"), dict) else {}
+    try:
+        return MLLMDims(*(int(text.get(k, raw.get(k))) for k in ("hidden_size", "num_hidden_layers")))
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"'{cfg_file}' names no integer text hidden_size / num_hidden_layers") from exc
 
+
+def _read_weights(weights: Path, parts: frozenset[str], device: str) -> dict[str, torch.Tensor]:
+    """The tensors of `parts` (+ those of no part): a stage never reads another stage's weights."""
+    keep = parts | {None}
+    try:
+        with safe_open(str(weights), framework="pt", device=device) as f:
+            return {k: f.get_tensor(k) for k in f.keys() if part_of(k) in keep}
+    except Exception as exc:  # safetensors raises its own error types for corrupt files
+        raise ValueError(f"cannot read '{weights}': {exc}") from exc
+
+
+def load_policy(policy_cls, path: str | Path, map_location: str | torch.device = "cpu",
+                parts: Iterable[str] = PARTS):
+    """A `policy_cls` (VLAPolicy, passed in so this module never imports the model) restored from
+    the checkpoint directory `path`, in eval mode, with only `parts` built (`parts.py`)."""
     root = _checkpoint_dir(path)
+    parts = check_parts(parts)
     cfg = load_config(root)
     stats = _read_json(root / STATS_FILE, "normalisation stats")
     weights = _checked_weights(root)
-    mllm = MLLMEncoder.from_pretrained(root / MLLM_DIR)
-    policy = policy_cls(cfg, mllm=mllm, load_backbone_weights=False)
-    try:
-        state = load_file(str(weights), device=str(map_location))
-    except Exception as exc:  # safetensors raises its own error types for corrupt files
-        raise ValueError(f"cannot read '{weights}': {exc}") from exc
+    if "mllm" in parts:
+        from mix3d_core.models.mllm import MLLMEncoder
+
+        built = {"mllm": MLLMEncoder.from_pretrained(root / MLLM_DIR)}
+    else:
+        built = {"mllm_dims": read_mllm_dims(root)}
+    policy = policy_cls(cfg, load_backbone_weights=False, parts=parts, **built)
+    state = _read_weights(weights, parts, str(map_location))
     missing, unexpected = policy.load_state_dict(state, strict=False)
     missing = [k for k in missing if not k.startswith(_MLLM_PREFIX)]
     if missing or unexpected:

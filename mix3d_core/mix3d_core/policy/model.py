@@ -6,25 +6,28 @@ The graph splits in three stages so ROS nodes can run them apart (docs/architect
     cond = policy.encode(obs, geo=geo)                 # encoder_node: MLLM + fusion, once per obs
     act  = policy.denoise(cond, state, noise, steps)   # action_node: the DiT steps reuse cond
 
-`sample_actions(obs)` runs all three. Actions and states are normalised inside the policy with
+`sample_actions(obs)` runs all three. A process that runs one stage builds, imports and loads
+only that stage's parts (`parts.py`; `from_pretrained(path, parts=stage_parts(stage))`). Actions and states are normalised inside the policy with
 stats stored in the checkpoint; every public method takes and returns raw units.
 """
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterable
 from typing import Any
 
 import torch
 from torch import Tensor, nn
 
-from mix3d_core.fusion import Conditioning, FusionScheme, build_fusion, corrupt_geometry
+from mix3d_core.fusion import Conditioning, FusionScheme, build_fusion, corrupt_geometry, fusion_scheme
 from mix3d_core.models.action_expert import ActionExpert
 from mix3d_core.models.mllm.encoder import MLLMOutput
 from mix3d_core.models.token_positions import GeoPositionCode
 
 from . import checkpoint
-from .backbones import GeometryEncoder, build_mllm
+from .backbones import GeometryEncoder, build_mllm, grid_side
 from .config import PolicyConfig
+from .parts import PARTS, MLLMDims, check_parts
 from mix3d_core.processor.normalization import Normalizer
 
 logger = logging.getLogger(__name__)
@@ -32,56 +35,77 @@ logger = logging.getLogger(__name__)
 
 class VLAPolicy(nn.Module):
     """`vggt` / `mllm` may be passed in (e.g. already-loaded backbones to share); by default they
-    are built from the config."""
+    are built from the config. `parts` (see `parts.py`) builds only some of the policy, for a
+    process that runs one stage of the split graph; the parts left out are None. Without its
+    MLLM the policy takes the MLLM's width and depth from `mllm_dims`."""
 
     def __init__(self, config: PolicyConfig, *, vggt: GeometryEncoder | None = None,
-                 mllm: nn.Module | None = None, load_backbone_weights: bool = True) -> None:
+                 mllm: nn.Module | None = None, load_backbone_weights: bool = True,
+                 parts: Iterable[str] = PARTS, mllm_dims: MLLMDims | None = None) -> None:
         super().__init__()
         self.config = config
-        self.mllm = mllm if mllm is not None else build_mllm(config)
-        d_model = self.mllm.hidden_size
+        self.parts = check_parts(parts)
+        self.mllm = (mllm if mllm is not None else build_mllm(config)) if "mllm" in self.parts else None
+        dims = self._mllm_dims(mllm_dims)
+        d_model = dims.hidden_size
         if config.expert.cond_dim != d_model:
             raise ValueError(
                 f"PolicyConfig.expert.cond_dim ({config.expert.cond_dim}) must equal the MLLM "
                 f"hidden size ({d_model})"
             )
-        n_mllm = self.mllm.num_hidden_layers
+        n_mllm = dims.num_hidden_layers
         if config.cond_layers > n_mllm:
             raise ValueError(
                 f"pi-style expert has {config.cond_layers} blocks but the MLLM has only {n_mllm} layers"
             )
-        self.vggt = vggt if vggt is not None else GeometryEncoder.from_config(config, load_backbone_weights)
-        max_tokens = config.num_views * self.vggt.tokens_per_view(config.image_size)
-        self.fusion: FusionScheme = build_fusion(
-            config.fusion, config.fusion_config(d_model, self.vggt.out_dim, max_tokens)
-        )
-        if self.fusion.uses_extra_context and not config.expert.extra_cross_attn:
+        if "vggt" in self.parts:
+            self.vggt = vggt if vggt is not None else GeometryEncoder.from_config(config, load_backbone_weights)
+        else:
+            self.vggt = None
+        # the fusion is sized by the VGGT's config, not the built module: the encoder stage has none
+        vcfg = self.vggt.config if self.vggt is not None else config.vggt
+        grid = grid_side(vcfg, config.image_size)
+        scheme = fusion_scheme(config.fusion)
+        if scheme.uses_extra_context and not config.expert.extra_cross_attn:
             raise ValueError(
                 f"fusion '{config.fusion}' feeds a second context: set expert.extra_cross_attn=True"
             )
-        # fixed row / column code + learned view embedding on the VGGT tokens (tiny preset; the
-        # why is in models/token_positions.py); applied in _condition, after any cached or
-        # node-computed `geometry()` output, so caches and the geometry stage hold raw tokens
-        self.geo_position = (GeoPositionCode(config.num_views, self.vggt.grid_side(config.image_size),
-                                             self.vggt.out_dim)
-                             if config.geo_position == "sincos" else None)
-        self.expert = ActionExpert(config.expert)
+        self.fusion: FusionScheme | None = None
+        self.geo_position = None
+        if "fusion" in self.parts:
+            self.fusion = build_fusion(
+                config.fusion, config.fusion_config(d_model, vcfg.feature_dim, config.num_views * grid ** 2))
+            # fixed row / column code + learned view embedding on the VGGT tokens (tiny preset; the
+            # why is in models/token_positions.py); applied in _condition, after any cached or
+            # node-computed `geometry()` output, so caches and the geometry stage hold raw tokens
+            if config.geo_position == "sincos":
+                self.geo_position = GeoPositionCode(config.num_views, grid, vcfg.feature_dim)
+        self.expert = ActionExpert(config.expert) if "expert" in self.parts else None
         self.action_norm = Normalizer(config.expert.action_dim, config.norm_mode)
         self.state_norm = Normalizer(config.expert.state_dim, config.norm_mode)
         self.geo_corruption = config.geo_corruption
         self.last_losses: dict[str, float] = {}
-        self.fusion.attach(self.mllm)
+        if self.fusion is not None and self.mllm is not None:
+            self.fusion.attach(self.mllm)
         self._apply_vggt_freeze()
+
+    def _mllm_dims(self, given: MLLMDims | None) -> MLLMDims:
+        if self.mllm is not None:
+            return MLLMDims(self.mllm.hidden_size, self.mllm.num_hidden_layers)
+        if given is None:
+            raise ValueError("a policy built without its MLLM needs mllm_dims (the MLLM's hidden size "
+                             "and depth, e.g. checkpoint.read_mllm_dims)")
+        return given
 
     # ---- VGGT freezing ----------------------------------------------------------------------
     def _apply_vggt_freeze(self) -> None:
-        if not self.config.vggt_trainable:
+        if self.vggt is not None and not self.config.vggt_trainable:
             self.vggt.requires_grad_(False)
             self.vggt.eval()
 
     def train(self, mode: bool = True) -> "VLAPolicy":
         super().train(mode)
-        if not self.config.vggt_trainable:
+        if self.vggt is not None and not self.config.vggt_trainable:
             self.vggt.eval()  # frozen VGGT keeps its inference behaviour (dropout, norms) always
         return self
 
@@ -104,7 +128,8 @@ class VLAPolicy(nn.Module):
     # ---- stages -----------------------------------------------------------------------------
     @property
     def device(self) -> torch.device:
-        return next(self.expert.parameters()).device
+        part = next(m for m in (self.expert, self.fusion, self.mllm, self.vggt) if m is not None)
+        return next(part.parameters()).device
 
     def _check_obs(self, obs: dict[str, Any]) -> None:
         # a training batch from the feature cache (mix3d_core.data.feature_cache) may carry the
@@ -127,9 +152,11 @@ class VLAPolicy(nn.Module):
             )
 
     def needs_geometry(self) -> bool:
+        # the scheme's class declares it, so the geometry stage knows without building the fusion
+        scheme = fusion_scheme(self.config.fusion)
         if self.training:
-            return self.fusion.needs_vggt_at_training
-        return self.fusion.needs_vggt_at_inference
+            return scheme.needs_vggt_at_training
+        return scheme.needs_vggt_at_inference
 
     def geometry(self, images: Tensor) -> Tensor | None:
         """VGGT features [B, V*P, 2C] of images [B, V, 3, H, W] in [0, 1] (None if unused)."""
@@ -232,5 +259,8 @@ class VLAPolicy(nn.Module):
         checkpoint.save_policy(self, path)
 
     @classmethod
-    def from_pretrained(cls, path: str, map_location: str | torch.device = "cpu") -> "VLAPolicy":
-        return checkpoint.load_policy(cls, path, map_location)
+    def from_pretrained(cls, path: str, map_location: str | torch.device = "cpu", *,
+                        parts: Iterable[str] = PARTS) -> "VLAPolicy":
+        """The policy of a checkpoint directory in eval mode; `parts` as in the constructor (a
+        split-graph stage: `parts.stage_parts(stage)`)."""
+        return checkpoint.load_policy(cls, path, map_location, parts)

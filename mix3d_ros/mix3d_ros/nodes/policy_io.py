@@ -17,37 +17,11 @@ from mix3d_ros.transport import from_torch, to_torch
 
 logger = logging.getLogger(__name__)
 
-STAGES = ("geometry", "encoder", "action", "all")
-# submodules each stage needs; the rest is freed after loading (matters at the full preset)
-_KEEP = {"geometry": {"vggt", "fusion"}, "encoder": {"mllm", "fusion"}, "action": {"expert"},
-         "all": {"vggt", "mllm", "fusion", "expert"}}
-
 
 def torch_threads() -> int:
     import torch
 
     return torch.get_num_threads()
-
-
-def load_stage_policy(checkpoint: str, stage: str, device: str = "cpu", threads: int = 0):
-    """VLAPolicy from a checkpoint directory in eval mode, keeping only what ``stage`` runs."""
-    import torch
-
-    from mix3d_core.policy import VLAPolicy
-
-    if stage not in STAGES:
-        raise ValueError(f"stage must be one of {STAGES}, got {stage!r}")
-    if threads > 0:
-        torch.set_num_threads(threads)
-        try:  # inter-op pool too: it only matters for parallel graph ops, and each thread costs a core
-            torch.set_num_interop_threads(threads)
-        except RuntimeError:  # already set (a second stage in this process)
-            pass
-    policy = VLAPolicy.from_pretrained(checkpoint, map_location=device).eval()
-    for name in ("vggt", "mllm", "fusion", "expert"):
-        if name not in _KEEP[stage]:
-            setattr(policy, name, None)
-    return policy
 
 
 def preprocess(images: np.ndarray, size: int):

@@ -38,16 +38,53 @@ def internal_qos():
     return to_rclpy(contract.qos.INTERNAL)
 
 
+def load_stage_policy(checkpoint: str, stage: str, device: str = "cpu", threads: int = 0):
+    """(VLAPolicy with only the parts ``stage`` runs, in eval mode; seconds spent on each step).
+
+    Nothing the stage does not run is imported, built or read (`mix3d_core.policy.parts`): the
+    geometry and action stages never import transformers, which used to be most of a respawn.
+    The steps: `import torch` (+ the policy code), `import transformers` (the encoder stage
+    only), `build + weights` (the modules and the checkpoint's tensors)."""
+    t0 = time.monotonic()
+    import torch
+
+    from mix3d_core.policy import VLAPolicy
+    from mix3d_core.policy.parts import stage_parts
+
+    parts = stage_parts(stage)
+    times = {"import torch": time.monotonic() - t0}
+    if threads > 0:
+        torch.set_num_threads(threads)
+        try:  # inter-op pool too: it only matters for parallel graph ops, and each thread costs a core
+            torch.set_num_interop_threads(threads)
+        except RuntimeError:  # already set (a second stage in this process)
+            pass
+    if "mllm" in parts:
+        from mix3d_core.models.mllm.encoder import model_classes
+
+        t1 = time.monotonic()
+        model_classes()
+        times["import transformers"] = time.monotonic() - t1
+    t1 = time.monotonic()
+    policy = VLAPolicy.from_pretrained(checkpoint, map_location=device, parts=parts)
+    times["build + weights"] = time.monotonic() - t1
+    return policy, times
+
+
 class PolicyStage(Stage):
     STAGE = "all"
 
     def setup(self) -> None:
         self.gate = StampGate(self.p["max_age"])
-        self.policy = policy_io.load_stage_policy(self.p["checkpoint"], self.STAGE, self.p["device"],
-                                                  self.p["threads"])
-        self.log.info(f"loaded {self.STAGE} stage of {self.p['checkpoint']} "
-                      f"(fusion {self.policy.config.fusion}, preset {self.policy.config.preset}, "
-                      f"{policy_io.torch_threads()} torch threads)")
+        # both lines are timestamped: with the launcher's start line they give a respawn's timeline
+        # (benchmarks/bench_fault_injection.py reads them)
+        self.log.info(f"loading the {self.STAGE} stage of {self.p['checkpoint']}")
+        self.policy, times = load_stage_policy(self.p["checkpoint"], self.STAGE, self.p["device"],
+                                               self.p["threads"])
+        self.log.info(f"loaded {self.STAGE} stage of {self.p['checkpoint']} in {sum(times.values()):.2f} s ("
+                      + ", ".join(f"{k} {v:.2f} s" for k, v in times.items())
+                      + f"; parts {'+'.join(sorted(self.policy.parts))}, fusion {self.policy.config.fusion}, "
+                      f"preset {self.policy.config.preset}, {policy_io.torch_threads()} torch threads)")
         self.joints = self._joint_mapper()
         self.setup_stage()
 

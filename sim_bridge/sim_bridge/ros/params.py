@@ -1,15 +1,33 @@
 """sim_node's ROS parameters: name -> (default, description), declared with these descriptions.
 
 A table of its own so that tests, benchmarks and docs read the defaults without starting a node.
+`NODE_PARAMS` adds the safety layer's own table (`mix3d_core.robot.safety.SAFETY_PARAMS`, shared
+with every node that enforces it): sim_node declares both.
 """
 from __future__ import annotations
+
+from mix3d_core import contract
+from mix3d_core.robot.safety import SAFETY_PARAMS
+
+CONTROL_MODES = ("ee_delta", "joint_pos", "joint_trajectory")
 
 SIM_PARAMS = {
     "task": ("carrot_on_plate", "task id loaded at start"),
     "seed": (0, "placement seed of the first episode"),
     "real_time_factor": (1.0, "sim seconds per wall second; <= 0 runs as fast as possible"),
     "image_size": (224, "camera image width and height in pixels"),
-    "control_mode": ("ee_delta", "ee_delta (7-D BridgeV2 deltas) or joint_pos (6 joints + gripper)"),
+    "control_mode": ("ee_delta", "ee_delta (7-D BridgeV2 delta chunks), joint_pos (chunks of 6 joints + gripper) "
+                                 "or joint_trajectory (a ros2_control JointTrajectoryController: joint-space "
+                                 "JointTrajectory on arm_controller_topic and gripper_controller_topic, no "
+                                 "action chunks, no safety layer: the adapter in front enforces it)"),
+    "arm_controller_topic": (contract.ARM_CONTROLLER_TOPIC, "joint_trajectory: the arm's JointTrajectory topic "
+                                                            "(the 6 arm joints, any order)"),
+    "gripper_controller_topic": (contract.GRIPPER_CONTROLLER_TOPIC,
+                                 "joint_trajectory: the gripper's JointTrajectory topic: the finger joints the "
+                                 "gripper actuators drive (left_finger on the bundled and Menagerie models; "
+                                 "right_finger follows by an equality), positions in metres (0.015 closed .. "
+                                 "0.037 open)"),
+    "diagnostics_period": (1.0, "seconds between sim_node's /diagnostics messages"),
     "stale_threshold": (1.0, "drop chunks stamped this many seconds before the newest observation"),
     "watchdog_timeout": (2.0, "stop the current chunk and hold position when no new chunk arrived for "
                                "this many sim seconds"),
@@ -25,3 +43,7 @@ SIM_PARAMS = {
                            "a newer one (the policy replans every period; 0 = execute chunks to their end). "
                            "Lockstep ignores it: it executes execute_steps of each chunk by design"),
 }
+
+if set(SIM_PARAMS) & set(SAFETY_PARAMS):  # one name, two meanings: a node could not declare both
+    raise RuntimeError(f"sim_node parameters clash with SAFETY_PARAMS: {sorted(set(SIM_PARAMS) & set(SAFETY_PARAMS))}")
+NODE_PARAMS = {**SIM_PARAMS, **SAFETY_PARAMS}

@@ -1,11 +1,14 @@
 """sim_node: SimEnv behind the robot boundary (docs/architecture.md, "Robot boundary contract").
 
 Publishes /camera/<name>/image_raw + camera_info, /joint_states, /clock (sim time), /mix3d/episode
-and /mix3d/instruction; executes /mix3d/action_chunk through a ChunkExecutor (replace, drop stale,
-watchdog -> hold) and publishes on /mix3d/executed_action what it executed in every control tick of
-an episode (a one-point JointTrajectory stamped with the observation the tick followed; frame_id
-"hold" when it held for lack of a chunk): that, not the chunks, is the action a bag trains on.
-Services ~/reset and ~/status. All stamps are on the sim clock, which is monotonic across episodes.
+and /mix3d/instruction; executes /mix3d/action_chunk through the safety layer and a ChunkExecutor
+(`chunk_mode`: admit, replace, drop stale, hold, e-stop), or, with control_mode joint_trajectory,
+follows joint-space JointTrajectory on the arm and gripper controller topics as a ros2_control
+JointTrajectoryController does (`trajectory_mode`); and publishes on /mix3d/executed_action what it
+executed in every control tick of an episode (a one-point JointTrajectory stamped with the
+observation the tick followed; frame_id "hold" when it held): that, not the chunks, is the action a
+bag trains on. Services ~/reset and ~/status; its counters on ~/stats (JSON) and /diagnostics
+(`health`). All stamps are on the sim clock, which is monotonic across episodes.
 Every message is the contract codec's, sent as raw CDR (`wire.SimWire`). Started with no arguments it resets the default task and publishes.
 
 `lockstep` (evaluation): the sim steps only while it executes a chunk. After a reset, and after the
@@ -13,7 +16,8 @@ first `execute_steps` control steps of a chunk, the clock stops and the newest o
 (re-published every `resend_period` wall seconds) for a chunk stamped with exactly that
 observation; chunks computed from older observations are dropped as stale. An episode then runs
 the same actions whatever the policy's latency: open-loop execution of k steps per plan, as the
-in-process evaluator does. The watchdog is off there, since the clock runs only while executing.
+in-process evaluator does. The watchdog and the safety layer's hold_after are off there, since
+the clock runs only while executing.
 A lockstep node publishes nothing before its first ~/reset: the task runner starts every episode.
 """
 from __future__ import annotations
@@ -24,7 +28,6 @@ import threading
 import time
 import uuid
 
-import numpy as np
 import rclpy
 from mix3d_msgs.srv import GetEpisodeStatus, ResetEpisode
 from rcl_interfaces.msg import ParameterDescriptor
@@ -32,56 +35,75 @@ from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 
 from mix3d_core import contract
+from mix3d_core.robot.safety import SafetyLimits
 from mix3d_ros.spin import spin_until_shutdown
 
-from ..chunk_executor import ActionChunk, ChunkExecutor
 from ..config import SimConfig
 from ..env import SimEnv
-from .params import SIM_PARAMS
-from .wire import SimWire, chunk_from_msg
+from .chunk_mode import ChunkMode
+from .health import SimHealth
+from .params import CONTROL_MODES, NODE_PARAMS
+from .trajectory_mode import TrajectoryMode
+from .wire import SimWire
 
 
 class SimNode(Node):
     def __init__(self, *, context=None, **overrides) -> None:
         """`overrides` replace parameter defaults (tests, benchmarks); --ros-args still win."""
-        unknown = set(overrides) - set(SIM_PARAMS)
+        unknown = set(overrides) - set(NODE_PARAMS)
         if unknown:
-            raise ValueError(f"SimNode: unknown parameters {sorted(unknown)}; known: {sorted(SIM_PARAMS)}")
+            raise ValueError(f"SimNode: unknown parameters {sorted(unknown)}; known: {sorted(NODE_PARAMS)}")
         super().__init__("sim_node", context=context)
+        try:
+            self._setup(overrides)
+        except BaseException:
+            # a node that failed to start must not linger: its name would keep the process's
+            # rosout registration, and a later sim_node's log lines would go to this dead one
+            Node.destroy_node(self)
+            raise
+
+    def _setup(self, overrides: dict) -> None:
         p = {}
-        for name, (default, desc) in SIM_PARAMS.items():
+        for name, (default, desc) in NODE_PARAMS.items():
             self.declare_parameter(name, overrides.get(name, default), ParameterDescriptor(description=desc))
             p[name] = self.get_parameter(name).value
+        if p["control_mode"] not in CONTROL_MODES:
+            raise ValueError(f"SimNode: control_mode must be one of {CONTROL_MODES}, got {p['control_mode']!r}")
+        self.control_mode = p["control_mode"]
+        limits = SafetyLimits.from_params(p)  # validated here, also where joint_trajectory leaves it unused
         size = int(p["image_size"])
         extra = {"robot_xml": p["robot_xml"]} if p["robot_xml"] else {}
-        self.cfg = SimConfig(image_width=size, image_height=size, render_depth=False, control_mode=p["control_mode"],
-                             max_steps=int(p["max_steps"]), default_task=p["task"], **extra)
+        # joint_trajectory drives the env's joint-position actuators (SimEnv.follow); the workspace
+        # box is the safety layer's, so the sim and its safety filter clamp with one box
+        self.cfg = SimConfig(image_width=size, image_height=size, render_depth=False,
+                             control_mode="joint_pos" if self.control_mode == "joint_trajectory" else self.control_mode,
+                             max_steps=int(p["max_steps"]), default_task=p["task"], workspace_min=limits.workspace_min,
+                             workspace_max=limits.workspace_max, **extra)
         self.rtf = float(p["real_time_factor"])
         self.lockstep, self.execute_steps = bool(p["lockstep"]), int(p["execute_steps"])
         self.resend_period = float(p["resend_period"])
         if self.execute_steps < 0 or self.resend_period <= 0:
             raise ValueError(f"SimNode: execute_steps must be >= 0 and resend_period > 0, got "
                              f"{self.execute_steps} and {self.resend_period}")
-        self._last_obs, self._last_publish = None, 0.0
-        if int(p["max_blind_steps"]) < 0:
-            raise ValueError(f"SimNode: max_blind_steps must be >= 0, got {p['max_blind_steps']}")
+        self._last_obs, self._last_publish, self._last_stats = None, 0.0, None
         self._cause_loggers: dict = {}
-        watchdog = float("inf") if self.lockstep else float(p["watchdog_timeout"])  # lockstep: clock stops
-        self.chunk_executor = ChunkExecutor(self.cfg.control_dt, stale_threshold=float(p["stale_threshold"]),
-                                            watchdog_timeout=watchdog,
-                                            delta_dims=6 if self.cfg.control_mode == "ee_delta" else 0,
-                                            max_blind_steps=0 if self.lockstep else int(p["max_blind_steps"]),
-                                            warn=self._warn)
-        self.action_names = contract.action_names(self.cfg.control_mode)
         self._lock = threading.RLock()
         self._time_offset = 0.0  # sim clock = offset + env time, so the clock never runs backwards
         self.newest_obs_stamp = 0.0
         self.episode_id, self.episode_done, self.episode_success = "", False, False
-        self.wire = SimWire(self, self.cfg.cameras, self._on_chunk, self._on_bad_chunk)
+        self.env: SimEnv | None = None
+        self.wire = SimWire(self, self.cfg.cameras)
+        if self.control_mode == "joint_trajectory":
+            self.mode = TrajectoryMode(self, p)
+            self.safety = self.chunk_executor = None
+        else:
+            self.mode = ChunkMode(self, p, limits)
+            self.safety, self.chunk_executor = self.mode.safety, self.mode.executor
+        self.action_names = self.mode.names
+        self.health = SimHealth(self, self.mode.counters, float(p["diagnostics_period"]))
         self.create_service(ResetEpisode, "~/reset", self._on_reset)
         self.create_service(GetEpisodeStatus, "~/status", self._on_status)
         # The sim thread owns the env: its OpenGL context is current in the thread that made it.
-        self.env: SimEnv | None = None
         self._resets: queue.Queue = queue.Queue()
         self._running = False  # ticking (start/stop)
         self._alive = True  # thread exists
@@ -144,8 +166,7 @@ class SimNode(Node):
         with self._lock:
             self._time_offset = self.sim_time + self.cfg.control_dt
             obs = self.env.reset(task or None, seed)
-            self.chunk_executor.clear()
-            self._hold_gripper = 1.0
+            self.mode.reset()
             self.episode_id = uuid.uuid4().hex[:12]
             self.episode_done, self.episode_success = False, False
             # the instruction goes first, so a policy planning on the reset observation has it
@@ -161,21 +182,14 @@ class SimNode(Node):
                         steps=self.env.step_count)
 
     def tick(self) -> None:
-        """One control period: pick the action (chunk or hold), step physics, publish."""
+        """One control period: the mode's action (chunk, trajectory or hold), physics, publish."""
         with self._lock:
             followed, in_episode = self.newest_obs_stamp, not self.episode_done
-            action = None if self.episode_done else self.chunk_executor.next_action(self.sim_time)
-            if action is None:  # no fresh chunk: hold the commanded joints and the gripper
-                executed = np.r_[np.zeros(6) if self.cfg.control_mode == "ee_delta" else self.env.controller.q_cmd,
-                                 self._hold_gripper]
-                obs, success, done = self.env.hold(self._hold_gripper)
-            else:
-                self._hold_gripper = float(action[6])
-                executed = action
-                obs, success, done = self.env.step(action)
             if in_episode:
-                self.wire.executed(executed, followed, hold=action is None, dt=self.cfg.control_dt,
-                                   names=self.action_names)
+                executed, held, (obs, success, done) = self.mode.tick(self.sim_time)
+                self.wire.executed(executed, followed, hold=held, dt=self.cfg.control_dt, names=self.action_names)
+            else:  # between episodes the arm holds its commanded pose
+                obs, success, done = self.env.hold()
             if not self.episode_done and done:
                 self.episode_done, self.episode_success = True, bool(success)
                 self._publish_obs(obs)
@@ -183,47 +197,22 @@ class SimNode(Node):
                 self._publish_stats()
             else:
                 self._publish_obs(obs)
+                self._publish_stats(only_if_changed=True)
 
     def _publish_obs(self, obs) -> None:
         self._last_obs, self._last_publish = obs, time.monotonic()
         self.newest_obs_stamp = self.sim_time
         self.wire.observation(obs, self.newest_obs_stamp)
 
-    def _publish_stats(self) -> None:
-        self.wire.stats(self.chunk_executor.stats)
-
-    # ROS callbacks ----------------------------------------------------------------------------
-    def _on_chunk(self, msg) -> None:
-        """A JointTrajectory (the codec's rosbags message) on the action-chunk topic."""
-        with self._lock:
-            try:
-                chunk = chunk_from_msg(msg, self.action_names, self.cfg.control_dt)
-            except ValueError as err:
-                self.chunk_executor.stats.rejected += 1
-                self._warn("rejected_chunk", f"rejected action chunk: {err}", error=True)
-            else:
-                if self.lockstep:
-                    chunk = self._lockstep_chunk(chunk)
-                if chunk is not None:
-                    self.chunk_executor.submit(chunk, self.sim_time, self.newest_obs_stamp)
-            self._publish_stats()
-
-    def _on_bad_chunk(self, err: Exception, _raw: bytes) -> None:
-        """Bytes on the action-chunk topic that do not parse: counted and logged as a rejected chunk."""
-        with self._lock:
-            self.chunk_executor.stats.rejected += 1
-            self._warn("rejected_chunk", f"rejected unparsable action chunk: {err}", error=True)
-            self._publish_stats()
-
-    def _lockstep_chunk(self, chunk):
-        """The part of `chunk` lockstep executes, or None (counted stale) when it is not awaited."""
-        if self.episode_done or self.chunk_executor.active or abs(chunk.stamp - self.newest_obs_stamp) > 1e-6:
-            self.chunk_executor.stats.dropped_stale += 1
-            return None
-        if self.execute_steps:
-            n = int(np.ceil(self.execute_steps * self.cfg.control_dt / chunk.dt - 1e-9))
-            chunk = ActionChunk(chunk.stamp, chunk.dt, chunk.actions[:n])
-        return chunk
+    def _publish_stats(self, only_if_changed: bool = False) -> None:
+        """The mode's counters on ~/stats; `only_if_changed`: unless only the tick counts changed
+        (those change every period; a safety clamp or a trajectory's acceptance is news)."""
+        counters = self.mode.counters()
+        news = {k: v for k, v in counters.items() if not k.startswith("ticks_")}
+        if only_if_changed and news == self._last_stats:
+            return
+        self._last_stats = news
+        self.wire.stats(counters)
 
     def _lockstep_waiting(self) -> bool:
         """Lockstep and nothing to execute: keep the clock stopped (re-publishing the observation)."""
@@ -262,7 +251,7 @@ class SimNode(Node):
 
     def _thread_main(self, task: str, seed: int) -> None:
         try:
-            self.env = SimEnv(self.cfg)
+            self.env = SimEnv(self.cfg, safety=self.safety)
             if self.lockstep:  # the task runner starts every episode: nothing runs before ~/reset
                 self.env.reset(task or None, seed)
                 self.episode_done = True

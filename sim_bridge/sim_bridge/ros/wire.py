@@ -24,30 +24,45 @@ def seconds_to_ns(t: float) -> int:
     return int(round(t * 1e9))
 
 
-def chunk_from_msg(msg: Any, expected_names: tuple[str, ...], default_dt: float) -> ActionChunk:
-    """JointTrajectory -> ActionChunk; point i must have time_from_start = i * dt.
+def chunk_fields(msg: Any, expected_names: tuple[str, ...], default_dt: float) -> tuple[float, float, np.ndarray]:
+    """JointTrajectory -> (stamp s, dt s, actions [T, d_a]); point i must have time_from_start = i * dt.
 
-    Raises ValueError for wrong joint names, no points, an uneven or non-positive dt, and (through
-    ActionChunk) a wrong action width or a non-finite action.
+    Raises ValueError for wrong joint names, no points, points of the wrong width, and an uneven or
+    non-positive dt. Non-finite actions pass: the safety layer rejects those, and counts them.
     """
     if tuple(msg.joint_names) != tuple(expected_names):
         raise ValueError(f"action chunk joint_names {list(msg.joint_names)} != expected {list(expected_names)}")
     if not msg.points:
         raise ValueError("action chunk has no points")
-    actions = c.action_chunk_to_array(msg)  # [T, 7]
+    actions = c.action_chunk_to_array(msg)  # [T, d_a]
+    if actions.shape[1] != len(expected_names):
+        raise ValueError(f"action chunk actions must be [T>0, {len(expected_names)}], got {list(actions.shape)}")
     times = np.array([c.duration_s(p.time_from_start) for p in msg.points])  # [T]
     dt = float(times[1] - times[0]) if len(times) > 1 else default_dt  # one point: one control tick
     if len(times) > 1 and (dt <= 0 or not np.allclose(np.diff(times), dt, atol=1e-6)):
         raise ValueError(f"action chunk time_from_start must be i * dt with dt > 0, got {times.tolist()}")
-    return ActionChunk(stamp=c.stamp_ns(msg.header.stamp) * 1e-9, dt=dt, actions=actions)
+    return c.stamp_ns(msg.header.stamp) * 1e-9, dt, actions
+
+
+def chunk_from_msg(msg: Any, expected_names: tuple[str, ...], default_dt: float) -> ActionChunk:
+    """JointTrajectory -> ActionChunk (`chunk_fields`; a non-finite action raises ValueError here)."""
+    return ActionChunk(*chunk_fields(msg, expected_names, default_dt))
+
+
+def trajectory_fields(msg: Any) -> tuple[list[str], float, list[float], list[np.ndarray]]:
+    """A controller's JointTrajectory -> (joint names, start stamp s (0 = now), time_from_start
+    of each point s, positions of each point); JointTrajectoryFollower validates them."""
+    return (list(msg.joint_names), c.stamp_ns(msg.header.stamp) * 1e-9,
+            [c.duration_s(p.time_from_start) for p in msg.points],
+            [np.asarray(p.positions, dtype=np.float64) for p in msg.points])
 
 
 class SimWire:
     """sim_node's publishers (keyed by topic; ``pubs[t].pub`` is the rclpy publisher) and its
-    action-chunk subscription."""
+    JointTrajectory subscriptions (action chunks, or the controller topics of joint_trajectory mode)."""
 
-    def __init__(self, node, cameras: Iterable[str], on_chunk: Callable[[Any], None],
-                 on_bad_chunk: Callable[[Exception, bytes], None]) -> None:
+    def __init__(self, node, cameras: Iterable[str]) -> None:
+        self.node = node
         topics = {c.CLOCK_TOPIC: c.CLOCK, c.JOINT_STATES_TOPIC: c.JOINT_STATE, c.EPISODE_TOPIC: c.EPISODE_EVENT,
                   c.INSTRUCTION_TOPIC: c.STRING, c.EXECUTED_ACTION_TOPIC: c.TRAJECTORY}
         for cam in cameras:
@@ -56,8 +71,12 @@ class SimWire:
         self.pubs = {topic: RawPublisher(node, typename, topic, topic_qos(topic)) for topic, typename in topics.items()}
         # "~/stats" expands to the node's own name; its QoS is the contract's for the default name
         self.stats_pub = RawPublisher(node, c.STRING, "~/stats", topic_qos(c.SIM_STATS_TOPIC))
-        self.chunk_sub = raw_subscription(node, c.TRAJECTORY, c.ACTION_TOPIC, on_chunk, topic_qos(c.ACTION_TOPIC),
-                                          on_error=on_bad_chunk)
+        self.subs: dict[str, Any] = {}
+
+    def subscribe(self, topic: str, on_msg: Callable[[Any], None], on_bad: Callable[[Exception, bytes], None]) -> None:
+        """JointTrajectory messages on `topic` (the contract's QoS for it) to `on_msg`; bytes that do
+        not parse to `on_bad`."""
+        self.subs[topic] = raw_subscription(self.node, c.TRAJECTORY, topic, on_msg, topic_qos(topic), on_error=on_bad)
 
     def observation(self, obs: Any, t: float) -> None:
         """/clock, then /joint_states, then every camera's image and camera_info, all stamped `t`.
@@ -82,5 +101,6 @@ class SimWire:
         self.pubs[c.EXECUTED_ACTION_TOPIC].publish(
             c.executed_action_msg(action, seconds_to_ns(t_obs), hold=hold, dt=dt, names=names))
 
-    def stats(self, stats: Any) -> None:
-        self.stats_pub.publish(c.string_msg(json.dumps(vars(stats))))
+    def stats(self, counters: dict) -> None:
+        """The node's counters as one JSON object on ~/stats (latched)."""
+        self.stats_pub.publish(c.string_msg(json.dumps(counters)))

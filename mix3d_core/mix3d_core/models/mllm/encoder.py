@@ -54,7 +54,14 @@ class MLLMOutput:
     visual_grid: tuple[int, int]  # visual tokens per view (rows, cols)
 
 
-def _model_classes():
+def model_classes() -> dict:
+    """transformers' model class of each architecture. The first call imports transformers'
+    modeling code: ~6 s after torch on an idle 2-core machine, most of an encoder stage's start-up.
+    Importing `transformers.models.qwen3_vl.modeling_qwen3_vl` directly instead measured 6.3 s
+    against 6.65 s (4 runs each, within their spread): Python still runs `transformers/__init__`
+    (1.4 s) and `transformers/models/__init__` (1.8 s: it scans every model directory for its
+    exports) on the way, and the module's own imports (integrations -> torch._dynamo, masking,
+    loss utilities; 4 s) are the same."""
     from transformers import Qwen2_5_VLForConditionalGeneration, Qwen3VLForConditionalGeneration
 
     return {"qwen3_vl": Qwen3VLForConditionalGeneration, "qwen2_5_vl": Qwen2_5_VLForConditionalGeneration}
@@ -64,8 +71,8 @@ class MLLMEncoder(nn.Module):
     def __init__(self, model: nn.Module, tokenizer, image_processor, config: MLLMConfig) -> None:
         super().__init__()
         arch = model.config.model_type
-        if arch not in _model_classes():
-            raise ValueError(f"MLLMEncoder supports {sorted(_model_classes())}, got model_type '{arch}'")
+        if arch not in model_classes():
+            raise ValueError(f"MLLMEncoder supports {sorted(model_classes())}, got model_type '{arch}'")
         self.model = model
         self.config = config
         self.arch = arch
@@ -88,7 +95,7 @@ class MLLMEncoder(nn.Module):
         hf = config.hf_config(len(tokenizer), special_token_ids(tokenizer))
         with torch.random.fork_rng():
             torch.manual_seed(config.seed)
-            model = _model_classes()[config.arch](hf)
+            model = model_classes()[config.arch](hf)
         model = model.to(_DTYPES[config.dtype]).eval()
         return cls(model, tokenizer, image_processor, config)
 
@@ -107,7 +114,7 @@ class MLLMEncoder(nn.Module):
             config = (MLLMConfig.from_dict(json.loads(saved.read_text())) if saved.is_file()
                       else MLLMConfig(model_dir=str(path)))
         hf = AutoConfig.from_pretrained(path, local_files_only=True)
-        classes = _model_classes()
+        classes = model_classes()
         if hf.model_type not in classes:
             raise ValueError(f"MLLM directory '{path}': model_type '{hf.model_type}' is not one of {sorted(classes)}")
         model = classes[hf.model_type].from_pretrained(

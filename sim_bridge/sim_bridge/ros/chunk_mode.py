@@ -1,0 +1,149 @@
+"""sim_node's chunk modes (ee_delta, joint_pos): action chunks through the safety layer.
+
+Every chunk on /mix3d/action_chunk is parsed (`wire.chunk_fields`), admitted by the
+`SafetyFilter` (non-finite, emergency stop, older than `max_age` on the sim clock) and handed to
+the `ChunkExecutor` (replace, drop stale, watchdog, blind horizon). Each tick the executed step
+goes through the filter too: an end-effector step is cut to `max_ee_step` / `max_ee_rot_step`
+here (so /mix3d/executed_action reports the step as cut), its target is clamped into the
+workspace box and the IK result to the joint and velocity limits inside the env
+(`ArmController`, which gets this filter). When no chunk was accepted for `hold_after` sim
+seconds the current chunk is dropped and the arm holds (`holds`).
+
+The emergency stop (`EStopLink`: ~/estop, ~/estop_release, latched /mix3d/estop): on engage the
+commanded joints become the measured ones, so the arm stops where it is instead of finishing its
+last step, the executor is cleared and every chunk is dropped (`estop_drops`) until release.
+
+Counters: the executor's (accepted, rejected, dropped_stale, ...) and the filter's
+(SAFETY_COUNTERS, as safety_<name>). The executor's `rejected` and `dropped_stale` stay totals: a
+non-finite chunk counts as rejected and as safety_nonfinite, a chunk older than max_age as
+dropped_stale and as safety_too_old.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from mix3d_core import contract
+from mix3d_core.robot.safety import SafetyFilter, SafetyLimits
+from mix3d_ros.estop import EStopLink
+
+from ..chunk_executor import ActionChunk, ChunkExecutor
+from .wire import chunk_fields
+
+# the executor's total a safety drop also counts under (see the module docstring)
+_TOTALS = {"nonfinite": "rejected", "too_old": "dropped_stale"}
+
+
+class ChunkMode:
+    def __init__(self, node, p: dict, limits: SafetyLimits) -> None:
+        self.node, cfg = node, node.cfg
+        if int(p["max_blind_steps"]) < 0:
+            raise ValueError(f"SimNode: max_blind_steps must be >= 0, got {p['max_blind_steps']}")
+        self.safety = SafetyFilter(limits)
+        watchdog = float("inf") if node.lockstep else float(p["watchdog_timeout"])  # lockstep: clock stops
+        self.executor = ChunkExecutor(cfg.control_dt, stale_threshold=float(p["stale_threshold"]),
+                                      watchdog_timeout=watchdog,
+                                      delta_dims=6 if cfg.control_mode == "ee_delta" else 0,
+                                      max_blind_steps=0 if node.lockstep else int(p["max_blind_steps"]),
+                                      warn=node._warn)
+        self.names = contract.action_names(cfg.control_mode)
+        self._ee = cfg.control_mode == "ee_delta"
+        self.hold_gripper = 1.0
+        self.stopped_at: float | None = None  # sim time the emergency stop last took hold
+        node.wire.subscribe(contract.ACTION_TOPIC, self.on_chunk, self.on_bad_chunk)
+        self.estop = EStopLink(node, self.safety, self._on_estop)
+
+    def reset(self) -> None:
+        self.executor.clear()
+        self.hold_gripper = 1.0
+
+    def counters(self) -> dict:
+        """~/stats and /diagnostics: the executor's counters, the safety layer's as safety_<name>
+        (as ee_to_joint_node reports them) and whether the e-stop is engaged."""
+        safety = {f"safety_{k}": v for k, v in self.safety.snapshot().items()}
+        return {**vars(self.executor.stats), **safety, "estop": self.safety.estopped}
+
+    # one control period ----------------------------------------------------------------------
+    def tick(self, now: float):
+        """(executed action [7], held, StepResult) of the control period starting at `now`."""
+        env, ex = self.node.env, self.executor
+        if self.safety.estopped:  # engaged between the service call and _on_estop: hold already
+            ex.clear()
+        # lockstep stops the clock while it waits, so the time since the last chunk means nothing there
+        elif ex.active and not self.node.lockstep and self.safety.should_hold(ex.received_at, now):
+            ex.clear()
+            self.safety.count_hold()
+            self.node._warn("hold", f"no action chunk for {now - ex.received_at:.2f} s (hold_after "
+                            f"{self.safety.limits.hold_after} s): holding position")
+        action = ex.next_action(now)
+        if action is None:  # no fresh chunk: hold the commanded joints and the gripper
+            executed = np.r_[np.zeros(6) if self._ee else env.controller.q_cmd, self.hold_gripper]
+            return executed, True, env.hold(self.hold_gripper)
+        if self._ee:
+            dpos, drot = self.safety.clamp_ee_step(action[:3], action[3:6])
+            action = np.r_[dpos, drot, action[6]]
+        self.hold_gripper = float(action[6])
+        return action, False, env.step(action)
+
+    # ROS callbacks ----------------------------------------------------------------------------
+    def on_chunk(self, msg) -> None:
+        """A JointTrajectory (the codec's rosbags message) on the action-chunk topic."""
+        node = self.node
+        node.health.received(contract.ACTION_TOPIC)
+        with node._lock:
+            try:
+                stamp, dt, actions = chunk_fields(msg, self.names, node.cfg.control_dt)
+            except ValueError as err:
+                self.executor.stats.rejected += 1
+                node._warn("rejected_chunk", f"rejected action chunk: {err}", error=True)
+            else:
+                self._admit(stamp, dt, actions)
+            node._publish_stats()
+
+    def on_bad_chunk(self, err: Exception, _raw: bytes) -> None:
+        """Bytes on the action-chunk topic that do not parse: counted and logged as a rejected chunk."""
+        with self.node._lock:
+            self.executor.stats.rejected += 1
+            self.node._warn("rejected_chunk", f"rejected unparsable action chunk: {err}", error=True)
+            self.node._publish_stats()
+
+    def _admit(self, stamp: float, dt: float, actions: np.ndarray) -> None:
+        node = self.node
+        now = node.sim_time
+        reason = self.safety.admit_chunk(actions, stamp, now)
+        if reason is not None:
+            if reason in _TOTALS:
+                setattr(self.executor.stats, _TOTALS[reason], getattr(self.executor.stats, _TOTALS[reason]) + 1)
+            why = {"nonfinite": "rejected action chunk: NaN or inf in its actions",
+                   "estop_drops": "dropped action chunk: emergency stop engaged",
+                   "too_old": f"dropped action chunk stamped {stamp:.3f}: {now - stamp:.2f} s old on the sim clock "
+                              f"(max_age {self.safety.limits.max_age} s)"}[reason]
+            node._warn(reason, why, error=reason == "nonfinite")
+            return
+        chunk = ActionChunk(stamp, dt, actions)
+        if node.lockstep:
+            chunk = self._lockstep_chunk(chunk)
+        if chunk is not None:
+            self.executor.submit(chunk, now, node.newest_obs_stamp)
+
+    def _lockstep_chunk(self, chunk: ActionChunk) -> ActionChunk | None:
+        """The part of `chunk` lockstep executes, or None (counted stale) when it is not awaited."""
+        node = self.node
+        if node.episode_done or self.executor.active or abs(chunk.stamp - node.newest_obs_stamp) > 1e-6:
+            self.executor.stats.dropped_stale += 1
+            return None
+        if node.execute_steps:
+            n = int(np.ceil(node.execute_steps * node.cfg.control_dt / chunk.dt - 1e-9))
+            chunk = ActionChunk(chunk.stamp, chunk.dt, chunk.actions[:n])
+        return chunk
+
+    def _on_estop(self, engaged: bool) -> None:
+        """EStopLink's state change (a service call or /mix3d/estop): stop where the arm is."""
+        node = self.node
+        with node._lock:
+            if engaged:
+                self.executor.clear()
+                env = node.env
+                if env is not None:  # commanded := measured: the arm stops instead of finishing its step
+                    env.controller.q_cmd = env.controller.clamp_arm(env.data.qpos[env.index.joint_qpos[:6]].copy())
+                    self.stopped_at = node.sim_time
+            node._publish_stats()

@@ -1,0 +1,41 @@
+"""The swap end to end (issue 18): the scripted expert's end-effector chunks executed through
+ee_to_joint_node and sim_node in joint_trajectory mode (the JointTrajectoryController stand-in)
+succeed on the same seeds as the same chunks executed by sim_node's native mode, live on
+loopback DDS, on the bundled arm and on the Menagerie WidowX 250s (when its model is present)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from mix3d_ros.graph.expert_drive import drive_expert
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+MENAGERIE = Path(__file__).resolve().parents[4] / "shared" / "robots" / "trossen_wx250s" / "wx250s.xml"
+TASKS = ("carrot_on_plate", "eggplant_in_basket", "spoon_on_towel", "stack_blocks")
+
+
+def _outcomes(mode: str, episodes, robot_xml: str = "") -> list[bool]:
+    return [e.success for e in drive_expert(mode, episodes, robot_xml=robot_xml)]
+
+
+# Real-time episodes on a loaded 2-core machine: a late chunk now and then can cost an episode in
+# either mode (benchmarks/bench_adapter_parity.py measures the rates), so a failed comparison
+# gets a second run before it counts.
+@pytest.mark.flaky(reruns=1)
+def test_expert_through_the_adapter_succeeds_where_it_succeeds_natively():
+    episodes = [(task, 1_000_001) for task in TASKS]  # one held-out seed per task
+    native = _outcomes("native", episodes)
+    adapter = _outcomes("adapter", episodes)
+    assert all(native), f"the expert should succeed natively on these seeds: {native}"
+    assert adapter == native, f"adapter {adapter} != native {native} on {episodes}"
+
+
+@pytest.mark.flaky(reruns=1)
+@pytest.mark.skipif(not MENAGERIE.is_file(), reason="the Menagerie WidowX 250s model is not here")
+def test_expert_through_the_adapter_on_the_menagerie_wx250s():
+    episodes = [("carrot_on_plate", 1_000_001), ("spoon_on_towel", 1_000_001)]
+    native = _outcomes("native", episodes, str(MENAGERIE))
+    adapter = _outcomes("adapter", episodes, str(MENAGERIE))
+    assert all(native), f"the expert should succeed natively on these seeds: {native}"
+    assert adapter == native, f"adapter {adapter} != native {native} on {episodes}"
