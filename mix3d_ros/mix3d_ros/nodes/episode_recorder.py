@@ -19,6 +19,9 @@ No rclpy here (the ROS side is ``recorder_node``), so the rules can be tested wi
   reported when the recorder stops.
 - Durable (transient local) events can be delivered again after a re-subscription; an event whose
   bytes were seen before is ignored.
+- A message byte-identical to the last one written on its topic is a re-publication, not a new
+  one (a lockstep sim re-sends the observation it waits on when the policy is slow): it is not
+  written again, and counted per topic (``repeats``), so a bag holds each observation once.
 - ``split=False``: one bag for the whole session, events recorded like any other topic.
 
 The executor serves ready subscriptions in its own order, not in arrival order, so under load an
@@ -96,6 +99,8 @@ class EpisodeRecorder:
         self.latest: dict[str, tuple[str, bytes, int]] = {}  # pre-roll candidates outside episodes
         self.dropped_outside: Counter[str] = Counter()
         self.written: Counter[str] = Counter()              # messages written, all bags
+        self.repeats: Counter[str] = Counter()              # re-publications not written again
+        self._last: dict[str, bytes] = {}                   # topic -> last message written
         self.bags: list[Path] = []
         self._seen_events: set[bytes] = set()
         self._in_bag: set[tuple[str, str]] = set()
@@ -122,6 +127,10 @@ class EpisodeRecorder:
 
     def _write(self, topic: str, msgtype: str, data: bytes, t_ns: int) -> None:
         assert self.writer is not None
+        if self._last.get(topic) == data:  # same header stamp, same payload: sent twice
+            self.repeats[topic] += 1
+            return
+        self._last[topic] = data
         if (topic, msgtype) not in self._in_bag:   # first message: register with its QoS
             self.writer.add_topic(topic, msgtype, self.qos.get(topic))
             self._in_bag.add((topic, msgtype))
@@ -198,6 +207,7 @@ class EpisodeRecorder:
             writer, self.writer = self.writer, None
             path = writer.close()
             logger.info("closed bag %s (%d bytes)", path, writer.bytes_written)
+        self._last.clear()
 
     def flush(self) -> None:
         """Write out the chunk in progress (called on a wall-clock timer by the node)."""
@@ -214,3 +224,5 @@ class EpisodeRecorder:
         dropped = {t: n for t, n in self.dropped_outside.items() if n > 0}
         if dropped:
             logger.info("not recorded (outside any episode): %s", dropped)
+        if self.repeats:
+            logger.info("not recorded twice (re-published, byte-identical): %s", dict(self.repeats))

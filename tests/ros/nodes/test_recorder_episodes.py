@@ -116,3 +116,19 @@ def test_bad_episode_dir(tmp_path):
     (tmp_path / "f").write_text("x")
     with pytest.raises(OSError):
         EpisodeRecorder(tmp_path / "f")
+
+
+def test_a_republished_observation_is_written_once(tmp_path):
+    """A lockstep sim re-sends the observation it waits on: byte-identical repeats are not
+    written again (counted), a new message with the same payload but a new stamp is."""
+    rec = EpisodeRecorder(tmp_path, preroll_s=0.0)
+    s = 1_000_000_000
+    _feed(rec, contract.EPISODE_TOPIC, EPISODE_EVENT, _event(contract.EVENT_START, "r", 1 * s), 1 * s)
+    for t_recv in (2 * s, 3 * s, 4 * s):  # the observation stamped 2 s, received three times
+        _feed(rec, contract.JOINT_STATES_TOPIC, contract.JOINT_STATE, _joint(2 * s), t_recv)
+    _feed(rec, contract.JOINT_STATES_TOPIC, contract.JOINT_STATE, _joint(5 * s), 5 * s)
+    _feed(rec, contract.EPISODE_TOPIC, EPISODE_EVENT, _event(contract.EVENT_END, "r", 6 * s), 6 * s)
+    rec.close()
+    with BagReader(rec.bags[0]) as r:
+        assert r.topics[contract.JOINT_STATES_TOPIC][1] == 2
+    assert rec.repeats == {contract.JOINT_STATES_TOPIC: 2}
