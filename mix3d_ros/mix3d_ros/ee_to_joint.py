@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kinematics import rpy_to_mat
+from mix3d_core.robot.rotations import rpy_to_mat
 from mix3d_core.robot.safety import SafetyFilter
 
 def point_times(n: int, dt: float, first_point_time: float) -> np.ndarray:

@@ -27,17 +27,11 @@ import mink
 import mujoco
 import numpy as np
 
+from mix3d_core.robot.rotations import rpy_to_mat  # noqa: F401 - the actions' one convention
+
 ROT_WEIGHT = 0.5  # metres per radian: orientation error against position error (as the sim's IK)
 _CONVERGED = (2e-4, 2e-3)  # stop iterating below this position (m) / orientation (rad) error
 _MOVABLE = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))  # what an arm joint may be
-
-
-def rpy_to_mat(rpy: Sequence[float]) -> np.ndarray:
-    """Roll-pitch-yaw as in ROS, R = Rz(yaw) @ Ry(pitch) @ Rx(roll) (fixed axes x, y, z)."""
-    quat, mat = np.zeros(4), np.zeros(9)
-    mujoco.mju_euler2Quat(quat, np.asarray(rpy, dtype=np.float64), "XYZ")
-    mujoco.mju_quat2Mat(mat, quat)
-    return mat.reshape(3, 3)
 
 
 def rotation_angle(a: np.ndarray, b: np.ndarray) -> float:

@@ -4,15 +4,8 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-
-def rpy_to_mat(rpy: np.ndarray) -> np.ndarray:
-    r, p, y = (float(v) for v in rpy)
-    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    return np.array([
-        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-        [-sp, cp * sr, cp * cr],
-    ])
+# the action convention's one definition (the joint-space adapter uses it too)
+from mix3d_core.robot.rotations import rpy_to_mat  # noqa: F401
 
 
 def mat_to_rpy(R: np.ndarray) -> np.ndarray:
