@@ -19,7 +19,9 @@ joint motion after the kill (blind motion, goal <= 2 control periods).
     OMP_NUM_THREADS=1 python benchmarks/bench_fault_injection.py --ckpt checkpoints/mix3d_tiny_gated \
         --out benchmarks/results_fault_injection_DATE.json --note "..."
 
-`--only SIGKILL` runs the kill / respawn cases alone (`--kill` picks the stages).
+`--only SIGKILL` runs the kill / respawn cases alone (`--kill` picks the stages). The graph runs
+with the launcher's warm standby (`mix3d_ros.graph.standby`; each kill waits until a spare is
+ready); `--no-standby-baseline` then repeats the kill cases on a graph without it, in the same run.
 """
 from __future__ import annotations
 
@@ -274,15 +276,45 @@ def main(argv=None) -> int:
                     help="stages to SIGKILL, comma-separated")
     ap.add_argument("--seconds", type=float, default=1.5, help="how long each fault is injected")
     ap.add_argument("--only", default="", help="comma-separated: run only the cases whose name contains one")
+    ap.add_argument("--no-standby-baseline", action="store_true",
+                    help="then start the graph again with `mix3d up --no-standby` and repeat the kill cases "
+                         "(the baseline of the warm standby, in the same run)")
     ap.add_argument("--note", default="", help="free text stored in the report (machine load, purpose)")
     args = ap.parse_args(argv)
-    only = [w for w in args.only.split(",") if w] or [""]
-    wanted = lambda name: any(w in name for w in only)  # noqa: E731
     work = Path(tempfile.mkdtemp(prefix="bench_faults_"))
     ckpt = args.ckpt or save_tiny_checkpoint(str(work / "ckpt"), seed=2, action_scale=0.02)
-    (work / "logs").mkdir()
+    t0 = time.monotonic()
+    run = run_graph(args, ckpt, work / "standby", standby=True)
+    report = {"command": " ".join(["python", *sys.argv]), "note": args.note, "profile": "sim_split",
+              "checkpoint": str(ckpt), "cores": os.cpu_count(), **run}
+    if args.no_standby_baseline:
+        base = run_graph(args, ckpt, work / "no_standby", standby=False, kills_only=True)
+        report["no_standby_baseline"] = base
+        ours, theirs = run["summary"]["kill_recovery_s"], base["summary"]["kill_recovery_s"]
+        report["kill_recovery_ratio_standby_over_no_standby"] = {
+            k: round(ours[k] / theirs[k], 3) for k in ours if ours.get(k) and theirs.get(k)}
+    report["wall_s_total"] = round(time.monotonic() - t0, 1)
+    text = json.dumps(report, indent=2)
+    print(text)
+    if args.out:
+        Path(args.out).write_text(text + "\n")
+    return 0
+
+
+def _spare_ready(work: Path, takeovers: int) -> bool:
+    """A warm standby is ready that no node has taken over yet (launcher and standby logs)."""
+    log = work / "logs" / "standby.log"
+    return log.exists() and len(re.findall(r"warm standby \(pid \d+\) ready", log.read_text())) > takeovers
+
+
+def run_graph(args, ckpt: str, work: Path, standby: bool, kills_only: bool = False) -> dict:
+    """Start sim_split (with or without the warm standby), run the cases, stop it; the report part."""
+    only = [w for w in args.only.split(",") if w] or [""]
+    wanted = lambda name: any(w in name for w in only)  # noqa: E731
+    (work / "logs").mkdir(parents=True)
     up = subprocess.Popen([sys.executable, "-m", "mix3d_ros.cli.up", "sim_split", "--checkpoint", ckpt,
-                           "--set", "sim_node.max_steps=100000", "--log-dir", str(work / "logs")],
+                           "--set", "sim_node.max_steps=100000", "--log-dir", str(work / "logs"),
+                           *([] if standby else ["--no-standby"])],
                           stdout=open(work / "up.log", "w"), stderr=subprocess.STDOUT, start_new_session=True)
     rows, t0 = [], time.monotonic()
     try:
@@ -292,31 +324,31 @@ def main(argv=None) -> int:
                 raise SystemExit(f"no chunk within 300 s; logs in {work}")
             startup = time.monotonic() - t0
             time.sleep(3.0)
-            for name, inject, spec in cases(b):
+            for name, inject, spec in ([] if kills_only else cases(b)):
                 if wanted(name):
                     rows.append(b.run_case(name, inject, args.seconds, spec))
             for node in filter(None, args.kill.split(",")):
                 if not wanted(f"SIGKILL {node}"):
                     continue
+                if standby:  # one kill at a time, each with a spare ready (as after a quiet minute)
+                    takeovers = (work / "up.log").read_text().count("in the warm standby")
+                    deadline = time.monotonic() + 90.0
+                    while time.monotonic() < deadline and not _spare_ready(work, takeovers):
+                        time.sleep(0.5)
                 row = b.run_case(f"SIGKILL {node}", b.kill(node), 3.0, kill_evidence(node), kill=node)
                 row["blind_motion_rad_per_period"] = [round(x, 4) for x in b.blind]
                 row.update(respawn_timeline(work, node, b.kill_t_wall, row["recovery_s"]))
                 row["respawned"] = node in children(up.pid)
+                row["in_warm_standby"] = f"started {node} (pid {children(up.pid).get(node)}) in the warm standby" \
+                    in (work / "up.log").read_text()
                 rows.append(row)
                 time.sleep(3.0)
     finally:
         stop_processes([up], timeout=15)
-    report = {"command": " ".join(["python", *sys.argv]), "note": args.note, "profile": "sim_split",
-              "checkpoint": str(ckpt), "cores": os.cpu_count(), "load_avg_1m": os.getloadavg()[0],
-              "wall_s": round(time.monotonic() - t0, 1), "startup_to_first_chunk_s": round(startup, 2),
-              "summary": summarize(rows), "cases": rows,
-              "budget": next((ln.split("INFO mix3d_ros.graph.launcher: ")[-1] for ln in (work / "up.log").read_text().splitlines()
-                              if "CPU budget" in ln), None)}
-    text = json.dumps(report, indent=2)
-    print(text)
-    if args.out:
-        Path(args.out).write_text(text + "\n")
-    return 0
+    return {"standby": standby, "load_avg_1m": os.getloadavg()[0], "wall_s": round(time.monotonic() - t0, 1),
+            "startup_to_first_chunk_s": round(startup, 2), "summary": summarize(rows), "cases": rows,
+            "budget": next((ln.split("INFO mix3d_ros.graph.launcher: ")[-1]
+                            for ln in (work / "up.log").read_text().splitlines() if "CPU budget" in ln), None)}
 
 
 def summarize(rows: list[dict]) -> dict:

@@ -8,7 +8,8 @@ from .pretrain_common import LOOP_FLAGS, add_loop_arguments, add_run_arguments, 
 
 _PROG = "mix3d pretrain-geometry"
 # flag attribute -> GeometryPretrainConfig field
-_FLAGS = {"renders": "renders", **LOOP_FLAGS, "precision": "precision"}
+_FLAGS = {"renders": "renders", **LOOP_FLAGS, "precision": "precision", "dense_every": "dense_every",
+          "init": "init_from"}
 
 
 def register(sub) -> None:
@@ -30,8 +31,15 @@ def register(sub) -> None:
                    help="weight of the object-centric head's loss (per-patch object masks + centre heatmaps "
                         "on the last-layer patch tokens; default 1.0); 0 trains no object head")
     p.add_argument("--precision", choices=("fp32", "bf16"),
-                   help="fp32 (default) or bf16 autocast of the forward (losses in fp32; ~2.6x faster "
-                        "on CPUs with AMX)")
+                   help="fp32 (default) or bf16 autocast of the forward (losses in fp32). Only on CPUs with "
+                        "AMX (lscpu flag amx_bf16: ~2.6x faster); without it bf16 is emulated and ~2x slower")
+    p.add_argument("--dense-every", type=int, metavar="K",
+                   help="run the depth and point-map heads (full-resolution DPT, most of a step's cost) on "
+                        "every K-th step only; the aggregator, camera and object heads train every step "
+                        "(default 1 = every step)")
+    p.add_argument("--init", metavar="DIR",
+                   help="start from this pretrain-geometry checkpoint (VGGT weights, and its object head "
+                        "when present) instead of a random init")
     p.add_argument("--no-png", action="store_true", help="skip depth_predictions.png")
     add_run_arguments(p)
     p.set_defaults(func=run)
@@ -49,6 +57,8 @@ def build_config(args):
             raise ValueError(f"--config {path}: no such file")
         data = read_json_object(path, "--config file")
     data.update(flag_values(args, _FLAGS))
+    if args.init is not None and not (Path(args.init) / "model.safetensors").is_file():
+        raise ValueError(f"--init {args.init}: not a pretrain-geometry checkpoint (no model.safetensors)")
     if args.object_weight is not None:
         data["loss"] = {**data.get("loss", {}), "object": args.object_weight}
     if args.no_png:

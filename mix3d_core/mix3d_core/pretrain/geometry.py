@@ -45,8 +45,8 @@ from .geometry_config import GeometryPretrainConfig
 from .geometry_data import load_or_render, make_batch
 from .geometry_eval import evaluate, evaluate_objects, write_depth_png
 from .geometry_losses import vggt_loss
-from .object_targets import (HEAD_CONFIG, HEAD_WEIGHTS, ObjectHead, forward_with_tokens, object_loss, object_targets,
-                             save_object_head)
+from .object_targets import (HEAD_CONFIG, HEAD_WEIGHTS, ObjectHead, forward_with_tokens, load_object_head,
+                             object_loss, object_targets, save_object_head)
 from .schedule import StepBudget
 
 logger = logging.getLogger(__name__)
@@ -61,6 +61,14 @@ def _fp32(tree):
     if isinstance(tree, (tuple, list)):
         return type(tree)(_fp32(v) for v in tree)
     return tree.float() if torch.is_tensor(tree) and tree.is_floating_point() else tree
+
+
+def _curve_row(step: int, lr: float, seconds: float, acc: dict[str, tuple[float, int]]) -> dict[str, float]:
+    """One loss-curve entry: each loss averaged over the steps of the interval that computed it
+    (`total` mixes dense and token-only steps when dense_every > 1)."""
+    row = {"step": step, "lr": lr, "seconds": round(seconds, 3)}
+    row.update({k: total / count for k, (total, count) in acc.items()})
+    return row
 
 
 def train_geometry(model: VGGT, train: dict[str, np.ndarray], cfg: GeometryPretrainConfig,
@@ -94,12 +102,13 @@ def train_geometry(model: VGGT, train: dict[str, np.ndarray], cfg: GeometryPretr
             lr = cfg.lr * factor
             idx = rng.choice(n, size=cfg.batch_size, replace=n < cfg.batch_size)
             batch = make_batch(train, idx, cfg.max_depth)
+            dense = (step - 1) % cfg.dense_every == 0  # step 1 is dense, then every dense_every-th
             with torch.autocast(batch["images"].device.type, dtype=torch.bfloat16,
                                 enabled=cfg.precision == "bf16"):
                 if head is None:
-                    pred = model(batch["images"])
+                    pred = model(batch["images"], dense=dense)
                 else:
-                    pred, tokens = forward_with_tokens(model, batch["images"])
+                    pred, tokens = forward_with_tokens(model, batch["images"], dense=dense)
                     logits = head(tokens)
             pred = _fp32(pred)  # the losses (logs, exps of confidences) run in fp32
             losses = vggt_loss(pred, batch, cfg.loss)
@@ -116,21 +125,20 @@ def train_geometry(model: VGGT, train: dict[str, np.ndarray], cfg: GeometryPretr
             losses["total"].backward()
             torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
             opt.step()
-            for k, v in losses.items():
-                acc[k] = acc.get(k, 0.0) + float(v.detach())
+            for k, v in losses.items():  # per-loss counts: depth / point exist on dense steps only
+                total, count = acc.get(k, (0.0, 0))
+                acc[k] = (total + float(v.detach()), count + 1)
             acc_n += 1
             if step % cfg.log_every == 0 or step == cfg.steps:
-                row = {"step": step, "lr": lr, "seconds": round(budget.elapsed(), 3)}
-                row.update({k: v / acc_n for k, v in acc.items()})
-                curve.append(row)
-                bar.set_postfix(loss=f"{row['total']:.3f}")
+                curve.append(_curve_row(step, lr, budget.elapsed(), acc))
+                bar.set_postfix(loss=f"{curve[-1]['total']:.3f}")
                 acc, acc_n = {}, 0
             bar.update(1)
     finally:
         bar.close()
     seconds = budget.elapsed()
     if acc_n:  # the partial interval before a time-budget stop
-        curve.append({"step": step, "lr": lr, "seconds": round(seconds, 3), **{k: v / acc_n for k, v in acc.items()}})
+        curve.append(_curve_row(step, lr, seconds, acc))
     model.eval()
     if head is not None:
         head.eval()
@@ -138,6 +146,25 @@ def train_geometry(model: VGGT, train: dict[str, np.ndarray], cfg: GeometryPretr
     return {"steps": step, "stopped_by": stopped_by, "seconds": seconds,
             "cpu_seconds": time.process_time() - cpu_start,
             "steps_per_s": step / seconds if seconds > 0 else 0.0, "loss_curve": curve}
+
+
+def _initialise(model: VGGT, head: ObjectHead | None, source: Path, names: list[str]) -> None:
+    """Load `source`'s VGGT weights (and its object head, when both have one) into `model` /
+    `head` in place; a checkpoint of another architecture or object list is an error naming it."""
+    from mix3d_core.models.vggt import load_vggt
+
+    loaded = load_vggt(source)  # FileNotFoundError / ValueError name the missing or bad file
+    if loaded.config != model.config:
+        raise ValueError(f"init_from {source}: its VGGT config differs from this run's "
+                         f"({loaded.config} vs {model.config})")
+    model.load_state_dict(loaded.state_dict(), strict=True)
+    if head is not None and (source / HEAD_WEIGHTS).is_file():
+        src_head, meta = load_object_head(source)
+        if [str(n) for n in meta["object_names"]] != names:
+            raise ValueError(f"init_from {source}: object head for {meta['object_names']}, this run has {names}")
+        head.load_state_dict(src_head.state_dict(), strict=True)
+    logger.info("initialised from %s%s", source, " (with its object head)" if head is not None
+                and (source / HEAD_WEIGHTS).is_file() else "")
 
 
 @dataclass
@@ -166,6 +193,8 @@ def pretrain_geometry(cfg: GeometryPretrainConfig, out: str | Path, progress: bo
     model = VGGT(vcfg)
     names = [str(n) for n in train["object_names"]]
     head = ObjectHead(vcfg.feature_dim, len(names)) if cfg.loss.object > 0 else None
+    if cfg.init_from is not None:
+        _initialise(model, head, Path(cfg.init_from), names)
     run = train_geometry(model, train, cfg, progress, head)
     weights = save_vggt(model, out)
     if head is not None:

@@ -22,7 +22,7 @@ from .geometry_losses import LossWeights
 _SEED_STRIDE, _HELDOUT_OFFSET = 1_000_000, 500_000
 _NUMBERS = ("lr", "weight_decay", "warmup_frac", "grad_clip", "action_noise", "max_depth", "object_sigma")
 _POSITIVE_INTS = ("renders", "heldout", "steps", "batch_size", "log_every", "eval_batch_size",
-                  "snapshots_per_episode", "snapshot_every")
+                  "snapshots_per_episode", "snapshot_every", "dense_every")
 
 
 @dataclass(frozen=True)
@@ -56,6 +56,15 @@ class GeometryPretrainConfig(DictConfig):
     # "bf16": forward under CPU/CUDA bf16 autocast (losses in fp32). On CPUs with AMX (Sapphire
     # Rapids) a 224 px tiny-VGGT step is ~2.6x faster than fp32; weights and optimizer stay fp32.
     precision: str = "fp32"
+    # The depth and point-map DPT heads run on every `dense_every`-th step only (1 = every step);
+    # the aggregator, camera head and object head train on every step. At 224 px on one CPU
+    # thread the two full-resolution heads and their losses are ~80% of a step (2.45 s; the
+    # aggregator's forward is 0.12 s), while the policy reads only the aggregator's tokens: a
+    # larger value buys several token-shaping (object) steps per dense-geometry step.
+    dense_every: int = 1
+    # start from this checkpoint (a `pretrain-geometry --out` directory: model.safetensors +
+    # config.json, and object_head.* when present) instead of a random init; None = random
+    init_from: str | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "cameras", tuple(self.cameras))
@@ -87,6 +96,8 @@ class GeometryPretrainConfig(DictConfig):
         if self.object_sigma <= 0 or isinstance(self.object_min_pixels, bool) or \
                 not isinstance(self.object_min_pixels, int) or self.object_min_pixels < 1:
             raise ValueError("GeometryPretrainConfig: object_sigma must be > 0 and object_min_pixels an int >= 1")
+        if self.init_from is not None and not isinstance(self.init_from, str):
+            raise ValueError(f"GeometryPretrainConfig.init_from must be a directory path, got {self.init_from!r}")
         if self.png_samples < 0:
             raise ValueError(f"GeometryPretrainConfig.png_samples must be >= 0, got {self.png_samples}")
         for name in ("renders", "heldout"):

@@ -45,7 +45,7 @@ class ObjectHead(nn.Module):
         return out[..., :self.num_objects], out[..., self.num_objects:]
 
 
-def forward_with_tokens(model: VGGT, images: Tensor) -> tuple[dict, Tensor]:
+def forward_with_tokens(model: VGGT, images: Tensor, dense: bool = True) -> tuple[dict, Tensor]:
     """VGGT's outputs and its last aggregator layer's patch tokens [B, S, P, 2C], from one pass.
 
     A forward hook, not a copy of `VGGT.forward`, so the tokens are exactly what the heads (and
@@ -53,7 +53,7 @@ def forward_with_tokens(model: VGGT, images: Tensor) -> tuple[dict, Tensor]:
     captured: dict[str, Any] = {}
     handle = model.aggregator.register_forward_hook(lambda mod, inp, out: captured.setdefault("out", out))
     try:
-        pred = model(images)
+        pred = model(images, dense=dense)
     finally:
         handle.remove()
     tokens_list, start = captured["out"]

@@ -16,6 +16,10 @@ def register(sub) -> None:
     p.add_argument("--cores", type=int, default=None,
                    help="cores the CPU budget shares among the torch stages (default: the profile's "
                         "'cores', else this machine's usable cores); a node's 'threads' set with --set wins")
+    p.add_argument("--no-standby", action="store_true",
+                   help="no warm standby: a respawned torch stage starts a fresh process (imports torch "
+                        "and transformers again, ~10 s more here) instead of taking over a spare that "
+                        "already did (~400 MB of RAM while the graph runs)")
     p.set_defaults(func=run)
 
 
@@ -33,7 +37,7 @@ def run(args) -> int:
     except (FileNotFoundError, ValueError) as exc:
         print(f"mix3d up: {exc}", file=sys.stderr)
         return 2
-    launcher = Launcher(profile, log_dir=args.log_dir)
+    launcher = Launcher(profile, log_dir=args.log_dir, standby=False if args.no_standby else None)
     if args.dry_run:
         print(profile.budget_line())
         for name, cmd in launcher.commands().items():

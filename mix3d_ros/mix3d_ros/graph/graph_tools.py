@@ -41,7 +41,8 @@ def launcher_children(pid: int) -> dict[str, int]:
     for task in Path(f"/proc/{pid}/task").glob("*"):
         for c in (task / "children").read_text().split():
             try:
-                cmd = Path(f"/proc/{c}/cmdline").read_bytes().decode().split("\0")
+                # split on blanks too: a warm standby's title is the node's command in one string
+                cmd = Path(f"/proc/{c}/cmdline").read_bytes().decode().replace("\0", " ").split()
             except FileNotFoundError:
                 continue  # exited between the listing and the read
             name = next((a.split(":=")[1] for a in cmd if a.startswith("__node:=")), None)

@@ -10,7 +10,9 @@ The profile also gets a CPU budget (`mix3d_ros.graph.cpu_budget`: torch threads 
 machine's cores, logged at start) and respawn: a child that dies is started again after
 `respawn_delay` s, doubling up to `respawn_max_delay` while it keeps dying within
 `respawn_stable_s` of its start (what launch's `respawn` does, with a back-off). Exit code 2
-(a parameter error) is not respawned: it would fail the same way again.
+(a parameter error) is not respawned: it would fail the same way again. A torch stage is
+respawned in a warm standby when one is ready (`mix3d_ros.graph.standby`: a spare process that
+already imported torch and transformers), so its first chunk comes back in seconds.
 """
 from __future__ import annotations
 
@@ -31,6 +33,7 @@ import yaml
 
 from mix3d_ros.graph.cpu_budget import describe, thread_budget, thread_env, usable_cores
 from mix3d_ros.graph.graph_tools import node_command
+from mix3d_ros.graph.standby import WARM_EXECUTABLES, WarmStandby
 
 logger = logging.getLogger(__name__)
 
@@ -53,6 +56,7 @@ class RespawnPolicy:
     delay_s: float = 0.5
     max_delay_s: float = 10.0
     stable_s: float = 30.0  # a child that lived this long starts over at delay_s
+    standby_delay_s: float = 20.0  # the warm standby starts this long after the graph / a take-over
 
 
 @dataclass(frozen=True)
@@ -63,6 +67,7 @@ class Profile:
     cores: int = 1
     budget: dict[str, int] = field(default_factory=dict)
     respawn: RespawnPolicy = field(default_factory=RespawnPolicy)
+    standby: bool = True  # keep a warm standby for the torch stages (profile key `standby`)
 
     def budget_line(self) -> str:
         return describe(self.budget, self.cores)
@@ -130,7 +135,10 @@ def load_profile(name: str, checkpoint: str | None = None, overrides: list[str] 
         respawn = RespawnPolicy(**{k: float(v) for k, v in rs.items()})
     except TypeError as exc:
         raise ValueError(f"profile {path}: respawn: {exc}") from exc
-    return Profile(path.stem, str(data.get("description", "")), tuple(procs), n_cores, budget, respawn)
+    standby = data.get("standby", True)
+    if not isinstance(standby, bool):
+        raise ValueError(f"profile {path}: 'standby' must be true or false, got {standby!r}")
+    return Profile(path.stem, str(data.get("description", "")), tuple(procs), n_cores, budget, respawn, standby)
 
 
 def _cores(value, path) -> int:
@@ -151,7 +159,7 @@ def _child_setup() -> None:
 
 class Launcher:
     def __init__(self, profile: Profile, grace_s: float = 3.0, kill_s: float = 4.5,
-                 log_dir: str | None = None):
+                 log_dir: str | None = None, standby: bool | None = None):
         self.profile = profile
         self.grace_s, self.kill_s = grace_s, kill_s
         self.params_dir = tempfile.mkdtemp(prefix=f"mix3d_up_{profile.name}_")
@@ -161,6 +169,11 @@ class Launcher:
         self.respawns: dict[str, int] = {}
         self._delay: dict[str, float] = {}
         self._due: dict[str, float] = {}  # name -> monotonic time of its next start
+        warm = any(p.executable in WARM_EXECUTABLES and p.respawn for p in profile.processes)
+        self.standby = WarmStandby(self._env({"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}),
+                                   profile.respawn.standby_delay_s,
+                                   str(Path(log_dir) / "standby.log") if log_dir else None, _child_setup) \
+            if warm and (profile.standby if standby is None else standby) else None
 
     def commands(self) -> dict[str, list[str]]:
         return {p.name: node_command(p.executable, p.name, p.params, self.params_dir)
@@ -171,15 +184,31 @@ class Launcher:
         self._cmds = self.commands()
         for name in self._cmds:
             self._start_one(name)
+        if self.standby is not None:
+            self.standby.schedule()
 
-    def _start_one(self, name: str) -> None:
-        spec = next(p for p in self.profile.processes if p.name == name)
+    @staticmethod
+    def _env(extra: dict[str, str]) -> dict[str, str]:
         env = os.environ.copy()
         env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-        env.update(spec.env)
+        env.update(extra)
+        return env
+
+    def _start_one(self, name: str, respawn: bool = False) -> None:
+        spec = next(p for p in self.profile.processes if p.name == name)
+        env = self._env(spec.env)
+        log = str(Path(self.log_dir) / f"{name}.log") if self.log_dir else None
+        cmd = self._cmds[name]
+        if respawn and self.standby is not None:
+            ros_args = cmd[cmd.index("--ros-args"):] if "--ros-args" in cmd else []
+            proc = self.standby.take(spec.executable, [spec.executable, *ros_args], env, log)
+            if proc is not None:
+                self.procs[name], self.started_at[name] = proc, time.monotonic()
+                logger.info("started %s (pid %d) in the warm standby", name, proc.pid)
+                return
         mode = "a" if name in self.started_at else "w"  # a respawn keeps its predecessor's log
-        out = open(Path(self.log_dir) / f"{name}.log", mode) if self.log_dir else None
-        self.procs[name] = subprocess.Popen(self._cmds[name], env=env, preexec_fn=_child_setup, stdout=out,
+        out = open(log, mode) if log else None
+        self.procs[name] = subprocess.Popen(cmd, env=env, preexec_fn=_child_setup, stdout=out,
                                             stderr=subprocess.STDOUT if out else None)
         self.started_at[name] = time.monotonic()
         logger.info("started %s (pid %d)", name, self.procs[name].pid)
@@ -188,6 +217,8 @@ class Launcher:
         """One look at the children: schedule the respawn of the dead, start those that are due."""
         now = time.monotonic()
         pol = self.profile.respawn
+        if self.standby is not None:
+            self.standby.tick(now)
         for name, p in self.procs.items():
             if p.poll() is None or name in self._due or self._delay.get(name) == float("inf"):
                 continue
@@ -209,7 +240,7 @@ class Launcher:
             if now >= due:
                 del self._due[name]
                 self.respawns[name] = self.respawns.get(name, 0) + 1
-                self._start_one(name)
+                self._start_one(name, respawn=True)
 
     def alive(self) -> list[str]:
         return [n for n, p in self.procs.items() if p.poll() is None]
@@ -225,6 +256,8 @@ class Launcher:
     def stop(self) -> dict[str, int]:
         """Stop every child (reverse start order); returns exit codes. All gone within kill_s."""
         t0 = time.monotonic()
+        if self.standby is not None:
+            self.standby.stop()
         for sig, until in ((signal.SIGINT, self.grace_s), (signal.SIGTERM, self.kill_s - 0.3)):
             if sig == signal.SIGTERM and self.alive():
                 logger.warning("%s still running %.1f s after Ctrl-C; sending SIGTERM", self.alive(), self.grace_s)

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from mix3d_core.cli.main import main
-from mix3d_core.models.vggt import VGGTConfig, load_vggt
+from mix3d_core.models.vggt import VGGT, VGGTConfig, load_vggt
 from mix3d_core.pretrain import geometry_data
 from mix3d_core.pretrain.geometry import GeometryPretrainConfig, pretrain_geometry
 from mix3d_core.pretrain.geometry_data import _quat_xyzw, camera_targets, make_batch, unproject
@@ -218,3 +218,90 @@ def test_short_pretraining_beats_mean_depth_and_checkpoint_round_trips(tmp_path,
     # without an object head no stale one is left beside the new weights
     assert again.object_head is None and "objects" not in again.metrics["heldout"]
     assert not (out / "object_head.safetensors").exists()
+
+
+def _tiny_render_set(n: int = 4, size: int = 28) -> dict[str, np.ndarray]:
+    """A synthetic render set in `load_or_render`'s layout (2 views, one object), for loop tests."""
+    rng = np.random.default_rng(0)
+    eye = np.broadcast_to(np.eye(4, dtype=np.float32), (n, 2, 4, 4)).copy()
+    K = np.broadcast_to(np.array([[20.0, 0, size / 2], [0, 20.0, size / 2], [0, 0, 1]], np.float32),
+                        (n, 2, 3, 3)).copy()
+    seg = np.zeros((n, 2, size, size), np.uint8)
+    seg[:, :, 10:16, 10:16] = 1
+    return {"images": rng.integers(0, 255, (n, 2, size, size, 3), dtype=np.uint8),
+            "depth": rng.uniform(0.5, 1.5, (n, 2, size, size)).astype(np.float32),
+            "K": K, "T_first_cam": eye, "T_world_cam": eye, "pose_enc": np.zeros((n, 2, 9), np.float32),
+            "scale": np.ones(n, np.float32), "seeds": np.arange(n), "steps": np.zeros(n, np.int64),
+            "task_ids": np.zeros(n, np.int64), "seg": seg,
+            "obj_world": np.tile(np.array([[0.0, 0.0, 1.0]], np.float32), (n, 1, 1))[:, :, :],
+            "object_names": np.array(["cube"])}
+
+
+def test_dense_every_runs_the_dpt_heads_only_on_every_kth_step(monkeypatch):
+    """With dense_every=3 the depth and point heads run on steps 1, 4, 7 and nothing else, the
+    aggregator trains every step, and each logged loss is the mean over the steps that computed it."""
+    from mix3d_core.pretrain import geometry as G
+    from mix3d_core.pretrain.object_targets import ObjectHead
+
+    torch.manual_seed(0)
+    vggt = dataclasses.replace(VGGTConfig.tiny(), img_size=28)
+    cfg = GeometryPretrainConfig.tiny(vggt=vggt, renders=4, steps=7, batch_size=2, dense_every=3, log_every=7,
+                                      png_samples=0)
+    model = VGGT(vggt)
+    head = ObjectHead(vggt.feature_dim, 1)
+    calls: list[tuple[int, bool]] = []
+    real_forward = VGGT.forward
+
+    def spy(self, images, dense=True):
+        calls.append((len(calls) + 1, dense))
+        return real_forward(self, images, dense=dense)
+
+    monkeypatch.setattr(VGGT, "forward", spy)
+    depth_before = [p.detach().clone() for p in model.depth_head.parameters()]
+    run = G.train_geometry(model, _tiny_render_set(), cfg, progress=False, head=head)
+    assert [step for step, dense in calls if dense] == [1, 4, 7]
+    assert run["steps"] == 7 and len(run["loss_curve"]) == 1
+    row = run["loss_curve"][0]
+    assert {"depth", "point", "camera", "object_centre", "total"} <= set(row)
+    # the depth head is updated (it ran on the dense steps) ...
+    assert any(not torch.equal(a, b) for a, b in zip(depth_before, model.depth_head.parameters()))
+    # ... and a token-only forward has no depth / point outputs at all
+    with torch.no_grad():
+        out = real_forward(model, torch.rand(1, 2, 3, 28, 28), dense=False)
+    assert "pose_enc" in out and "depth" not in out and "world_points" not in out
+
+
+def test_curve_row_averages_each_loss_over_its_own_steps():
+    from mix3d_core.pretrain.geometry import _curve_row
+
+    row = _curve_row(8, 1e-3, 2.5, {"total": (8.0, 4), "depth": (3.0, 1)})
+    assert row == {"step": 8, "lr": 1e-3, "seconds": 2.5, "total": 2.0, "depth": 3.0}
+
+
+def test_init_from_starts_from_the_checkpoint_and_refuses_a_mismatch(tmp_path):
+    from mix3d_core.models.vggt import save_vggt
+    from mix3d_core.pretrain.geometry import _initialise
+    from mix3d_core.pretrain.object_targets import ObjectHead, save_object_head
+
+    vggt = dataclasses.replace(VGGTConfig.tiny(), img_size=28)
+    torch.manual_seed(1)
+    source, source_head = VGGT(vggt), ObjectHead(vggt.feature_dim, 2)
+    save_vggt(source, tmp_path / "src")
+    save_object_head(source_head, tmp_path / "src", ["a", "b"], 14, 1.0)
+    torch.manual_seed(2)
+    model, head = VGGT(vggt), ObjectHead(vggt.feature_dim, 2)
+    _initialise(model, head, tmp_path / "src", ["a", "b"])
+    for a, b in zip(model.state_dict().values(), source.state_dict().values()):
+        assert torch.equal(a, b)
+    assert torch.equal(head.proj.weight, source_head.proj.weight)
+    with pytest.raises(ValueError, match="object head for"):
+        _initialise(VGGT(vggt), ObjectHead(vggt.feature_dim, 2), tmp_path / "src", ["a", "c"])
+    with pytest.raises(ValueError, match="VGGT config differs"):
+        _initialise(VGGT(dataclasses.replace(vggt, img_size=56)), None, tmp_path / "src", ["a", "b"])
+
+
+def test_cli_init_must_name_a_checkpoint(tmp_path, capsys):
+    assert main(["pretrain-geometry", "--out", str(tmp_path / "o"), "--init", str(tmp_path / "nothing")]) == 2
+    assert "not a pretrain-geometry checkpoint" in capsys.readouterr().err
+    assert main(["pretrain-geometry", "--out", str(tmp_path / "o"), "--dense-every", "0"]) == 2
+    assert "dense_every must be a positive integer" in capsys.readouterr().err

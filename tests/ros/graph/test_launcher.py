@@ -110,7 +110,7 @@ def test_killed_launcher_leaves_no_orphans(tmp_path):
 @pytest.mark.slow
 def test_up_sim_policy_drives_the_sim(tmp_path):
     from mix3d_ros import transport as tr
-    from mix3d_ros.graph.graph_tools import Probe, save_tiny_checkpoint
+    from mix3d_ros.graph.graph_tools import Probe, launcher_children, save_tiny_checkpoint
 
     pytest.importorskip("sim_bridge.ros.sim_node")
     ckpt = save_tiny_checkpoint(str(tmp_path / "ckpt"), seed=2)
@@ -123,8 +123,8 @@ def test_up_sim_policy_drives_the_sim(tmp_path):
             ok = probe.wait_for(lambda: len(probe.get("/mix3d/action_chunk")) >= 3, 120)
         logs = "\n".join(p.read_text()[-2000:] for p in tmp_path.glob("*.log"))
         assert ok, logs
-        kids = _children(up.pid)
-        assert len(kids) == 3
+        kids = _children(up.pid)  # the three nodes, and the warm standby once it is due
+        assert len(launcher_children(up.pid)) == 3 and len(kids) in (3, 4)
         t0 = time.monotonic()
         os.killpg(up.pid, signal.SIGINT)
         up.wait(timeout=10)
@@ -214,6 +214,70 @@ def test_a_dead_child_is_respawned_with_back_off(tmp_path):
         assert "cam_bad exited with code 2; not respawned" in out, out
         assert "cam_a exited with code -9" in out and "respawning in 0.2 s" in out, out
         assert first
+    finally:
+        if up.poll() is None:
+            os.killpg(up.pid, signal.SIGKILL)
+
+
+@pytest.mark.slow
+def test_a_killed_torch_stage_is_respawned_in_the_warm_standby(tmp_path):
+    """Issue 22 (respawn within 10 s): a spare that imported torch and transformers in advance
+    becomes the killed geometry_node (same pid as the spare, the node's own command line and log,
+    model loaded without importing torch again); a new spare follows; Ctrl-C leaves nothing."""
+    import re
+
+    from mix3d_ros.graph.graph_tools import launcher_children, save_tiny_checkpoint
+
+    ckpt = save_tiny_checkpoint(str(tmp_path / "ckpt"), seed=1)
+    path = tmp_path / "warm.yaml"
+    path.write_text(yaml.safe_dump({
+        "description": "one geometry stage",
+        "respawn": {"delay_s": 0.2, "standby_delay_s": 0.5},
+        "processes": [{"package": "mix3d_ros", "executable": "geometry_node"}],
+        "parameters": {"geometry_node": {"checkpoint": ckpt, "observation_topic": "/warm_test/obs",
+                                         "geometry_topic": "/warm_test/geo"}}}))
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    up = _up([str(path), "--log-dir", str(logs)], env=os.environ | {"OMP_NUM_THREADS": "1"})
+    node_log, spare_log = logs / "geometry_node.log", logs / "standby.log"
+
+    def wait_for(pred, what, timeout=180):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if pred():
+                return
+            time.sleep(0.1)
+        raise AssertionError(f"timed out waiting for {what}\n" + "\n".join(
+            f"--- {p.name}\n{p.read_text()[-3000:]}" for p in logs.glob("*.log")))
+
+    def ready_pids():
+        return [int(m) for m in re.findall(r"warm standby \(pid (\d+)\) ready",
+                                           spare_log.read_text() if spare_log.exists() else "")]
+
+    try:
+        wait_for(lambda: "loaded geometry stage" in (node_log.read_text() if node_log.exists() else ""),
+                 "the first geometry_node")
+        wait_for(lambda: ready_pids(), "the warm standby")
+        spare = ready_pids()[0]
+        first = launcher_children(up.pid)["geometry_node"]
+        assert first != spare
+        os.kill(first, signal.SIGKILL)
+        wait_for(lambda: launcher_children(up.pid).get("geometry_node") not in (None, first), "the respawn")
+        assert launcher_children(up.pid)["geometry_node"] == spare  # the spare became the node
+        cmdline = Path(f"/proc/{spare}/cmdline").read_text()
+        assert "__node:=geometry_node" in cmdline and "standby" not in cmdline
+        wait_for(lambda: node_log.read_text().count("loaded geometry stage") == 2, "the model load in the spare")
+        second = node_log.read_text().split("loaded geometry stage")[-1].split("\n")[0]
+        torch_s = float(re.search(r"import torch ([0-9.]+) s", second).group(1))
+        assert torch_s < 0.5, second  # already imported (a fresh process takes seconds here)
+        wait_for(lambda: len(ready_pids()) == 2, "a new warm standby after the take-over")
+        everyone = _children(up.pid)
+        assert ready_pids()[1] in everyone and spare in everyone
+        t0 = time.monotonic()
+        os.killpg(up.pid, signal.SIGINT)
+        out, _ = up.communicate(timeout=15)
+        assert time.monotonic() - t0 < 5.0 and not any(_alive(k) for k in everyone), out
+        assert "started geometry_node (pid %d) in the warm standby" % spare in out, out
     finally:
         if up.poll() is None:
             os.killpg(up.pid, signal.SIGKILL)

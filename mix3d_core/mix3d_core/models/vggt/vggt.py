@@ -164,12 +164,14 @@ class VGGT(nn.Module):
             DPTHead(**dpt, output_dim=2, activation="exp", conf_activation="expp1") if cfg.enable_depth else None
         )
 
-    def forward(self, images: Tensor) -> dict[str, Tensor | list[Tensor]]:
+    def forward(self, images: Tensor, dense: bool = True) -> dict[str, Tensor | list[Tensor]]:
         """images [B, S, 3, H, W] (or [S, 3, H, W]) in [0, 1] ->
 
         pose_enc [B, S, 9] (+ pose_enc_list, one per refinement iteration), depth [B, S, H, W, 1],
         depth_conf [B, S, H, W], world_points [B, S, H, W, 3], world_points_conf [B, S, H, W];
-        keys of disabled heads are absent.
+        keys of disabled heads are absent. `dense=False` skips the full-resolution DPT heads (depth
+        and point map) for this call: pretraining steps that supervise only the camera and the
+        tokens, where those heads would cost most of the step.
         """
         if images.ndim == 4:
             images = images.unsqueeze(0)
@@ -179,11 +181,11 @@ class VGGT(nn.Module):
             pose_list = self.camera_head(tokens_list)
             out["pose_enc"] = pose_list[-1]
             out["pose_enc_list"] = pose_list
-        if self.depth_head is not None:
+        if self.depth_head is not None and dense:
             out["depth"], out["depth_conf"] = self.depth_head(
                 tokens_list, images=images, patch_start_idx=patch_start_idx
             )
-        if self.point_head is not None:
+        if self.point_head is not None and dense:
             out["world_points"], out["world_points_conf"] = self.point_head(
                 tokens_list, images=images, patch_start_idx=patch_start_idx
             )
