@@ -195,24 +195,29 @@ def save_tiny_checkpoint(path: str, seed: int = 0, action_scale: float = 0.01, *
     return path
 
 
-def save_full_shaped_checkpoint(path: str, seed: int = 0) -> str:
-    """A random-weight stand-in with the full preset's tensor shapes (benchmarks only): 518 px
+def full_shaped_config():
+    """PolicyConfig of a stand-in with the full preset's tensor shapes (benchmarks only): 518 px
     views, VGGT-1B's width (geometry tokens [1, 2 x 1369, 2048]), Qwen3-VL-4B's hidden size 2560
     and vision width 1024, the full action expert's width, but one layer each and a conv patch
     embedding instead of DINOv2, so a chunk costs seconds, not minutes, on a CPU. What moves
     between the graph's nodes has the sizes of the real thing; what is computed does not."""
+    from mix3d_core.policy.config import preset
+
+    return preset("full", expert_kw={"num_layers": 1},
+                  vggt_kw={"depth": 1, "patch_embed": "conv", "enable_camera": False, "enable_depth": False,
+                           "enable_point": False, "dpt_intermediate_layer_idx": (0, 0, 0, 0)},
+                  mllm_kw={"model_dir": None, "num_hidden_layers": 1, "vision_depth": 1,
+                           "deepstack_visual_indexes": (0,), "dtype": "float32"})
+
+
+def save_full_shaped_checkpoint(path: str, seed: int = 0) -> str:
+    """`full_shaped_config()` with random weights and fitted normalisers, saved to `path` (~1.2 GB)."""
     import torch
 
     from mix3d_core.policy import VLAPolicy
-    from mix3d_core.policy.config import preset
 
-    cfg = preset("full", expert_kw={"num_layers": 1},
-                 vggt_kw={"depth": 1, "patch_embed": "conv", "enable_camera": False, "enable_depth": False,
-                          "enable_point": False, "dpt_intermediate_layer_idx": (0, 0, 0, 0)},
-                 mllm_kw={"model_dir": None, "num_hidden_layers": 1, "vision_depth": 1,
-                          "deepstack_visual_indexes": (0,), "dtype": "float32"})
     torch.manual_seed(seed)
-    policy = VLAPolicy(cfg, load_backbone_weights=False).eval()
+    policy = VLAPolicy(full_shaped_config(), load_backbone_weights=False).eval()
     c = policy.config.expert
     actions = torch.randn(64, c.horizon, c.action_dim) * 0.02  # [N, T, d_a]
     actions[..., -1] = torch.rand(64, c.horizon)
