@@ -158,13 +158,13 @@ def _initialise(model: VGGT, head: ObjectHead | None, source: Path, names: list[
         raise ValueError(f"init_from {source}: its VGGT config differs from this run's "
                          f"({loaded.config} vs {model.config})")
     model.load_state_dict(loaded.state_dict(), strict=True)
-    if head is not None and (source / HEAD_WEIGHTS).is_file():
+    with_head = head is not None and (source / HEAD_WEIGHTS).is_file()
+    if with_head:
         src_head, meta = load_object_head(source)
         if [str(n) for n in meta["object_names"]] != names:
             raise ValueError(f"init_from {source}: object head for {meta['object_names']}, this run has {names}")
         head.load_state_dict(src_head.state_dict(), strict=True)
-    logger.info("initialised from %s%s", source, " (with its object head)" if head is not None
-                and (source / HEAD_WEIGHTS).is_file() else "")
+    logger.info("initialised from %s%s", source, " (with its object head)" if with_head else "")
 
 
 @dataclass

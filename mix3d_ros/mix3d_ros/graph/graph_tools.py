@@ -51,17 +51,19 @@ def launcher_children(pid: int) -> dict[str, int]:
     return out
 
 
-def _entry_module(exe: str) -> str | None:
+def entry_point(exe: str) -> str | None:
+    """'module:function' of console script `exe`, or None when it is not installed."""
     for ep in entry_points(group="console_scripts"):
         if ep.name == exe:
-            return ep.value.partition(":")[0]
+            return ep.value
     return None
 
 
 def node_command(exe: str, node_name: str | None = None, params: dict[str, Any] | None = None,
                  params_dir: str | None = None) -> list[str]:
     """Command line running executable ``exe`` with ``params`` (via a --params-file)."""
-    module = _entry_module(exe)
+    entry = entry_point(exe)
+    module = None if entry is None else entry.partition(":")[0]
     if module is not None:
         cmd = [sys.executable, "-m", module]
     elif shutil.which(exe):
@@ -186,7 +188,14 @@ def save_tiny_checkpoint(path: str, seed: int = 0, action_scale: float = 0.01, *
     from mix3d_core.policy import PolicyConfig, VLAPolicy
 
     torch.manual_seed(seed)
-    policy = VLAPolicy(PolicyConfig.tiny(**config_kw)).eval()
+    return _fit_and_save(VLAPolicy(PolicyConfig.tiny(**config_kw)).eval(), path, action_scale)
+
+
+def _fit_and_save(policy, path: str, action_scale: float) -> str:
+    """Fit `policy`'s normalisers to random deltas of std `action_scale` (gripper in [0, 1]) and
+    save it to `path`."""
+    import torch
+
     c = policy.config.expert
     actions = torch.randn(64, c.horizon, c.action_dim) * action_scale  # [N, T, d_a]
     actions[..., -1] = torch.rand(64, c.horizon)
@@ -217,13 +226,7 @@ def save_full_shaped_checkpoint(path: str, seed: int = 0) -> str:
     from mix3d_core.policy import VLAPolicy
 
     torch.manual_seed(seed)
-    policy = VLAPolicy(full_shaped_config(), load_backbone_weights=False).eval()
-    c = policy.config.expert
-    actions = torch.randn(64, c.horizon, c.action_dim) * 0.02  # [N, T, d_a]
-    actions[..., -1] = torch.rand(64, c.horizon)
-    policy.fit_normalizers(actions, torch.randn(64, c.state_dim) * 0.5)
-    policy.save_pretrained(path)
-    return path
+    return _fit_and_save(VLAPolicy(full_shaped_config(), load_backbone_weights=False).eval(), path, 0.02)
 
 
 def fake_observation(stamp_ns: int, seed: int, size: int = 112, views=("primary", "wrist"), dof: int = 8):

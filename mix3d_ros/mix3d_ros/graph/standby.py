@@ -28,7 +28,6 @@ import os
 import subprocess
 import sys
 import time
-from importlib.metadata import entry_points
 
 logger = logging.getLogger(__name__)
 
@@ -36,14 +35,6 @@ logger = logging.getLogger(__name__)
 WARM_EXECUTABLES = ("geometry_node", "encoder_node", "action_node", "policy_node")
 _PRELOAD = ("torch", "rclpy", "mix3d_core.policy", "mix3d_ros.nodes.geometry_node",
             "mix3d_ros.nodes.encoder_node", "mix3d_ros.nodes.action_node", "mix3d_ros.nodes.policy_node")
-
-
-def entry_point(executable: str) -> str | None:
-    """'module:function' of console script `executable`, or None when it is not installed."""
-    for ep in entry_points(group="console_scripts"):
-        if ep.name == executable:
-            return ep.value
-    return None
 
 
 def preload() -> None:
@@ -100,7 +91,6 @@ class WarmStandby:
         self.env, self.delay_s, self.log_path, self.child_setup = env, delay_s, log_path, child_setup
         self.proc: subprocess.Popen | None = None
         self.due: float | None = None
-        self.takeovers = 0
 
     def schedule(self, now: float | None = None) -> None:
         self.due = (time.monotonic() if now is None else now) + self.delay_s
@@ -124,6 +114,8 @@ class WarmStandby:
     def take(self, executable: str, argv: list[str], env: dict[str, str], log: str | None) -> subprocess.Popen | None:
         """The spare, now running `argv` as `executable`; None when there is no live spare or the
         executable is not one a spare can become (the caller then starts a fresh process)."""
+        from mix3d_ros.graph.graph_tools import entry_point
+
         entry = entry_point(executable) if executable in WARM_EXECUTABLES else None
         proc = self.proc
         if entry is None or proc is None or proc.poll() is not None:
@@ -134,7 +126,7 @@ class WarmStandby:
             proc.stdin.close()
         except (BrokenPipeError, OSError):
             return None
-        self.proc, self.takeovers = None, self.takeovers + 1
+        self.proc = None
         self.schedule()
         return proc
 
