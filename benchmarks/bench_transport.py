@@ -8,7 +8,13 @@ Payloads: a 150 KB rgb8 image (224x224x3, sensor_msgs/Image) and float32 tensors
          the reader copies the slot out (checked against overwrite) and parses it (numpy views)
   fast   rosbags CDR -> Publisher.publish(bytes) -> raw subscription -> rosbags parse (numpy view)
   plain  rclpy message (data=bytes) -> publish -> typed subscription -> numpy.frombuffer
-  memcpy one numpy copy of the same bytes (the floor)
+  memcpy one numpy copy of the same bytes, in one process (the issue's baseline)
+Also per tensor, without ROS (`floor`): the payload moved between two processes by shared memory
+with nothing else, the writer copying it into a segment and bumping a sequence word that a reader
+process busy-polls (the fastest notification there is), then the reader copying it out
+(`floor_copy_out`) or only taking a view (`floor_view`). On a 2-core VM these pay for cache lines
+moving between cores, which a same-process memcpy of hot buffers does not: they are what no
+transport built on copies between processes can beat on this machine.
 The sink stamps arrival with CLOCK_MONOTONIC (shared by processes on Linux) and acks each message,
 so messages never queue. Also reported: the fast path's serialise + parse cost without DDS.
 Prints one JSON object. Usage: python benchmarks/bench_transport.py [--iters 30] [--out F --note T]
@@ -128,6 +134,75 @@ def run_sink() -> int:
     return 0
 
 
+_FLOOR_SEG = f"mix3d_{os.getpid()}_bench_floor"
+
+
+def run_floor_reader(name: str, size: int, n: int) -> int:
+    """Busy-poll the sequence word of segment `name`; per message, stamp when it is seen, copy the
+    payload out, stamp again; print the latencies as JSON when `n` messages were read."""
+    from multiprocessing import shared_memory
+
+    from mix3d_ros.shm_ring import _untrack
+
+    shm = shared_memory.SharedMemory(name=name)
+    _untrack(shm)
+    words = np.frombuffer(shm.buf, np.int64, 2, 0)   # [sequence, writer's start stamp]
+    payload = np.frombuffer(shm.buf, np.uint8, size, 64)
+    out = np.empty(size, np.uint8)
+    out[:] = 1  # fault its pages in before the clock starts
+    seen, copied, last = [], [], 0
+    print("ready", flush=True)
+    while last < n:
+        seq = int(words[0])
+        if seq == last:
+            continue
+        t_seen = time.monotonic_ns()
+        out[:] = payload
+        t_done = time.monotonic_ns()
+        start = int(words[1])
+        seen.append(t_seen - start)
+        copied.append(t_done - start)
+        last = seq
+    print(json.dumps({"view": seen, "copy_out": copied}), flush=True)
+    del words, payload
+    shm.close()
+    return 0
+
+
+def run_floor(arr: np.ndarray, iters: int, warmup: int) -> dict:
+    """`floor_view` / `floor_copy_out` of the module doc for the bytes of `arr`."""
+    from multiprocessing import shared_memory
+
+    from mix3d_ros.shm_ring import _untrack
+
+    size, n = int(arr.nbytes), iters + warmup
+    shm = shared_memory.SharedMemory(name=_FLOOR_SEG, create=True, size=64 + size)
+    _untrack(shm)
+    words = np.frombuffer(shm.buf, np.int64, 2, 0)
+    words[:] = 0
+    dst = np.frombuffer(shm.buf, np.uint8, size, 64)
+    src = arr.reshape(-1).view(np.uint8)
+    reader = subprocess.Popen([sys.executable, __file__, "--role", "floor-reader", "--segment", _FLOOR_SEG,
+                               "--size", str(size), "--count", str(n)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert reader.stdout is not None and reader.stdout.readline().strip() == "ready"
+        for i in range(n):
+            time.sleep(0.005)  # as in the ROS modes: one message at a time, the reader idle in between
+            t0 = time.monotonic_ns()
+            dst[:] = src
+            words[1] = t0
+            words[0] = i + 1
+        got = json.loads(reader.stdout.readline())
+        reader.wait(timeout=30)
+    finally:
+        if reader.poll() is None:
+            reader.kill()
+        del words, dst
+        shm.close()
+        shared_memory._posixshmem.shm_unlink(_FLOOR_SEG)  # noqa: SLF001 - untracked on purpose
+    return {"floor_view": _stats(got["view"][warmup:]), "floor_copy_out": _stats(got["copy_out"][warmup:])}
+
+
 def _stats(ns: list[int]) -> dict:
     a = np.asarray(ns, dtype=np.float64) / 1e6
     return {"median_ms": round(float(np.median(a)), 4), "p90_ms": round(float(np.percentile(a, 90)), 4),
@@ -192,9 +267,14 @@ def run_bench(iters: int, warmup: int = 10, stress_n: int = 10_000) -> dict:
                     if i >= warmup:
                         lats.append(a["latency_ns"])
                 entry[mode] = _stats(lats)
+            if typename == transport.TENSOR:
+                entry.update(run_floor(arr, iters, warmup))
             mc = entry["memcpy"]["median_ms"]
             for mode in MODES:
                 entry[f"ratio_{mode}_over_memcpy"] = round(entry[mode]["median_ms"] / mc, 2)
+            for key in ("floor_view", "floor_copy_out"):
+                if key in entry:
+                    entry[f"ratio_{key}_over_memcpy"] = round(entry[key]["median_ms"] / mc, 2)
             entry["ratio_fast_no_dds_over_memcpy"] = round(entry["fast_serialize_parse_no_dds"]["median_ms"] / mc, 2)
             if "shm" in MODES and "plain" in MODES:
                 entry["speedup_shm_over_plain"] = round(entry["plain"]["median_ms"] / entry["shm"]["median_ms"], 2)
@@ -210,7 +290,14 @@ def run_bench(iters: int, warmup: int = 10, stress_n: int = 10_000) -> dict:
         sink.wait(timeout=10)
     if "shm" in MODES:
         ratios = {p: result[p]["ratio_shm_over_memcpy"] for p in ("tensor_1MB", "tensor_5MB", "tensor_22MB")}
-        result["goal_shm_within_3x_memcpy"] = {"ratios": ratios, "met": {p: r <= 3.0 for p, r in ratios.items()}}
+        floors = {p: result[p]["ratio_floor_copy_out_over_memcpy"] for p in ratios}
+        views = {p: result[p]["ratio_floor_view_over_memcpy"] for p in ratios}
+        result["goal_shm_within_3x_memcpy"] = {
+            "ratios": ratios, "met": {p: r <= 3.0 for p, r in ratios.items()},
+            "floor_copy_out_ratios": floors, "floor_view_ratios": views,
+            "what_limits_it": "floor_*: the same bytes between two processes by shared memory alone (no "
+                              "ROS, a busy-polling reader); shm above floor_copy_out is the link's own "
+                              "cost (the ShmRef's trip through DDS and rclpy, CDR of the skeleton)"}
     result["rmw"] = os.environ.get("RMW_IMPLEMENTATION", "default")
     return result
 
@@ -251,7 +338,10 @@ def _stress(node, acks: list, n: int, rate_hz: float = 1000.0) -> dict:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--role", choices=["bench", "sink"], default="bench")
+    parser.add_argument("--role", choices=["bench", "sink", "floor-reader"], default="bench")
+    parser.add_argument("--segment", default="", help=argparse.SUPPRESS)   # floor-reader only
+    parser.add_argument("--size", type=int, default=0, help=argparse.SUPPRESS)
+    parser.add_argument("--count", type=int, default=0, help=argparse.SUPPRESS)
     parser.add_argument("--iters", type=int, default=30)
     parser.add_argument("--stress", type=int, default=10_000, help="messages in the stress run (0 = skip)")
     parser.add_argument("--out", default=None, help="also write the JSON here")
@@ -259,6 +349,8 @@ def main() -> int:
     args = parser.parse_args()
     if args.role == "sink":
         return run_sink()
+    if args.role == "floor-reader":
+        return run_floor_reader(args.segment, args.size, args.count)
     result = run_bench(args.iters, stress_n=args.stress)
     result["command"] = "python benchmarks/bench_transport.py " + " ".join(sys.argv[1:])
     result["note"] = args.note

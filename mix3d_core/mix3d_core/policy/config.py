@@ -50,6 +50,10 @@ class PolicyConfig(DictConfig):
         fixed 2D sin-cos of patch row / column + a learned view embedding; see
         `mix3d_core.models.token_positions` for why the tiny VGGT needs it and VGGT-1B does not).
         The field's default is `none` so checkpoints saved before it existed load unchanged.
+    geo_objects: number of object classes of the VGGT checkpoint's object head (saved next to it
+        by `mix3d pretrain-geometry`) whose per-view centre estimates join the geometry tokens as
+        one token per (view, object) (`mix3d_core.models.object_tokens`; 0 = off, the default for
+        checkpoints saved before it existed; the tiny preset: the sim's 8 objects).
     """
 
     expert: ActionExpertConfig = field(default_factory=ActionExpertConfig.tiny)
@@ -70,6 +74,7 @@ class PolicyConfig(DictConfig):
     geo_corruption: str = "none"
     norm_mode: str = "mean_std"
     geo_position: str = "none"
+    geo_objects: int = 0
     preset: str = "custom"
 
     def __post_init__(self) -> None:
@@ -89,6 +94,8 @@ class PolicyConfig(DictConfig):
             raise ValueError(f"PolicyConfig.geo_position must be one of {POSITION_CODES}, got '{self.geo_position}'")
         if self.norm_mode not in MODES:
             raise ValueError(f"PolicyConfig.norm_mode must be one of {MODES}, got '{self.norm_mode}'")
+        if self.geo_objects < 0:
+            raise ValueError(f"PolicyConfig.geo_objects must be >= 0 (0 = no object tokens), got {self.geo_objects}")
         if self.sparse_k < 0:
             raise ValueError(f"PolicyConfig.sparse_k must be >= 0, got {self.sparse_k}")
         if not self.camera_names or len(set(self.camera_names)) != len(self.camera_names):
@@ -152,7 +159,7 @@ class PresetSpec:
 
 PRESET_SPECS = {
     "tiny": PresetSpec(ActionExpertConfig.tiny, VGGTConfig.tiny, MLLMConfig.tiny, {"groot": 4, "pi": 2},
-                       {"image_size": 224, "geo_position": "sincos"}),
+                       {"image_size": 224, "geo_position": "sincos", "geo_objects": 8}),
     "full": PresetSpec(ActionExpertConfig.full, VGGTConfig.full, MLLMConfig.full, {"groot": 16, "pi": 16},
                        {"image_size": 518}),
 }

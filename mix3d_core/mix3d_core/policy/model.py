@@ -22,6 +22,7 @@ from torch import Tensor, nn
 from mix3d_core.fusion import Conditioning, FusionScheme, build_fusion, corrupt_geometry, fusion_scheme
 from mix3d_core.models.action_expert import ActionExpert
 from mix3d_core.models.mllm.encoder import MLLMOutput
+from mix3d_core.models.object_tokens import GeoObjectTokens, load_geo_object_head
 from mix3d_core.models.token_positions import GeoPositionCode
 
 from . import checkpoint
@@ -72,14 +73,20 @@ class VLAPolicy(nn.Module):
             )
         self.fusion: FusionScheme | None = None
         self.geo_position = None
+        self.geo_objects = None
         if "fusion" in self.parts:
-            self.fusion = build_fusion(
-                config.fusion, config.fusion_config(d_model, vcfg.feature_dim, config.num_views * grid ** 2))
+            n_geo = config.num_views * (grid ** 2 + config.geo_objects)
+            self.fusion = build_fusion(config.fusion, config.fusion_config(d_model, vcfg.feature_dim, n_geo))
             # fixed row / column code + learned view embedding on the VGGT tokens (tiny preset; the
             # why is in models/token_positions.py); applied in _condition, after any cached or
             # node-computed `geometry()` output, so caches and the geometry stage hold raw tokens
             if config.geo_position == "sincos":
                 self.geo_position = GeoPositionCode(config.num_views, grid, vcfg.feature_dim)
+            # the frozen object head's per-view centre estimates as extra tokens (why: the module
+            # doc of models/object_tokens.py); only schemes that read VGGT tokens get them
+            if config.geo_objects and scheme.needs_vggt_at_inference:
+                head = load_geo_object_head(config.vggt_path, config.geo_objects) if load_backbone_weights else None
+                self.geo_objects = GeoObjectTokens(config.num_views, grid, vcfg.feature_dim, config.geo_objects, head)
         self.expert = ActionExpert(config.expert) if "expert" in self.parts else None
         self.action_norm = Normalizer(config.expert.action_dim, config.norm_mode)
         self.state_norm = Normalizer(config.expert.state_dim, config.norm_mode)
@@ -169,8 +176,11 @@ class VLAPolicy(nn.Module):
 
     def _condition(self, obs: dict[str, Any], geo: Tensor | None,
                    mllm_out: MLLMOutput | None = None) -> Conditioning:
+        objects = self.geo_objects(geo) if geo is not None and self.geo_objects is not None else None  # [B, V*O, 2C]
         if geo is not None and self.geo_position is not None:
             geo = self.geo_position(geo)  # [B, V*P, 2C]
+        if objects is not None:
+            geo = torch.cat([geo, objects], dim=1)  # [B, V*(P+O), 2C]
         self.fusion.begin(geo)
         out = mllm_out if mllm_out is not None else self.mllm.encode(
             obs["images"], list(obs["instruction"]), num_layers=self.config.cond_layers)

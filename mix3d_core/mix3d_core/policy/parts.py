@@ -9,7 +9,8 @@ the VGGT's weights (1 B parameters at the full preset).
     part     modules (state-dict prefixes)   runs in
     vggt     vggt                            geometry()
     mllm     mllm                            encode()
-    fusion   fusion, geo_position            encode(): both turn VGGT tokens into conditioning
+    fusion   fusion, geo_position,           encode(): they turn VGGT tokens into conditioning
+             geo_objects
     expert   expert                          denoise()
 
 The normalisers are always built: they are a few numbers from stats.json, and every stage checks
@@ -27,7 +28,7 @@ STAGE_PARTS: dict[str, frozenset[str]] = {
     "action": frozenset({"expert"}),
     "all": frozenset(PARTS),
 }
-_PREFIXES = {"vggt": ("vggt.",), "mllm": ("mllm.",), "fusion": ("fusion.", "geo_position."),
+_PREFIXES = {"vggt": ("vggt.",), "mllm": ("mllm.",), "fusion": ("fusion.", "geo_position.", "geo_objects."),
              "expert": ("expert.",)}
 
 

@@ -9,40 +9,22 @@ reads exactly those tokens and predicts, per patch and object class (the sim's `
   cross-entropy with a Gaussian of `sigma` patches around the object's projected centre, for the
   objects present in that view. Its soft-argmax is the predicted centre in pixels.
 
-The head is saved next to the VGGT checkpoint (`object_head.safetensors` + `object_head.json`), so
-`load_vggt` and the policy never see it.
+The head itself (and its save / load) lives in `mix3d_core.models.vggt.object_head`: it is saved
+next to the VGGT checkpoint (`object_head.safetensors` + `object_head.json`), `load_vggt` never sees
+it, and a policy with `PolicyConfig.geo_objects` reads it frozen (`models/object_tokens.py`).
 """
 from __future__ import annotations
 
-import json
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 import torch.nn.functional as F
-from safetensors.torch import load_file, save_file
-from torch import Tensor, nn
+from torch import Tensor
 
 from mix3d_core.models.vggt import VGGT
-
-HEAD_WEIGHTS, HEAD_CONFIG = "object_head.safetensors", "object_head.json"
-
-
-class ObjectHead(nn.Module):
-    """Tokens [..., dim_in] -> (mask logits, centre logits), each [..., num_objects]."""
-
-    def __init__(self, dim_in: int, num_objects: int) -> None:
-        super().__init__()
-        if dim_in <= 0 or num_objects <= 0:
-            raise ValueError(f"ObjectHead needs dim_in > 0 and num_objects > 0, got {dim_in}, {num_objects}")
-        self.num_objects = num_objects
-        self.norm = nn.LayerNorm(dim_in)
-        self.proj = nn.Linear(dim_in, 2 * num_objects)
-
-    def forward(self, tokens: Tensor) -> tuple[Tensor, Tensor]:
-        out = self.proj(self.norm(tokens))
-        return out[..., :self.num_objects], out[..., self.num_objects:]
+from mix3d_core.models.vggt.object_head import (HEAD_CONFIG, HEAD_WEIGHTS, ObjectHead, load_object_head,  # noqa: F401
+                                                 patch_centres, save_object_head, soft_argmax)
 
 
 def forward_with_tokens(model: VGGT, images: Tensor, dense: bool = True) -> tuple[dict, Tensor]:
@@ -68,14 +50,6 @@ def project(points: Tensor, K: Tensor, T_world_cam: Tensor) -> tuple[Tensor, Ten
     z = cam[..., 2]
     uvw = torch.einsum("bsij,bsoj->bsoi", K, cam)
     return uvw[..., :2] / z.clamp(min=1e-6)[..., None], z
-
-
-def patch_centres(h: int, w: int, patch: int, dtype=torch.float32) -> Tensor:
-    """[P, 2] pixel (u, v) of each patch centre, row-major like the aggregator's patch tokens."""
-    c = (patch - 1) / 2.0
-    v, u = torch.meshgrid(torch.arange(h // patch, dtype=dtype) * patch + c,
-                          torch.arange(w // patch, dtype=dtype) * patch + c, indexing="ij")
-    return torch.stack([u.reshape(-1), v.reshape(-1)], -1)
 
 
 def object_targets(data: dict[str, np.ndarray], idx, patch: int, sigma: float = 1.0,
@@ -122,12 +96,6 @@ def object_loss(mask_logits: Tensor, centre_logits: Tensor, t: dict[str, Tensor]
     return {"mask": mask, "centre": ce[present].mean()}
 
 
-def soft_argmax(centre_logits: Tensor, h: int, w: int, patch: int) -> Tensor:
-    """[B, P, O] centre logits of one view -> expected centre [B, O, 2] in pixels."""
-    prob = centre_logits.softmax(dim=1)
-    return torch.einsum("bpo,pc->boc", prob, patch_centres(h, w, patch, prob.dtype))
-
-
 def pixel_to_plane_xy(uv: Tensor, K: Tensor, T_world_cam: Tensor, z: Tensor) -> Tensor:
     """Pixels uv [..., 2] of cameras K [..., 3, 3], T_world_cam [..., 4, 4] -> world x/y [..., 2]
     where the pixel's ray meets the horizontal plane at world height z [...]."""
@@ -137,25 +105,3 @@ def pixel_to_plane_xy(uv: Tensor, K: Tensor, T_world_cam: Tensor, z: Tensor) -> 
     # a ray parallel to the plane (never for a camera looking down on the table) gives inf
     lam = (z - origin[..., 2]) / ray[..., 2]
     return origin[..., :2] + lam[..., None] * ray[..., :2]
-
-
-def save_object_head(head: ObjectHead, directory: str | Path, object_names, patch: int, sigma: float) -> Path:
-    out = Path(directory)
-    out.mkdir(parents=True, exist_ok=True)
-    save_file({k: v.detach().contiguous().cpu() for k, v in head.state_dict().items()}, str(out / HEAD_WEIGHTS))
-    meta = {"dim_in": head.norm.normalized_shape[0], "object_names": [str(n) for n in object_names],
-            "patch_size": patch, "sigma_patches": sigma,
-            "outputs": "per patch token: [mask logits (O), centre logits (O)], object order object_names"}
-    (out / HEAD_CONFIG).write_text(json.dumps(meta, indent=2) + "\n")
-    return out / HEAD_WEIGHTS
-
-
-def load_object_head(directory: str | Path) -> tuple[ObjectHead, dict[str, Any]]:
-    """The head saved by `save_object_head` in `directory` and its metadata (eval mode)."""
-    d = Path(directory)
-    if not (d / HEAD_WEIGHTS).is_file() or not (d / HEAD_CONFIG).is_file():
-        raise FileNotFoundError(f"no object head in {d}: expected {HEAD_WEIGHTS} and {HEAD_CONFIG}")
-    meta = json.loads((d / HEAD_CONFIG).read_text())
-    head = ObjectHead(int(meta["dim_in"]), len(meta["object_names"]))
-    head.load_state_dict(load_file(str(d / HEAD_WEIGHTS)), strict=True)
-    return head.eval(), meta

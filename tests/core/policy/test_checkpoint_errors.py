@@ -65,5 +65,7 @@ def test_shipped_checkpoint_configs_load_into_the_typed_tree(name):
     # at the defaults that keep old checkpoints' behaviour)
     again = json.loads(json.dumps(cfg.to_dict()))
     assert {k: again[k] for k in saved} == saved
-    assert set(again) - set(saved) <= {"geo_position"} and cfg.geo_position == "none"
+    added = set(again) - set(saved)
+    assert added <= {"geo_position", "geo_objects"}
+    assert all(getattr(cfg, k) == PolicyConfig.__dataclass_fields__[k].default for k in added)
     assert len(training_data_seeds(root)) > 0  # the one training.json reader

@@ -35,7 +35,8 @@ def _actions_with_permuted_geo(policy, perm: torch.Tensor) -> tuple[torch.Tensor
 def test_without_a_code_the_expert_cannot_see_where_a_geometry_token_sits():
     torch.manual_seed(0)
     perm = torch.randperm(128)  # 2 views x 8x8 patches at 112 px
-    a, b = _actions_with_permuted_geo(make_policy("gated", geo_position="none"), perm)
+    # geo_objects=0: the object tokens read positions from the patch grid themselves (their own test)
+    a, b = _actions_with_permuted_geo(make_policy("gated", geo_position="none", geo_objects=0), perm)
     assert torch.allclose(a, b, atol=1e-5)  # permutation-invariant: position is lost
-    a, b = _actions_with_permuted_geo(make_policy("gated", geo_position="sincos"), perm)
+    a, b = _actions_with_permuted_geo(make_policy("gated", geo_position="sincos", geo_objects=0), perm)
     assert (a - b).abs().max() > 1e-4  # with the code, moving a token changes the plan

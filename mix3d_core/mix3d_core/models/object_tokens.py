@@ -1,0 +1,119 @@
+"""Object tokens: where the frozen VGGT object head sees each object, as extra geometry tokens.
+
+Why: geometry pretraining teaches the tiny VGGT's last-layer tokens where every task object is
+(its `ObjectHead`, a LayerNorm + Linear per token, reads an object's centre out of a view to
+0.76 cm held out). The action expert, however, reads the tokens through cross-attention, a few
+weighted averages per block, and an attention-pooling probe of that kind gets only 4.0 / 1.9 cm
+out of the same tokens on 1,500 training scenes (docs/training.md): the centre is in the tokens,
+but as an expectation over the patch grid that attention pooling does not compute. So the policy
+computes it: the frozen head's centre heatmap per view and object, its soft-argmax, spread and the
+object's visible area, encoded as one token per (view, object) and appended to the geometry tokens
+on their way into fusion. The head stays frozen (it belongs to the frozen VGGT); the encoding MLP
+and the object / view embeddings are trained with the fusion.
+
+The paper is silent here: VGGT-1B's tokens feed fusion as they are. This is a readout of the
+frozen encoder, not new information (the head sees only the tokens), and `PolicyConfig.geo_objects
+= 0` turns it off (the ablation). It is computed from the raw tokens, so feature caches and the
+geometry stage of the split graph hold raw VGGT tokens as before.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from pathlib import Path
+
+import torch
+from torch import Tensor, nn
+
+from mix3d_core.models.vggt.object_head import ObjectHead, load_object_head
+
+logger = logging.getLogger(__name__)
+
+FOURIER_BANDS = 6  # sin / cos of pi * 2^k * uv, k < 6: the finest period is 1/32 of the view, ~half a patch at 16 x 16
+
+
+def heatmap_summary(centre_logits: Tensor, mask_logits: Tensor, grid: int) -> Tensor:
+    """Per-view head outputs [B, V, P, O] (P = grid*grid, row-major) -> [B, V, O, 5]: soft-argmax
+    (u, v) in [0, 1] of the view, the heatmap's spread (RMS distance from it, same unit), its
+    peak probability and log of the object's expected covered fraction of the view."""
+    prob = centre_logits.float().softmax(dim=2)  # [B, V, P, O]
+    idx = torch.arange(grid, dtype=prob.dtype, device=prob.device)
+    rows, cols = torch.meshgrid(idx, idx, indexing="ij")
+    cells = (torch.stack([cols.reshape(-1), rows.reshape(-1)], -1) + 0.5) / grid  # [P, 2] (u, v)
+    uv = torch.einsum("bvpo,pc->bvoc", prob, cells)  # [B, V, O, 2]
+    d2 = ((cells[None, None, :, None] - uv[:, :, None]) ** 2).sum(-1)  # [B, V, P, O]
+    spread = (prob * d2).sum(2).clamp(min=1e-12).sqrt()  # [B, V, O]
+    peak = prob.amax(2)  # [B, V, O]
+    area = mask_logits.float().sigmoid().mean(2)  # [B, V, O]
+    return torch.cat([uv, spread[..., None], peak[..., None], (area + 1e-4).log()[..., None]], -1)
+
+
+def fourier(uv: Tensor, bands: int = FOURIER_BANDS) -> Tensor:
+    """[..., 2] in [0, 1] -> [..., 4 * bands]: sin and cos of pi 2^k uv."""
+    freq = math.pi * 2.0 ** torch.arange(bands, dtype=uv.dtype, device=uv.device)  # [F]
+    ang = (uv[..., None] * freq).flatten(-2)  # [..., 2F]
+    return torch.cat([ang.sin(), ang.cos()], -1)
+
+
+class GeoObjectTokens(nn.Module):
+    """Raw VGGT tokens [B, V*P, C] -> object tokens [B, V*O, C] (view-major: view 0's O objects
+    first). `head` is the VGGT checkpoint's frozen object head (random when None: the policy is
+    about to load a checkpoint, or was built without geometry pretraining)."""
+
+    def __init__(self, num_views: int, grid: int, dim: int, num_objects: int, head: ObjectHead | None = None) -> None:
+        super().__init__()
+        if num_objects <= 0:
+            raise ValueError(f"GeoObjectTokens needs num_objects > 0, got {num_objects}")
+        self.num_views, self.grid, self.dim, self.num_objects = num_views, grid, dim, num_objects
+        self.head = head if head is not None else ObjectHead(dim, num_objects)
+        if self.head.num_objects != num_objects or self.head.norm.normalized_shape[0] != dim:
+            raise ValueError(f"the object head reads [{self.head.norm.normalized_shape[0]}]-wide tokens for "
+                             f"{self.head.num_objects} objects; the policy expects {dim} and {num_objects} "
+                             f"(PolicyConfig.geo_objects)")
+        self.head.requires_grad_(False)
+        n_in = 4 * FOURIER_BANDS + 3
+        self.encode = nn.Sequential(nn.Linear(n_in, dim), nn.GELU(), nn.Linear(dim, dim))
+        self.object_embed = nn.Parameter(torch.randn(num_objects, dim) * 0.02)  # [O, C]
+        self.view_embed = nn.Parameter(torch.zeros(num_views, dim))  # [V, C]
+
+    def train(self, mode: bool = True) -> "GeoObjectTokens":
+        super().train(mode)
+        self.head.eval()  # frozen, like the VGGT it belongs to
+        return self
+
+    def forward(self, geo: Tensor) -> Tensor:
+        b, n, c = geo.shape
+        p = self.grid * self.grid
+        if n != self.num_views * p or c != self.dim:
+            raise ValueError(f"geometry tokens must be [B, {self.num_views * p}, {self.dim}] ({self.num_views} "
+                             f"views of {self.grid}x{self.grid} patches), got {tuple(geo.shape)}")
+        with torch.no_grad():
+            mask_logits, centre_logits = self.head(geo.float().reshape(b, self.num_views, p, c))  # [B, V, P, O] each
+            s = heatmap_summary(centre_logits, mask_logits, self.grid)  # [B, V, O, 5]
+        feats = torch.cat([fourier(s[..., :2]), s[..., 2:]], -1)  # [B, V, O, 4F + 3]
+        tok = self.encode(feats) + self.object_embed + self.view_embed[:, None]  # [B, V, O, C]
+        return tok.reshape(b, self.num_views * self.num_objects, c).to(geo.dtype)  # [B, V*O, C]
+
+
+def load_geo_object_head(vggt_path: str | None, num_objects: int) -> ObjectHead | None:
+    """The object head saved next to the VGGT checkpoint `vggt_path` (a directory, or a file in
+    one); None with a warning when there is no VGGT checkpoint. A checkpoint without a head, or
+    with one for another number of objects, is an error: the tokens would be noise."""
+    if vggt_path is None:
+        logger.warning("PolicyConfig.geo_objects is on but vggt_path is None: the object head is random")
+        return None
+    d = Path(vggt_path)
+    d = d if d.is_dir() else d.parent
+    try:
+        head, meta = load_object_head(d)
+    except FileNotFoundError as exc:
+        raise FileNotFoundError(f"{exc}. PolicyConfig.geo_objects={num_objects} reads the object head that "
+                                f"`mix3d pretrain-geometry` saves next to the VGGT; set geo_objects=0 for a "
+                                f"VGGT without one") from exc
+    if head.num_objects != num_objects:
+        raise ValueError(f"the object head in {d} has {head.num_objects} objects ({meta.get('object_names')}), "
+                         f"PolicyConfig.geo_objects is {num_objects}")
+    return head
+
+
+__all__ = ["FOURIER_BANDS", "GeoObjectTokens", "fourier", "heatmap_summary", "load_geo_object_head"]

@@ -1,0 +1,112 @@
+"""Object tokens from the frozen VGGT object head (mix3d_core.models.object_tokens) and their
+wiring into the policy (PolicyConfig.geo_objects)."""
+from __future__ import annotations
+
+import pytest
+import torch
+
+from mix3d_core.models.object_tokens import GeoObjectTokens, fourier, heatmap_summary, load_geo_object_head
+from mix3d_core.models.vggt import VGGT, save_vggt
+from mix3d_core.models.vggt.object_head import ObjectHead, save_object_head
+from mix3d_core.models.vggt.vggt import VGGTConfig
+from mix3d_core.policy import PolicyConfig, VLAPolicy
+
+
+def test_heatmap_summary_puts_a_peaked_heatmap_at_its_patch_centre():
+    g, o = 4, 2
+    centre = torch.full((1, 1, g * g, o), -30.0)
+    centre[0, 0, 1 * g + 3, 0] = 30.0  # object 0: row 1, column 3
+    centre[0, 0, 2 * g + 0, 1] = 30.0  # object 1: row 2, column 0
+    mask = torch.full((1, 1, g * g, o), -30.0)
+    mask[0, 0, :2, 1] = 30.0  # object 1 covers 2 of the 16 patches
+    s = heatmap_summary(centre, mask, g)  # [1, 1, O, 5]
+    assert torch.allclose(s[0, 0, 0, :2], torch.tensor([3.5 / g, 1.5 / g]), atol=1e-5)
+    assert torch.allclose(s[0, 0, 1, :2], torch.tensor([0.5 / g, 2.5 / g]), atol=1e-5)
+    assert float(s[..., 2].max()) < 1e-4 and float(s[..., 3].min()) > 0.999  # no spread, peak 1
+    assert float(s[0, 0, 1, 4]) == pytest.approx(torch.log(torch.tensor(2 / 16 + 1e-4)).item(), abs=1e-4)
+    assert float(s[0, 0, 0, 4]) < -9  # object 0 covers nothing
+
+
+def test_a_flat_heatmap_sits_mid_view_with_the_grid_spread():
+    g = 8
+    s = heatmap_summary(torch.zeros(1, 1, g * g, 1), torch.zeros(1, 1, g * g, 1), g)
+    assert torch.allclose(s[0, 0, 0, :2], torch.tensor([0.5, 0.5]), atol=1e-6)
+    # RMS distance of a uniform grid from its centre: sqrt(2 * (g^2 - 1) / 12) / g
+    assert float(s[0, 0, 0, 2]) == pytest.approx(((2 * (g * g - 1) / 12) ** 0.5) / g, rel=1e-5)
+
+
+def test_fourier_features_are_periodic_in_the_finest_band_only():
+    uv = torch.tensor([[0.25, 0.5]])
+    f = fourier(uv, bands=3)
+    assert f.shape == (1, 12)
+    assert torch.allclose(f[0, :6].pow(2) + f[0, 6:].pow(2), torch.ones(6), atol=1e-6)  # sin^2 + cos^2
+
+
+def _tokens(g: int = 4, views: int = 2, dim: int = 16, o: int = 3) -> GeoObjectTokens:
+    torch.manual_seed(0)
+    return GeoObjectTokens(views, g, dim, o, ObjectHead(dim, o))
+
+
+def test_object_tokens_follow_the_head_and_leave_it_frozen():
+    mod = _tokens()
+    geo = torch.randn(2, 2 * 16, 16)
+    out = mod(geo)
+    assert out.shape == (2, 2 * 3, 16)
+    assert not any(p.requires_grad for p in mod.head.parameters())
+    out.sum().backward()
+    assert mod.encode[0].weight.grad is not None and mod.object_embed.grad is not None
+    # the head decides the token: another head's heatmaps give other tokens for the same input
+    other = GeoObjectTokens(2, 4, 16, 3, ObjectHead(16, 3))
+    other.encode.load_state_dict(mod.encode.state_dict())
+    other.object_embed.data.copy_(mod.object_embed.data)
+    assert not torch.allclose(other(geo), mod(geo).detach())
+    mod.train()
+    assert not mod.head.training and mod.encode.training
+
+
+def test_object_tokens_refuse_a_wrong_token_grid_or_head():
+    with pytest.raises(ValueError, match="geometry tokens must be"):
+        _tokens()(torch.randn(1, 30, 16))
+    with pytest.raises(ValueError, match="objects"):
+        GeoObjectTokens(2, 4, 16, 5, ObjectHead(16, 3))
+
+
+def _vggt_dir(tmp_path, with_head: bool, objects: int = 8):
+    cfg = VGGTConfig.tiny()
+    d = tmp_path / "vggt"
+    save_vggt(VGGT(cfg), d)
+    if with_head:
+        save_object_head(ObjectHead(cfg.feature_dim, objects), d, [f"obj{i}" for i in range(objects)],
+                         cfg.patch_size, 1.0)
+    return d
+
+
+def test_the_policy_appends_one_token_per_view_and_object_and_saves_the_head(tmp_path):
+    d = _vggt_dir(tmp_path, with_head=True)
+    torch.manual_seed(0)
+    pol = VLAPolicy(PolicyConfig.tiny(vggt_path=str(d), image_size=112, expert_kw={"horizon": 4}))
+    head = load_geo_object_head(str(d), 8)
+    for k, v in head.state_dict().items():
+        assert torch.equal(pol.geo_objects.head.state_dict()[k], v)
+    assert all(id(p) not in {id(q) for q in pol.trainable_parameters()} for p in pol.geo_objects.head.parameters())
+    obs = {"images": torch.rand(1, 2, 3, 112, 112), "instruction": ["put the carrot on the plate"],
+           "state": torch.zeros(1, 8)}
+    geo = pol.geometry(obs["images"])  # [1, 2*64, C]
+    cond = pol.encode(obs, geo=geo)
+    off = PolicyConfig.tiny(vggt_path=str(d), image_size=112, geo_objects=0, expert_kw={"horizon": 4})
+    pol_off = VLAPolicy(off)
+    assert pol_off.geo_objects is None
+    assert cond.tokens[-1].shape[1] - pol_off.encode(obs, geo=geo).tokens[-1].shape[1] == 2 * 8
+    pol.save_pretrained(tmp_path / "ckpt")
+    again = VLAPolicy.from_pretrained(str(tmp_path / "ckpt"))
+    assert torch.allclose(again.geo_objects(geo), pol.geo_objects(geo))
+
+
+def test_a_vggt_without_an_object_head_is_a_clear_error(tmp_path):
+    d = _vggt_dir(tmp_path, with_head=False)
+    with pytest.raises(FileNotFoundError, match="geo_objects=0"):
+        VLAPolicy(PolicyConfig.tiny(vggt_path=str(d), image_size=112))
+
+
+def test_the_none_baseline_gets_no_object_tokens():
+    assert VLAPolicy(PolicyConfig.tiny(fusion="none", image_size=112)).geo_objects is None
