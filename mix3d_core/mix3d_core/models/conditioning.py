@@ -43,6 +43,16 @@ class Conditioning:
         if self.extra_mask is not None and self.extra is None:
             raise ValueError("Conditioning.extra_mask given without extra")
 
+    def with_extra(self, tokens: Tensor) -> "Conditioning":
+        """This conditioning with `tokens` [B, N, D] (all real) appended to its extra context."""
+        if self.extra is None:
+            return Conditioning(self.tokens, self.mask, tokens, None)
+        mask = None
+        if self.extra_mask is not None:
+            ones = torch.ones(tokens.shape[:2], dtype=torch.bool, device=tokens.device)
+            mask = torch.cat([self.extra_mask, ones], dim=1)
+        return Conditioning(self.tokens, self.mask, torch.cat([self.extra, tokens.to(self.extra.dtype)], dim=1), mask)
+
     @property
     def batch_size(self) -> int:
         return self.tokens[0].shape[0]

@@ -1,4 +1,4 @@
-"""Object tokens: where the frozen VGGT object head sees each object, as extra geometry tokens.
+"""Object tokens: where the frozen VGGT object head sees each object, as conditioning tokens.
 
 Why: geometry pretraining teaches the tiny VGGT's last-layer tokens where every task object is
 (its `ObjectHead`, a LayerNorm + Linear per token, reads an object's centre out of a view to
@@ -7,14 +7,20 @@ weighted averages per block, and an attention-pooling probe of that kind gets on
 out of the same tokens on 1,500 training scenes (docs/training.md): the centre is in the tokens,
 but as an expectation over the patch grid that attention pooling does not compute. So the policy
 computes it: the frozen head's centre heatmap per view and object, its soft-argmax, spread and the
-object's visible area, encoded as one token per (view, object) and appended to the geometry tokens
-on their way into fusion. The head stays frozen (it belongs to the frozen VGGT); the encoding MLP
+object's visible area, encoded as one token per (view, object). The head stays frozen (it belongs to the frozen VGGT); the encoding MLP
 and the object / view embeddings are trained with the fusion.
 
 The paper is silent here: VGGT-1B's tokens feed fusion as they are. This is a readout of the
 frozen encoder, not new information (the head sees only the tokens), and `PolicyConfig.geo_objects
 = 0` turns it off (the ablation). It is computed from the raw tokens, so feature caches and the
 geometry stage of the split graph hold raw VGGT tokens as before.
+
+Where they go (`PolicyConfig.geo_objects_context`): `extra` (tiny preset) gives them a context of
+their own, the DiT blocks' second cross-attention (as AE-Fusion's geometry context). Appended to
+the 512 VGGT patch tokens and the MLLM tokens (`fused`), 16 tokens hold 2.5% of an untrained
+cross-attention's weight, and the expert has to learn to single them out before their content can
+help; a policy trained that way had still not come within 3 cm of an object on its own training
+scenes after 4,500 steps (docs/training.md).
 """
 from __future__ import annotations
 
@@ -56,15 +62,17 @@ def fourier(uv: Tensor, bands: int = FOURIER_BANDS) -> Tensor:
 
 
 class GeoObjectTokens(nn.Module):
-    """Raw VGGT tokens [B, V*P, C] -> object tokens [B, V*O, C] (view-major: view 0's O objects
-    first). `head` is the VGGT checkpoint's frozen object head (random when None: the policy is
-    about to load a checkpoint, or was built without geometry pretraining)."""
+    """Raw VGGT tokens [B, V*P, C] -> object tokens [B, V*O, out_dim] (default C; view-major: view
+    0's O objects first). `head` is the VGGT checkpoint's frozen object head (random when None:
+    the policy is about to load a checkpoint, or was built without geometry pretraining)."""
 
-    def __init__(self, num_views: int, grid: int, dim: int, num_objects: int, head: ObjectHead | None = None) -> None:
+    def __init__(self, num_views: int, grid: int, dim: int, num_objects: int, head: ObjectHead | None = None,
+                 out_dim: int | None = None) -> None:
         super().__init__()
         if num_objects <= 0:
             raise ValueError(f"GeoObjectTokens needs num_objects > 0, got {num_objects}")
         self.num_views, self.grid, self.dim, self.num_objects = num_views, grid, dim, num_objects
+        self.out_dim = out = dim if out_dim is None else out_dim
         self.head = head if head is not None else ObjectHead(dim, num_objects)
         if self.head.num_objects != num_objects or self.head.norm.normalized_shape[0] != dim:
             raise ValueError(f"the object head reads [{self.head.norm.normalized_shape[0]}]-wide tokens for "
@@ -72,9 +80,9 @@ class GeoObjectTokens(nn.Module):
                              f"(PolicyConfig.geo_objects)")
         self.head.requires_grad_(False)
         n_in = 4 * FOURIER_BANDS + 3
-        self.encode = nn.Sequential(nn.Linear(n_in, dim), nn.GELU(), nn.Linear(dim, dim))
-        self.object_embed = nn.Parameter(torch.randn(num_objects, dim) * 0.02)  # [O, C]
-        self.view_embed = nn.Parameter(torch.zeros(num_views, dim))  # [V, C]
+        self.encode = nn.Sequential(nn.Linear(n_in, out), nn.GELU(), nn.Linear(out, out))
+        self.object_embed = nn.Parameter(torch.randn(num_objects, out) * 0.02)  # [O, out]
+        self.view_embed = nn.Parameter(torch.zeros(num_views, out))  # [V, out]
 
     def train(self, mode: bool = True) -> "GeoObjectTokens":
         super().train(mode)
@@ -91,8 +99,8 @@ class GeoObjectTokens(nn.Module):
             mask_logits, centre_logits = self.head(geo.float().reshape(b, self.num_views, p, c))  # [B, V, P, O] each
             s = heatmap_summary(centre_logits, mask_logits, self.grid)  # [B, V, O, 5]
         feats = torch.cat([fourier(s[..., :2]), s[..., 2:]], -1)  # [B, V, O, 4F + 3]
-        tok = self.encode(feats) + self.object_embed + self.view_embed[:, None]  # [B, V, O, C]
-        return tok.reshape(b, self.num_views * self.num_objects, c).to(geo.dtype)  # [B, V*O, C]
+        tok = self.encode(feats) + self.object_embed + self.view_embed[:, None]  # [B, V, O, out]
+        return tok.reshape(b, self.num_views * self.num_objects, self.out_dim).to(geo.dtype)  # [B, V*O, out]
 
 
 def load_geo_object_head(vggt_path: str | None, num_objects: int) -> ObjectHead | None:

@@ -31,6 +31,7 @@ from mix3d_core.models.vggt.vggt import VGGTConfig
 from mix3d_core.processor.normalization import MODES
 
 STYLES = ("groot", "pi")
+OBJECT_CONTEXTS = ("fused", "extra")
 
 
 @dataclass(frozen=True)
@@ -54,6 +55,10 @@ class PolicyConfig(DictConfig):
         by `mix3d pretrain-geometry`) whose per-view centre estimates join the geometry tokens as
         one token per (view, object) (`mix3d_core.models.object_tokens`; 0 = off, the default for
         checkpoints saved before it existed; the tiny preset: the sim's 8 objects).
+    geo_objects_context: where the object tokens go (`models/object_tokens.py`): `fused`, appended
+        to the VGGT tokens before the fusion scheme (the default, for configs saved before the
+        field existed), or `extra`, a context of their own that every DiT block attends with its
+        second cross-attention (`expert.extra_cross_attn`; the tiny preset).
     """
 
     expert: ActionExpertConfig = field(default_factory=ActionExpertConfig.tiny)
@@ -75,6 +80,7 @@ class PolicyConfig(DictConfig):
     norm_mode: str = "mean_std"
     geo_position: str = "none"
     geo_objects: int = 0
+    geo_objects_context: str = "fused"
     preset: str = "custom"
 
     def __post_init__(self) -> None:
@@ -96,6 +102,12 @@ class PolicyConfig(DictConfig):
             raise ValueError(f"PolicyConfig.norm_mode must be one of {MODES}, got '{self.norm_mode}'")
         if self.geo_objects < 0:
             raise ValueError(f"PolicyConfig.geo_objects must be >= 0 (0 = no object tokens), got {self.geo_objects}")
+        if self.geo_objects_context not in OBJECT_CONTEXTS:
+            raise ValueError(f"PolicyConfig.geo_objects_context must be one of {OBJECT_CONTEXTS}, "
+                             f"got '{self.geo_objects_context}'")
+        if self.object_tokens_used() and self.geo_objects_context == "extra" and not self.expert.extra_cross_attn:
+            raise ValueError("PolicyConfig.geo_objects_context='extra' needs expert.extra_cross_attn=True "
+                             "(the DiT's second cross-attention reads the object tokens)")
         if self.sparse_k < 0:
             raise ValueError(f"PolicyConfig.sparse_k must be >= 0, got {self.sparse_k}")
         if not self.camera_names or len(set(self.camera_names)) != len(self.camera_names):
@@ -112,6 +124,12 @@ class PolicyConfig(DictConfig):
         # frozen dataclass: normalise list inputs to tuples once (hashable, comparable)
         object.__setattr__(self, "camera_names", tuple(self.camera_names))
         object.__setattr__(self, "action_names", tuple(self.action_names))
+
+    def object_tokens_used(self) -> bool:
+        """Whether the policy builds object tokens: on, and the scheme reads VGGT tokens at inference."""
+        from mix3d_core.fusion import fusion_scheme
+
+        return bool(self.geo_objects) and fusion_scheme(self.fusion).needs_vggt_at_inference
 
     @property
     def num_views(self) -> int:
@@ -159,7 +177,8 @@ class PresetSpec:
 
 PRESET_SPECS = {
     "tiny": PresetSpec(ActionExpertConfig.tiny, VGGTConfig.tiny, MLLMConfig.tiny, {"groot": 4, "pi": 2},
-                       {"image_size": 224, "geo_position": "sincos", "geo_objects": 8}),
+                       {"image_size": 224, "geo_position": "sincos", "geo_objects": 8,
+                        "geo_objects_context": "extra"}),
     "full": PresetSpec(ActionExpertConfig.full, VGGTConfig.full, MLLMConfig.full, {"groot": 16, "pi": 16},
                        {"image_size": 518}),
 }
@@ -178,6 +197,17 @@ def fusion_expert_needs(fusion: str) -> dict[str, Any]:
     return {"extra_cross_attn": True} if scheme.uses_extra_context else {}
 
 
+def object_expert_needs(fusion: str, geo_objects: int, context: str) -> dict[str, Any]:
+    """Expert fields the object tokens need: their own context needs the second cross-attention."""
+    from mix3d_core.fusion import fusion_scheme
+
+    try:
+        reads_geo = fusion_scheme(fusion).needs_vggt_at_inference
+    except KeyError:
+        return {}
+    return {"extra_cross_attn": True} if geo_objects and context == "extra" and reads_geo else {}
+
+
 def preset(name: str, *, expert_kw: Mapping[str, Any] | None = None, vggt_kw: Mapping[str, Any] | None = None,
            mllm_kw: Mapping[str, Any] | None = None, **kw: Any) -> PolicyConfig:
     """The `name` preset with top-level field overrides `kw` and per-section overrides
@@ -187,8 +217,12 @@ def preset(name: str, *, expert_kw: Mapping[str, Any] | None = None, vggt_kw: Ma
         raise KeyError(f"unknown policy preset '{name}'; choose from {sorted(PRESET_SPECS)}")
     spec = PRESET_SPECS[name]
     style = kw.get("style", "groot")
+    fields = {**spec.fields, **kw}
     expert = {"num_layers": spec.expert_layers.get(style, spec.expert_layers["groot"]),
-              **fusion_expert_needs(kw.get("fusion", "gated")), **(expert_kw or {})}
+              **fusion_expert_needs(fields.get("fusion", "gated")),
+              **object_expert_needs(fields.get("fusion", "gated"), fields.get("geo_objects", 0),
+                                    fields.get("geo_objects_context", "fused")),
+              **(expert_kw or {})}
     sections = {"expert": from_dict(ActionExpertConfig, expert, base=spec.expert(), prefix="expert."),
                 "vggt": from_dict(VGGTConfig, vggt_kw or {}, base=spec.vggt(), prefix="vggt."),
                 "mllm": from_dict(MLLMConfig, mllm_kw or {}, base=spec.mllm(), prefix="mllm.")}

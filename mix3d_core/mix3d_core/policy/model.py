@@ -75,7 +75,8 @@ class VLAPolicy(nn.Module):
         self.geo_position = None
         self.geo_objects = None
         if "fusion" in self.parts:
-            n_geo = config.num_views * (grid ** 2 + config.geo_objects)
+            fused_objects = config.geo_objects if config.geo_objects_context == "fused" else 0
+            n_geo = config.num_views * (grid ** 2 + fused_objects)
             self.fusion = build_fusion(config.fusion, config.fusion_config(d_model, vcfg.feature_dim, n_geo))
             # fixed row / column code + learned view embedding on the VGGT tokens (tiny preset; the
             # why is in models/token_positions.py); applied in _condition, after any cached or
@@ -84,9 +85,12 @@ class VLAPolicy(nn.Module):
                 self.geo_position = GeoPositionCode(config.num_views, grid, vcfg.feature_dim)
             # the frozen object head's per-view centre estimates as extra tokens (why: the module
             # doc of models/object_tokens.py); only schemes that read VGGT tokens get them
-            if config.geo_objects and scheme.needs_vggt_at_inference:
+            if config.object_tokens_used():
                 head = load_geo_object_head(config.vggt_path, config.geo_objects) if load_backbone_weights else None
-                self.geo_objects = GeoObjectTokens(config.num_views, grid, vcfg.feature_dim, config.geo_objects, head)
+                # fused: VGGT-token width, into the scheme; extra: the expert's context width
+                width = vcfg.feature_dim if config.geo_objects_context == "fused" else d_model
+                self.geo_objects = GeoObjectTokens(config.num_views, grid, vcfg.feature_dim, config.geo_objects,
+                                                   head, out_dim=width)
         self.expert = ActionExpert(config.expert) if "expert" in self.parts else None
         self.action_norm = Normalizer(config.expert.action_dim, config.norm_mode)
         self.state_norm = Normalizer(config.expert.state_dim, config.norm_mode)
@@ -179,12 +183,16 @@ class VLAPolicy(nn.Module):
         objects = self.geo_objects(geo) if geo is not None and self.geo_objects is not None else None  # [B, V*O, 2C]
         if geo is not None and self.geo_position is not None:
             geo = self.geo_position(geo)  # [B, V*P, 2C]
-        if objects is not None:
+        extra_objects = objects is not None and self.config.geo_objects_context == "extra"
+        if objects is not None and not extra_objects:
             geo = torch.cat([geo, objects], dim=1)  # [B, V*(P+O), 2C]
         self.fusion.begin(geo)
         out = mllm_out if mllm_out is not None else self.mllm.encode(
             obs["images"], list(obs["instruction"]), num_layers=self.config.cond_layers)
-        return self.fusion.fuse(out, geo)
+        cond = self.fusion.fuse(out, geo)
+        if extra_objects:
+            cond = cond.with_extra(objects)  # [B, V*O, D] beside any extra context of the scheme
+        return cond
 
     def _cached_mllm(self, batch: dict[str, Any]) -> MLLMOutput | None:
         """The frozen MLLM's output rebuilt from a feature-cache batch (None if not cached)."""

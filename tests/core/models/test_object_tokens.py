@@ -81,25 +81,65 @@ def _vggt_dir(tmp_path, with_head: bool, objects: int = 8):
     return d
 
 
-def test_the_policy_appends_one_token_per_view_and_object_and_saves_the_head(tmp_path):
+def _obs():
+    return {"images": torch.rand(1, 2, 3, 112, 112), "instruction": ["put the carrot on the plate"],
+            "state": torch.zeros(1, 8)}
+
+
+def test_the_policy_gives_the_expert_one_token_per_view_and_object_and_saves_the_head(tmp_path):
+    """Tiny preset (context `extra`): the 16 object tokens are the DiT's second context; the
+    main context is what it is without them."""
     d = _vggt_dir(tmp_path, with_head=True)
     torch.manual_seed(0)
     pol = VLAPolicy(PolicyConfig.tiny(vggt_path=str(d), image_size=112, expert_kw={"horizon": 4}))
+    assert pol.config.geo_objects_context == "extra" and pol.config.expert.extra_cross_attn
     head = load_geo_object_head(str(d), 8)
     for k, v in head.state_dict().items():
         assert torch.equal(pol.geo_objects.head.state_dict()[k], v)
     assert all(id(p) not in {id(q) for q in pol.trainable_parameters()} for p in pol.geo_objects.head.parameters())
-    obs = {"images": torch.rand(1, 2, 3, 112, 112), "instruction": ["put the carrot on the plate"],
-           "state": torch.zeros(1, 8)}
+    obs = _obs()
     geo = pol.geometry(obs["images"])  # [1, 2*64, C]
     cond = pol.encode(obs, geo=geo)
-    off = PolicyConfig.tiny(vggt_path=str(d), image_size=112, geo_objects=0, expert_kw={"horizon": 4})
-    pol_off = VLAPolicy(off)
-    assert pol_off.geo_objects is None
-    assert cond.tokens[-1].shape[1] - pol_off.encode(obs, geo=geo).tokens[-1].shape[1] == 2 * 8
+    assert cond.extra.shape == (1, 2 * 8, pol.config.expert.cond_dim)
+    assert torch.allclose(cond.extra, pol.geo_objects(geo))
+    off = VLAPolicy(PolicyConfig.tiny(vggt_path=str(d), image_size=112, geo_objects=0, expert_kw={"horizon": 4}))
+    assert off.geo_objects is None and not off.config.expert.extra_cross_attn
+    assert cond.tokens[-1].shape == off.encode(obs, geo=geo).tokens[-1].shape
     pol.save_pretrained(tmp_path / "ckpt")
     again = VLAPolicy.from_pretrained(str(tmp_path / "ckpt"))
     assert torch.allclose(again.geo_objects(geo), pol.geo_objects(geo))
+    noise = torch.randn(1, 4, 7)
+    assert torch.allclose(again.sample_actions(obs, noise=noise), pol.sample_actions(obs, noise=noise), atol=1e-5)
+
+
+def test_fused_object_tokens_join_the_geometry_tokens(tmp_path):
+    d = _vggt_dir(tmp_path, with_head=True)
+    cfg = PolicyConfig.tiny(vggt_path=str(d), image_size=112, geo_objects_context="fused", expert_kw={"horizon": 4})
+    assert not cfg.expert.extra_cross_attn
+    pol = VLAPolicy(cfg)
+    off = VLAPolicy(cfg.replace(geo_objects=0))
+    obs = _obs()
+    geo = pol.geometry(obs["images"])
+    cond = pol.encode(obs, geo=geo)
+    assert cond.extra is None
+    assert cond.tokens[-1].shape[1] - off.encode(obs, geo=geo).tokens[-1].shape[1] == 2 * 8
+
+
+def test_extra_object_tokens_need_the_second_cross_attention():
+    with pytest.raises(ValueError, match="extra_cross_attn"):
+        PolicyConfig.tiny(expert_kw={"extra_cross_attn": False})
+
+
+def test_with_extra_appends_to_a_schemes_own_extra_context():
+    from mix3d_core.models.conditioning import Conditioning
+
+    t, m = torch.zeros(2, 5, 4), torch.ones(2, 5, dtype=torch.bool)
+    objects = torch.ones(2, 3, 4)
+    alone = Conditioning([t], [m]).with_extra(objects)
+    assert alone.extra is objects and alone.extra_mask is None
+    own = Conditioning([t], [m], torch.zeros(2, 6, 4), torch.tensor([[True] * 5 + [False]] * 2)).with_extra(objects)
+    assert own.extra.shape == (2, 9, 4) and torch.equal(own.extra[:, 6:], objects)
+    assert own.extra_mask.tolist() == [[True] * 5 + [False] + [True] * 3] * 2
 
 
 def test_a_vggt_without_an_object_head_is_a_clear_error(tmp_path):

@@ -14,7 +14,7 @@ from mix3d_core.policy.parts import PARTS, MLLMDims, part_of, stage_parts
 
 from tiny_policy_kit import H, make_batch, make_policy, obs_of
 
-MODULES = {"vggt": ("vggt",), "mllm": ("mllm",), "fusion": ("fusion", "geo_position"), "expert": ("expert",)}
+MODULES = {"vggt": ("vggt",), "mllm": ("mllm",), "fusion": ("fusion", "geo_position", "geo_objects"), "expert": ("expert",)}
 
 
 def _saved(tmp_path, fusion: str, **kw):
@@ -30,7 +30,8 @@ def _same(a, b) -> bool:
     return (a is None and b is None) or (a is not None and b is not None and torch.equal(a, b))
 
 
-# gated: the default (VGGT tokens + position code into cross-attention); ae_fusion: a second
+# gated: the default (VGGT tokens + position code into cross-attention, object tokens as the
+# expert's second context); ae_fusion: a second
 # context for the expert; tokens3d: hooks inside the MLLM and no VGGT at inference; pi style:
 # one conditioning entry per MLLM layer
 @pytest.mark.slow
@@ -51,7 +52,8 @@ def test_each_stage_computes_what_the_whole_policy_computes(tmp_path, fusion, kw
     assert len(cond.tokens) == len(want.tokens) == full.config.cond_layers
     for got, exp in zip(cond.tokens + cond.mask, want.tokens + want.mask):
         assert torch.equal(got, exp)
-    assert (cond.extra is None) == (fusion != "ae_fusion")
+    # a second context: AE-Fusion's geometry, and the object tokens where the scheme reads VGGT
+    assert (cond.extra is None) == (fusion != "ae_fusion" and not full.config.object_tokens_used())
     assert _same(cond.extra, want.extra) and _same(cond.extra_mask, want.extra_mask)
     actions = act_stage.denoise(cond, obs["state"], noise)
     assert torch.equal(actions, full.denoise(want, obs["state"], noise))
