@@ -73,6 +73,11 @@ def test_checkpoint_loads_and_reproduces_actions(bags, tmp_path):
     torch.manual_seed(1)
     vggt = VGGT(VGGTConfig.tiny())  # stands for a `mix3d pretrain-geometry` checkpoint
     save_vggt(vggt, tmp_path / "vggt")
+    from mix3d_core.models.vggt.object_head import ObjectHead, save_object_head
+
+    # pretrain-geometry saves its object head beside the VGGT; the tiny preset's object tokens read it
+    save_object_head(ObjectHead(vggt.config.feature_dim, 8), tmp_path / "vggt", [f"obj{i}" for i in range(8)],
+                     vggt.config.patch_size, 1.0)
     cfg = load_config("tiny", overrides={"data": str(bags), "out": str(tmp_path / "ck"), "max_steps": 3,
                                          "batch_size": 4, "num_workers": 0, "val_batches": 1,
                                          "vggt_checkpoint": str(tmp_path / "vggt")})
