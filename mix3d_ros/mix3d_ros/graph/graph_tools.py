@@ -188,6 +188,9 @@ def save_tiny_checkpoint(path: str, seed: int = 0, action_scale: float = 0.01, *
     from mix3d_core.policy import PolicyConfig, VLAPolicy
 
     torch.manual_seed(seed)
+    # no object tokens by default: a random VGGT has no trained object head to read, and these
+    # checkpoints test the graph's plumbing and rates (pass geo_objects=8 for the preset's own)
+    config_kw.setdefault("geo_objects", 0)
     return _fit_and_save(VLAPolicy(PolicyConfig.tiny(**config_kw)).eval(), path, action_scale)
 
 
