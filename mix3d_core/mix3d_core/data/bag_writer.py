@@ -149,8 +149,18 @@ class _Rosbag2Writer(Writer):
         self.storage = _McapStorage(self.path, self._cfg)
 
     def close(self) -> None:
+        # metadata.yaml must appear once, in its final (Jazzy) form: readers such as `mix3d collect
+        # --live` take its appearance as "the bag is closed" and may move the directory at once.
+        # rosbags writes its own version first, so it goes to a staging name and is rewritten.
+        final = self.metapath
+        self.metapath = final.with_name("metadata.rosbags.yaml")
         super().close()
-        self.metapath.write_text(_jazzy(self.metapath.read_text()))
+        text = _jazzy(self.metapath.read_text())
+        self.metapath.unlink()
+        self.metapath = final
+        tmp = final.with_suffix(".yaml.tmp")
+        tmp.write_text(text, "utf8")
+        tmp.replace(final)
 
 
 class EpisodeBagWriter:

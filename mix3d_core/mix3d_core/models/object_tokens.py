@@ -31,6 +31,7 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
+from mix3d_core.fusion.base import masked_mean
 from mix3d_core.models.vggt.object_head import ObjectHead, load_object_head
 
 logger = logging.getLogger(__name__)
@@ -67,7 +68,7 @@ class GeoObjectTokens(nn.Module):
     the policy is about to load a checkpoint, or was built without geometry pretraining)."""
 
     def __init__(self, num_views: int, grid: int, dim: int, num_objects: int, head: ObjectHead | None = None,
-                 out_dim: int | None = None) -> None:
+                 out_dim: int | None = None, sem_dim: int | None = None) -> None:
         super().__init__()
         if num_objects <= 0:
             raise ValueError(f"GeoObjectTokens needs num_objects > 0, got {num_objects}")
@@ -83,13 +84,31 @@ class GeoObjectTokens(nn.Module):
         self.encode = nn.Sequential(nn.Linear(n_in, out), nn.GELU(), nn.Linear(out, out))
         self.object_embed = nn.Parameter(torch.randn(num_objects, out) * 0.02)  # [O, out]
         self.view_embed = nn.Parameter(torch.zeros(num_views, out))  # [V, out]
+        # semantic roles (`sem_dim`: the MLLM width; PolicyConfig.geo_objects_semantic). Which of
+        # the 8 objects matter depends on the instruction, and without this the expert must learn
+        # that selection in two hops (read the task from the MLLM tokens in one cross-attention,
+        # then pick objects in another). Here the instruction's summary s meets each object's
+        # embedding in one small MLP that gives the object a role vector and a gate in (0, 1) on
+        # its content: the paper's semantic-conditioned gating (eqs. 1-5, g = sigmoid(W [s; f])),
+        # applied per object token rather than per VGGT patch. The paper is silent on object
+        # tokens; the gate starts open (bias 2: 0.88) and the role at zero, so an untrained
+        # policy sees the plain object tokens.
+        self.sem_proj = self.role = self.gate = None
+        if sem_dim is not None:
+            self.sem_proj = nn.Linear(sem_dim, out)
+            self.role = nn.Linear(out, out)
+            self.gate = nn.Linear(out, 1)
+            nn.init.zeros_(self.role.weight), nn.init.zeros_(self.role.bias)
+            nn.init.zeros_(self.gate.weight), nn.init.constant_(self.gate.bias, 2.0)
 
     def train(self, mode: bool = True) -> "GeoObjectTokens":
         super().train(mode)
         self.head.eval()  # frozen, like the VGGT it belongs to
         return self
 
-    def forward(self, geo: Tensor) -> Tensor:
+    def forward(self, geo: Tensor, semantics: Tensor | None = None) -> Tensor:
+        """geo [B, V*P, C] raw VGGT tokens; semantics [B, sem_dim] the instruction's summary
+        (required when built with `sem_dim`, ignored otherwise) -> [B, V*O, out_dim]."""
         b, n, c = geo.shape
         p = self.grid * self.grid
         if n != self.num_views * p or c != self.dim:
@@ -99,8 +118,24 @@ class GeoObjectTokens(nn.Module):
             mask_logits, centre_logits = self.head(geo.float().reshape(b, self.num_views, p, c))  # [B, V, P, O] each
             s = heatmap_summary(centre_logits, mask_logits, self.grid)  # [B, V, O, 5]
         feats = torch.cat([fourier(s[..., :2]), s[..., 2:]], -1)  # [B, V, O, 4F + 3]
-        tok = self.encode(feats) + self.object_embed + self.view_embed[:, None]  # [B, V, O, out]
+        content = self.encode(feats)  # [B, V, O, out]
+        tok = content + self.object_embed + self.view_embed[:, None]  # [B, V, O, out]
+        if self.sem_proj is not None:
+            if semantics is None:
+                raise ValueError("these object tokens are semantic (PolicyConfig.geo_objects_semantic): "
+                                 "forward needs the instruction summary [B, sem_dim]")
+            z = nn.functional.gelu(self.sem_proj(semantics.float())[:, None] + self.object_embed)  # [B, O, out]
+            g = torch.sigmoid(self.gate(z))[:, None]  # [B, 1, O, 1]
+            tok = g * content + self.object_embed + self.role(z)[:, None] + self.view_embed[:, None]  # [B, V, O, out]
         return tok.reshape(b, self.num_views * self.num_objects, self.out_dim).to(geo.dtype)  # [B, V*O, out]
+
+
+def instruction_summary(out) -> Tensor:
+    """The mean of an `MLLMOutput`'s last-layer states over its text tokens (real, not image, not
+    inserted by a hook) -> [B, D]: what the instruction asks for. The gated scheme's s averages
+    every token, most of them image tokens; object roles need the task, which is in the text."""
+    text = out.mask & ~out.visual_mask & ~out.inserted_mask  # [B, L]
+    return masked_mean(out.hidden, text)[:, 0]  # [B, D]
 
 
 def load_geo_object_head(vggt_path: str | None, num_objects: int) -> ObjectHead | None:
@@ -124,4 +159,5 @@ def load_geo_object_head(vggt_path: str | None, num_objects: int) -> ObjectHead 
     return head
 
 
-__all__ = ["FOURIER_BANDS", "GeoObjectTokens", "fourier", "heatmap_summary", "load_geo_object_head"]
+__all__ = ["FOURIER_BANDS", "GeoObjectTokens", "fourier", "heatmap_summary", "instruction_summary",
+           "load_geo_object_head"]

@@ -59,6 +59,10 @@ class PolicyConfig(DictConfig):
         to the VGGT tokens before the fusion scheme (the default, for configs saved before the
         field existed), or `extra`, a context of their own that every DiT block attends with its
         second cross-attention (`expert.extra_cross_attn`; the tiny preset).
+    geo_objects_semantic: give each object token a role and a gate from the instruction's summary
+        (`GeoObjectTokens`, sem_dim; the tiny preset). Needs geo_objects_context='extra' (the
+        tokens are then built after the MLLM has run); ignored while object tokens are off. The
+        default False keeps configs saved before the field loading unchanged.
     """
 
     expert: ActionExpertConfig = field(default_factory=ActionExpertConfig.tiny)
@@ -81,6 +85,7 @@ class PolicyConfig(DictConfig):
     geo_position: str = "none"
     geo_objects: int = 0
     geo_objects_context: str = "fused"
+    geo_objects_semantic: bool = False
     preset: str = "custom"
 
     def __post_init__(self) -> None:
@@ -108,6 +113,9 @@ class PolicyConfig(DictConfig):
         if self.object_tokens_used() and self.geo_objects_context == "extra" and not self.expert.extra_cross_attn:
             raise ValueError("PolicyConfig.geo_objects_context='extra' needs expert.extra_cross_attn=True "
                              "(the DiT's second cross-attention reads the object tokens)")
+        if self.object_tokens_used() and self.geo_objects_semantic and self.geo_objects_context != "extra":
+            raise ValueError("PolicyConfig.geo_objects_semantic needs geo_objects_context='extra': fused object "
+                             "tokens enter the VGGT tokens before the MLLM runs, so its summary is not there yet")
         if self.sparse_k < 0:
             raise ValueError(f"PolicyConfig.sparse_k must be >= 0, got {self.sparse_k}")
         if not self.camera_names or len(set(self.camera_names)) != len(self.camera_names):
@@ -127,9 +135,7 @@ class PolicyConfig(DictConfig):
 
     def object_tokens_used(self) -> bool:
         """Whether the policy builds object tokens: on, and the scheme reads VGGT tokens at inference."""
-        from mix3d_core.fusion import fusion_scheme
-
-        return bool(self.geo_objects) and fusion_scheme(self.fusion).needs_vggt_at_inference
+        return bool(self.geo_objects) and scheme_reads_vggt(self.fusion)
 
     @property
     def num_views(self) -> int:
@@ -178,7 +184,7 @@ class PresetSpec:
 PRESET_SPECS = {
     "tiny": PresetSpec(ActionExpertConfig.tiny, VGGTConfig.tiny, MLLMConfig.tiny, {"groot": 4, "pi": 2},
                        {"image_size": 224, "geo_position": "sincos", "geo_objects": 8,
-                        "geo_objects_context": "extra"}),
+                        "geo_objects_context": "extra", "geo_objects_semantic": True}),
     "full": PresetSpec(ActionExpertConfig.full, VGGTConfig.full, MLLMConfig.full, {"groot": 16, "pi": 16},
                        {"image_size": 518}),
 }
@@ -197,13 +203,19 @@ def fusion_expert_needs(fusion: str) -> dict[str, Any]:
     return {"extra_cross_attn": True} if scheme.uses_extra_context else {}
 
 
-def object_expert_needs(fusion: str, geo_objects: int, context: str) -> dict[str, Any]:
-    """Expert fields the object tokens need: their own context needs the second cross-attention."""
+def scheme_reads_vggt(fusion: str) -> bool:
+    """Whether the registered scheme `fusion` reads VGGT tokens at inference, so that object tokens
+    (built from them) exist for it. KeyError for an unknown name."""
     from mix3d_core.fusion import fusion_scheme
 
+    return bool(fusion_scheme(fusion).needs_vggt_at_inference)
+
+
+def object_expert_needs(fusion: str, geo_objects: int, context: str) -> dict[str, Any]:
+    """Expert fields the object tokens need: their own context needs the second cross-attention."""
     try:
-        reads_geo = fusion_scheme(fusion).needs_vggt_at_inference
-    except KeyError:
+        reads_geo = scheme_reads_vggt(fusion)
+    except KeyError:  # PolicyConfig reports the unknown name
         return {}
     return {"extra_cross_attn": True} if geo_objects and context == "extra" and reads_geo else {}
 
@@ -218,6 +230,8 @@ def preset(name: str, *, expert_kw: Mapping[str, Any] | None = None, vggt_kw: Ma
     spec = PRESET_SPECS[name]
     style = kw.get("style", "groot")
     fields = {**spec.fields, **kw}
+    if fields.get("geo_objects_context") != "extra" and "geo_objects_semantic" not in kw:
+        kw = {**kw, "geo_objects_semantic": False}  # the preset's semantic roles need their own context
     expert = {"num_layers": spec.expert_layers.get(style, spec.expert_layers["groot"]),
               **fusion_expert_needs(fields.get("fusion", "gated")),
               **object_expert_needs(fields.get("fusion", "gated"), fields.get("geo_objects", 0),

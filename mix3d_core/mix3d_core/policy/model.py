@@ -22,7 +22,7 @@ from torch import Tensor, nn
 from mix3d_core.fusion import Conditioning, FusionScheme, build_fusion, corrupt_geometry, fusion_scheme
 from mix3d_core.models.action_expert import ActionExpert
 from mix3d_core.models.mllm.encoder import MLLMOutput
-from mix3d_core.models.object_tokens import GeoObjectTokens, load_geo_object_head
+from mix3d_core.models.object_tokens import GeoObjectTokens, instruction_summary, load_geo_object_head
 from mix3d_core.models.token_positions import GeoPositionCode
 
 from . import checkpoint
@@ -89,8 +89,9 @@ class VLAPolicy(nn.Module):
                 head = load_geo_object_head(config.vggt_path, config.geo_objects) if load_backbone_weights else None
                 # fused: VGGT-token width, into the scheme; extra: the expert's context width
                 width = vcfg.feature_dim if config.geo_objects_context == "fused" else d_model
+                sem_dim = dims.hidden_size if config.geo_objects_semantic else None
                 self.geo_objects = GeoObjectTokens(config.num_views, grid, vcfg.feature_dim, config.geo_objects,
-                                                   head, out_dim=width)
+                                                   head, out_dim=width, sem_dim=sem_dim)
         self.expert = ActionExpert(config.expert) if "expert" in self.parts else None
         self.action_norm = Normalizer(config.expert.action_dim, config.norm_mode)
         self.state_norm = Normalizer(config.expert.state_dim, config.norm_mode)
@@ -180,18 +181,20 @@ class VLAPolicy(nn.Module):
 
     def _condition(self, obs: dict[str, Any], geo: Tensor | None,
                    mllm_out: MLLMOutput | None = None) -> Conditioning:
-        objects = self.geo_objects(geo) if geo is not None and self.geo_objects is not None else None  # [B, V*O, 2C]
+        has_objects = geo is not None and self.geo_objects is not None
+        extra_objects = has_objects and self.config.geo_objects_context == "extra"
+        raw = geo
         if geo is not None and self.geo_position is not None:
             geo = self.geo_position(geo)  # [B, V*P, 2C]
-        extra_objects = objects is not None and self.config.geo_objects_context == "extra"
-        if objects is not None and not extra_objects:
-            geo = torch.cat([geo, objects], dim=1)  # [B, V*(P+O), 2C]
+        if has_objects and not extra_objects:  # into the VGGT tokens, before hooked MLLMs read them
+            geo = torch.cat([geo, self.geo_objects(raw)], dim=1)  # [B, V*(P+O), 2C]
         self.fusion.begin(geo)
         out = mllm_out if mllm_out is not None else self.mllm.encode(
             obs["images"], list(obs["instruction"]), num_layers=self.config.cond_layers)
         cond = self.fusion.fuse(out, geo)
         if extra_objects:
-            cond = cond.with_extra(objects)  # [B, V*O, D] beside any extra context of the scheme
+            sem = instruction_summary(out) if self.config.geo_objects_semantic else None  # [B, D_m]
+            cond = cond.with_extra(self.geo_objects(raw, sem))  # [B, V*O, D] beside the scheme's extra context
         return cond
 
     def _cached_mllm(self, batch: dict[str, Any]) -> MLLMOutput | None:

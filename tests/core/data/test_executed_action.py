@@ -111,3 +111,22 @@ def test_other_camera_names_give_the_fix(tmp_path):
     ds = BagDataset(tmp_path, DatasetConfig(image_size=HW, chunk_len=1, cache_index=False))
     (bag, reason), = ds.skipped
     assert "['front', 'hand']" in reason and "--set policy.camera_names=[front,hand]" in reason
+
+
+def test_metadata_yaml_appears_once_in_final_form(tmp_path, monkeypatch):
+    """`collect --live` moves a bag the moment metadata.yaml exists: it must already say jazzy."""
+    import pathlib
+
+    seen: list[str] = []
+    replace = pathlib.Path.replace
+
+    def _watch(self, target):  # every file that lands under its final name, as it lands
+        out = replace(self, target)
+        if pathlib.Path(target).name == "metadata.yaml":
+            seen.append(pathlib.Path(target).read_text())
+        return out
+
+    monkeypatch.setattr(pathlib.Path, "replace", _watch)
+    bag = synthetic.write_episode(tmp_path, "ep", steps=2, hw=HW)
+    assert len(seen) == 1 and "ros_distro: jazzy" in seen[0]
+    assert sorted(p.name for p in bag.iterdir()) == ["ep_0.mcap", "metadata.yaml"]

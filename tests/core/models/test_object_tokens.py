@@ -5,7 +5,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from mix3d_core.models.object_tokens import GeoObjectTokens, fourier, heatmap_summary, load_geo_object_head
+from mix3d_core.models.object_tokens import (GeoObjectTokens, fourier, heatmap_summary, instruction_summary,
+                                             load_geo_object_head)
 from mix3d_core.models.vggt import VGGT, save_vggt
 from mix3d_core.models.vggt.object_head import ObjectHead, save_object_head
 from mix3d_core.models.vggt.vggt import VGGTConfig
@@ -101,13 +102,16 @@ def test_the_policy_gives_the_expert_one_token_per_view_and_object_and_saves_the
     geo = pol.geometry(obs["images"])  # [1, 2*64, C]
     cond = pol.encode(obs, geo=geo)
     assert cond.extra.shape == (1, 2 * 8, pol.config.expert.cond_dim)
-    assert torch.allclose(cond.extra, pol.geo_objects(geo))
+    out = pol.mllm.encode(obs["images"], obs["instruction"], num_layers=pol.config.cond_layers)
+    assert pol.config.geo_objects_semantic
+    assert torch.allclose(cond.extra, pol.geo_objects(geo, instruction_summary(out)))
     off = VLAPolicy(PolicyConfig.tiny(vggt_path=str(d), image_size=112, geo_objects=0, expert_kw={"horizon": 4}))
     assert off.geo_objects is None and not off.config.expert.extra_cross_attn
     assert cond.tokens[-1].shape == off.encode(obs, geo=geo).tokens[-1].shape
     pol.save_pretrained(tmp_path / "ckpt")
     again = VLAPolicy.from_pretrained(str(tmp_path / "ckpt"))
-    assert torch.allclose(again.geo_objects(geo), pol.geo_objects(geo))
+    sem = torch.randn(1, pol.mllm.hidden_size)
+    assert torch.allclose(again.geo_objects(geo, sem), pol.geo_objects(geo, sem))
     noise = torch.randn(1, 4, 7)
     assert torch.allclose(again.sample_actions(obs, noise=noise), pol.sample_actions(obs, noise=noise), atol=1e-5)
 
@@ -150,3 +154,67 @@ def test_a_vggt_without_an_object_head_is_a_clear_error(tmp_path):
 
 def test_the_none_baseline_gets_no_object_tokens():
     assert VLAPolicy(PolicyConfig.tiny(fusion="none", image_size=112)).geo_objects is None
+
+
+def test_semantic_object_tokens_start_as_gated_plain_tokens_and_need_the_summary():
+    torch.manual_seed(0)
+    plain = GeoObjectTokens(2, 4, 16, 3, ObjectHead(16, 3))
+    sem = GeoObjectTokens(2, 4, 16, 3, plain.head, sem_dim=5)
+    sem.load_state_dict(plain.state_dict(), strict=False)
+    geo = torch.randn(2, 2 * 16, 16)
+    content = plain(geo) - (plain.object_embed + plain.view_embed[:, None]).reshape(1, 6, 16)
+    # zero role, gate sigmoid(2): an untrained semantic policy sees the plain tokens, content scaled
+    expect = torch.sigmoid(torch.tensor(2.0)) * content + (plain.object_embed + plain.view_embed[:, None]).reshape(1, 6, 16)
+    assert torch.allclose(sem(geo, torch.randn(2, 5)), expect, atol=1e-6)
+    with pytest.raises(ValueError, match="instruction summary"):
+        sem(geo)
+
+
+def test_instruction_summary_averages_the_text_tokens_only():
+    from types import SimpleNamespace
+
+    h = torch.arange(12.0).reshape(1, 6, 2)  # [B, L, D]
+    out = SimpleNamespace(hidden=h, mask=torch.tensor([[True] * 5 + [False]]),
+                          visual_mask=torch.tensor([[False, True, True, False, False, False]]),
+                          inserted_mask=torch.tensor([[False, False, False, False, True, False]]))
+    assert torch.allclose(instruction_summary(out), h[0, [0, 3]].mean(0, keepdim=True))
+
+
+@pytest.mark.parametrize("semantic", [True, False])
+def test_only_semantic_object_tokens_let_a_pooled_readout_pick_the_instructed_object(semantic):
+    """The instruction (one-hot of the object asked for) decides which object's u a readout of the
+    mean object token must give. Semantic gates can silence the other objects; plain tokens carry
+    no instruction, so the pooled readout can only guess."""
+    torch.manual_seed(0)
+    o, dim = 4, 16
+    head = ObjectHead(dim, o)
+    with torch.no_grad():
+        head.proj.weight.mul_(20.0)  # peaked heatmaps: objects sit at distinct, varied places
+    mod = GeoObjectTokens(1, 4, dim, o, head, out_dim=32, sem_dim=o if semantic else None)
+    read = torch.nn.Linear(32, 1)
+    opt = torch.optim.Adam([*mod.parameters(), *read.parameters()], lr=1e-2)
+
+    def batch(n: int, gen: torch.Generator):
+        geo = torch.randn(n, 16, dim, generator=gen)
+        with torch.no_grad():
+            _, centre = mod.head(geo.reshape(n, 1, 16, dim))
+            u = heatmap_summary(centre, centre, 4)[:, 0, :, 0]  # [n, O]
+        k = torch.randint(0, o, (n,), generator=gen)
+        return geo, torch.nn.functional.one_hot(k, o).float(), u[torch.arange(n), k]
+
+    def error(geo, onehot, u):
+        pred = read(mod(geo, onehot if semantic else None).mean(1))[:, 0]
+        return (pred - u).pow(2).mean()
+
+    gen = torch.Generator().manual_seed(1)
+    for _ in range(800):  # the semantic run plateaus near the guess for ~400 steps, then selects
+        loss = error(*batch(64, gen))
+        opt.zero_grad(), loss.backward(), opt.step()
+    geo, onehot, u = batch(512, torch.Generator().manual_seed(2))
+    with torch.no_grad():
+        rmse = float(error(geo, onehot, u).sqrt())
+    guess = float((u - u.mean()).pow(2).mean().sqrt())
+    if semantic:
+        assert rmse < 0.2 * guess, (rmse, guess)
+    else:
+        assert rmse > 0.8 * guess, (rmse, guess)
