@@ -127,7 +127,8 @@ def train(data: dict[str, Tensor], steps: int, batch: int, lr: float, noise_m: f
     for _ in tqdm(range(steps), desc="train privileged expert", unit="step", mininterval=5):
         i = torch.randint(len(S), (batch,), generator=gen)
         f = F[i].clone()
-        f[:, XY] += noise_m * torch.randn((batch, len(XY)), generator=gen)
+        if noise_m:
+            f[:, XY] += noise_m * torch.randn((batch, len(XY)), generator=gen)
         loss = model.loss(S[i], A[i], M[i], f)
         opt.zero_grad()
         loss.backward()

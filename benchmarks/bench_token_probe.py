@@ -8,6 +8,9 @@ put it, next to the error of always guessing the training mean (the baseline of 
 - `--vggt DIR`: raw VGGT patch tokens (last aggregator layer), with and without a fixed 2D
   position code per token (`token_positions.patch_position_code`): is the location in the token
   content, or only in its slot?
+- `--object-head DIR`: a VGGT checkpoint's frozen object head, what the policy's
+  object tokens read (`models/object_tokens.py`), scored by a closed-form readout: per (role,
+  object) a quadratic least-squares map from the primary view's soft-argmax to table x/y.
 - `--mllm DIR`: the MLLM's last-layer hidden states (all prompt tokens, padding masked).
 - `--policy CKPT ...`: each trained policy's fused conditioning (what its action expert
   cross-attends: the last conditioning entry, plus AE-Fusion's extra context when there is one).
@@ -132,6 +135,53 @@ def policy_source(ckpt: str, cameras: tuple[str, ...], instructions: list[str]):
     return encode, info
 
 
+def object_names(vggt_path: str) -> list[str]:
+    from mix3d_core.models.vggt.object_head import load_object_head
+
+    return list(load_object_head(Path(vggt_path))[1]["object_names"])
+
+
+def object_uv(vggt_path: str, data: dict, cam_index: list[int], size: int, batch: int) -> np.ndarray:
+    """The VGGT checkpoint's frozen object head on `data`'s scenes: each object's soft-argmax (u, v)
+    in the first camera [N, O, 2] (what the policy's object tokens read)."""
+    from mix3d_core.models.object_tokens import heatmap_summary
+    from mix3d_core.models.vggt import load_vggt
+    from mix3d_core.models.vggt.object_head import load_object_head
+    from mix3d_core.policy.backbones import GeometryEncoder
+
+    model = load_vggt(vggt_path, with_heads=False)
+    enc = GeometryEncoder(model.config, model.aggregator).eval()
+    head, _ = load_object_head(Path(vggt_path))
+    grid = enc._side(size) // model.config.patch_size
+    out, n = [], len(data["labels"])
+    with torch.no_grad():
+        for i in range(0, n, batch):
+            t = enc(views(data, np.arange(i, min(i + batch, n)), cam_index, size))  # [b, V*P, 2C]
+            mask, centre = head(t.reshape(t.shape[0], len(cam_index), grid * grid, -1))  # [b, V, P, O]
+            out.append(heatmap_summary(centre, mask, grid)[:, 0, :, :2].numpy())  # [b, O, 2]
+    return np.concatenate(out)
+
+
+def object_readout(vggt_path: str, train: dict, held: dict, cam_index: list[int], size: int, batch: int) -> dict:
+    """The object head scored by the closed-form readout of `token_probe.fit_object_readout`."""
+    from sim_bridge.tasks import TASKS
+
+    from mix3d_core.eval.token_probe import fit_object_readout, predict_object_readout, xy_error_cm
+
+    names = object_names(vggt_path)
+    roles = [(names.index(TASKS[t].source), names.index(TASKS[t].target)) for t in sorted(TASKS)]
+    uv_tr, uv_he = (object_uv(vggt_path, d, cam_index, size, batch) for d in (train, held))
+    maps = fit_object_readout(uv_tr, train["task_ids"], train["labels"], roles)
+    model_err = xy_error_cm(predict_object_readout(maps, uv_he, held["task_ids"], roles), held["labels"])
+    base = xy_error_cm(train["labels"].mean(0)[None], held["labels"])
+    r = {"probe": model_err, "train_mean": base, "n": int(len(held["labels"])),
+         "ratio_to_mean": {k: model_err[k] / max(base[k], 1e-9) for k in model_err},
+         "readout": "per (role, object) quadratic least squares from the primary view's soft-argmax (u, v)",
+         "path": vggt_path, "image_size": size, "goal_cm": GOAL_CM}
+    r["goal_met"] = bool(max(model_err.values()) <= GOAL_CM)
+    return _round(r)
+
+
 def probe_tokens(encode, train: dict, held: dict, pcfg: ProbeConfig, batch: int, progress: bool, name: str,
                  pos_code: torch.Tensor | None = None) -> dict:
     """Extract the token set of both splits once; fit and score a probe without the position code
@@ -187,6 +237,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="view size for --vggt / --mllm (default: PolicyConfig.tiny().image_size); "
                         "a policy uses its own")
     p.add_argument("--cameras", nargs="+", default=["primary", "wrist"])
+    p.add_argument("--object-head", default=None, metavar="DIR",
+                   help="VGGT checkpoint dir with an object head (the policy's object tokens' input), scored "
+                        "with a closed-form per-object readout")
     p.add_argument("--pos-dim", type=int, default=32, help="channels of the VGGT position code (multiple of 4)")
     p.add_argument("--probe-steps", type=int, default=ProbeConfig.steps)
     p.add_argument("--probe-batch", type=int, default=ProbeConfig.batch_size)
@@ -200,8 +253,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=None, help="also write the JSON here")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     args = p.parse_args(argv)
-    if not (args.vggt or args.mllm or args.policy):
-        p.error("give at least one of --vggt, --mllm, --policy")
+    if not (args.vggt or args.mllm or args.policy or args.object_head):
+        p.error("give at least one of --vggt, --mllm, --policy, --object-head")
+    if args.object_head:
+        from mix3d_core.models.vggt.object_head import load_object_head
+
+        try:  # before any scene is rendered
+            load_object_head(Path(args.object_head))
+        except FileNotFoundError as exc:
+            p.error(f"--object-head: {exc}")
     torch.set_num_threads(args.threads)
     from sim_bridge.tasks import TASKS
 
@@ -228,6 +288,11 @@ def main(argv: list[str] | None = None) -> int:
         sources["vggt"] = r["plain"] | {"path": args.vggt, "image_size": size, "grid": [grid, grid]}
         sources["vggt+position_code"] = r["pos"] | {"path": args.vggt, "image_size": size, "pos_dim": args.pos_dim}
         wall["vggt"], cpu["vggt"] = round(time.perf_counter() - t, 1), round(time.process_time() - c, 1)
+    if args.object_head:
+        t, c = time.perf_counter(), time.process_time()
+        sources["vggt_object_head"] = object_readout(args.object_head, train, held, all_cams, size, args.batch)
+        wall["vggt_object_head"] = round(time.perf_counter() - t, 1)
+        cpu["vggt_object_head"] = round(time.process_time() - c, 1)
     if args.mllm:
         t, c = time.perf_counter(), time.process_time()
         encode = mllm_source(args.mllm, all_cams, size, instructions)

@@ -10,4 +10,5 @@ def emit(report: dict, out: str | None) -> None:
     text = json.dumps(report, indent=1)
     print(text)
     if out:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
         Path(out).write_text(text + "\n")

@@ -33,3 +33,20 @@ def _private_ros_domain_per_module():
     os.environ["ROS_DOMAIN_ID"] = str(domain)
     yield domain
     os.environ["ROS_DOMAIN_ID"] = old
+
+
+@pytest.fixture(scope="session")
+def load_benchmark():
+    """`load_benchmark("bench_x")`: the module benchmarks/bench_x.py (not a package), imported by path."""
+    import importlib.util
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "benchmarks"
+
+    def load(name: str):
+        spec = importlib.util.spec_from_file_location(name, root / f"{name}.py")
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        return mod
+
+    return load

@@ -20,6 +20,7 @@ import copy
 import dataclasses
 import time
 from dataclasses import dataclass
+from collections.abc import Sequence
 from typing import Callable
 
 import numpy as np
@@ -230,5 +231,42 @@ def probe_error_cm(probe: FittedProbe, tokens: Tensor, masks: Tensor, task, labe
             "ratio_to_mean": {k: model[k] / max(base[k], 1e-9) for k in model}}
 
 
-__all__ = ["AttentionProbe", "FittedProbe", "ProbeConfig", "extract_tokens", "fit_probe", "predict",
-           "probe_error_cm", "xy_error_cm"]
+def quadratic_features(uv: np.ndarray) -> np.ndarray:
+    """[N, 2] (u, v) -> [N, 6]: 1, u, v, u^2, v^2, uv (the object readout's regressors)."""
+    u, v = uv[:, 0], uv[:, 1]
+    return np.stack([np.ones_like(u), u, v, u * u, v * v, u * v], 1)  # [N, 6]
+
+
+def fit_object_readout(uv: np.ndarray, task, labels, roles: Sequence[tuple[int, int]]) -> dict:
+    """A closed-form readout of an object head: per (role, object), a quadratic least-squares map
+    from the object's soft-argmax (u, v) in one view to its table (x, y). uv [N, O, 2]; task [N];
+    labels [N, 4] (source x/y, target x/y); roles[task] = (source object, target object). A fixed
+    camera makes the image-to-table map smooth, so 6 coefficients per map do; objects of one role
+    get their own map (their heights differ). -> {(role, object): W [6, 2]}."""
+    uv, task, labels = np.asarray(uv, np.float64), np.asarray(task), np.asarray(labels, np.float64)
+    maps = {}
+    for r in (0, 1):
+        obj_of = np.array([roles[int(t)][r] for t in task])
+        for o in np.unique(obj_of):
+            m = obj_of == o
+            if m.sum() < 6:
+                raise ValueError(f"object readout: {int(m.sum())} training scenes with object {o} as "
+                                 f"{'source' if r == 0 else 'target'}, need >= 6")
+            maps[(r, int(o))], *_ = np.linalg.lstsq(quadratic_features(uv[m, o]), labels[m, 2 * r:2 * r + 2], rcond=None)
+    return maps
+
+
+def predict_object_readout(maps: dict, uv: np.ndarray, task, roles: Sequence[tuple[int, int]]) -> np.ndarray:
+    """[N, 4] source and target x/y from `fit_object_readout`'s maps."""
+    uv, out = np.asarray(uv, np.float64), np.zeros((len(task), 4))
+    for i, t in enumerate(np.asarray(task)):
+        for r in (0, 1):
+            o = roles[int(t)][r]
+            if (r, o) not in maps:
+                raise KeyError(f"object readout: no map for object {o} as {'source' if r == 0 else 'target'}")
+            out[i, 2 * r:2 * r + 2] = quadratic_features(uv[i, o][None]) @ maps[(r, o)]
+    return out
+
+
+__all__ = ["AttentionProbe", "FittedProbe", "ProbeConfig", "extract_tokens", "fit_object_readout", "fit_probe",
+           "predict", "predict_object_readout", "probe_error_cm", "quadratic_features", "xy_error_cm"]

@@ -2,10 +2,8 @@
 runs end to end on a few real sim scenes."""
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -94,12 +92,8 @@ def test_error_is_euclidean_cm():
 
 
 @pytest.fixture(scope="module")
-def bench():
-    path = Path(__file__).resolve().parents[3] / "benchmarks" / "bench_token_probe.py"
-    spec = importlib.util.spec_from_file_location("bench_token_probe", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+def bench(load_benchmark):
+    return load_benchmark("bench_token_probe")
 
 
 def test_benchmark_end_to_end_on_a_few_scenes(tmp_path, bench, capsys):
@@ -127,3 +121,40 @@ def test_benchmark_end_to_end_on_a_few_scenes(tmp_path, bench, capsys):
     assert len(cached) == 2
     with np.load(cached[0]) as z:
         assert {"images", "task_ids", "labels", "state"} <= set(z.files)
+
+
+def test_object_readout_recovers_a_quadratic_camera_map_per_role_and_object():
+    from mix3d_core.eval.token_probe import fit_object_readout, predict_object_readout, xy_error_cm
+
+    rng = np.random.default_rng(0)
+    roles = [(0, 1), (2, 1)]  # task 0: object 0 onto 1; task 1: object 2 onto 1
+    n, o = 400, 3
+    uv = rng.uniform(0.1, 0.9, (n, o, 2))
+    task = rng.integers(0, 2, n)
+
+    def table(uv_o, h):  # a smooth view-to-table map that depends on the object's height h
+        u, v = uv_o[..., 0], uv_o[..., 1]
+        return np.stack([0.3 + 0.4 * u + h * u * v, -0.2 + 0.5 * v - 0.1 * v * v + h * u], -1)
+
+    src = np.array([table(uv[i, roles[t][0]], 0.05 * roles[t][0]) for i, t in enumerate(task)])
+    tgt = table(uv[:, 1], 0.2)
+    labels = np.concatenate([src, tgt], 1)
+    maps = fit_object_readout(uv[:300], task[:300], labels[:300], roles)
+    assert set(maps) == {(0, 0), (0, 2), (1, 1)}
+    err = xy_error_cm(predict_object_readout(maps, uv[300:], task[300:], roles), labels[300:])
+    assert max(err.values()) < 1e-6
+    # the wrong object's position does not locate the source
+    swapped = [(1, 1), (0, 1)]
+    bad = xy_error_cm(predict_object_readout(fit_object_readout(uv[:300], task[:300], labels[:300], swapped),
+                                             uv[300:], task[300:], swapped), labels[300:])
+    assert bad["source_cm"] > 1.0
+    with pytest.raises(ValueError, match="need >= 6"):
+        fit_object_readout(uv[:5], task[:5], labels[:5], roles)
+
+
+def test_object_head_without_a_head_is_refused_before_any_scene(tmp_path, bench, capsys):
+    (tmp_path / "vggt").mkdir()
+    with pytest.raises(SystemExit):
+        bench.main(["--object-head", str(tmp_path / "vggt"), "--cache", str(tmp_path / "cache")])
+    assert "--object-head:" in capsys.readouterr().err
+    assert not (tmp_path / "cache").exists()
