@@ -26,7 +26,6 @@ Not a product feature: the sim is read for object poses, which a real robot does
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import shlex
 import sys
 import time
@@ -36,16 +35,11 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import bench_open_loop  # noqa: E402
+import bench_privileged_ceiling  # noqa: E402
+import bench_token_probe  # noqa: E402
 from report_json import emit  # noqa: E402
-
-
-def _bench(name: str):
-    spec = importlib.util.spec_from_file_location(name, HERE / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def fit_lift(vggt: str, scenes: Path) -> dict:
@@ -55,7 +49,7 @@ def fit_lift(vggt: str, scenes: Path) -> dict:
 
     from mix3d_core.eval.token_probe import fit_object_readout
 
-    probe = _bench("bench_token_probe")
+    probe = bench_token_probe
     train = probe.scene_set(1500, probe.TRAIN_SEED_BASE, ("primary", "wrist"), scenes, 1, False)
     uv = probe.object_uv(vggt, train, [0, 1], 224, 16)  # [N, O, 2]
     names = probe.object_names(vggt)
@@ -76,9 +70,19 @@ def lifted_xy(maps: dict, uv: np.ndarray) -> np.ndarray:
     return np.concatenate(out, 1).astype(np.float32)
 
 
-def load_frames(bags: list[Path], vggt: str, horizon: int, lift: dict | None = None) -> dict:
-    """Per frame: state S, action window A + mask M, and the three feature sets; `first` marks
-    each episode's first frame."""
+def cache_policy(vggt: str):
+    """The tiny gated policy the VGGT cache was built for (the hash names the shards) and that
+    hash; its object tokens hold the VGGT checkpoint's head."""
+    from mix3d_core.data import feature_cache
+    from mix3d_core.policy import PolicyConfig, VLAPolicy
+
+    policy = VLAPolicy(PolicyConfig.tiny(vggt_path=vggt, fusion="gated"))
+    return policy, feature_cache.feature_hash(policy, "vggt")[0]
+
+
+def load_frames(bags: list[Path], policy, digest: str, horizon: int, lift: dict | None = None) -> dict:
+    """Per frame: state S, action window A + mask M, and the feature sets; `first` marks each
+    episode's first frame. `policy, digest` from `cache_policy`."""
     from sim_bridge.config import SimConfig
     from sim_bridge.env import SimEnv
     from sim_bridge.tasks import TASKS
@@ -86,17 +90,9 @@ def load_frames(bags: list[Path], vggt: str, horizon: int, lift: dict | None = N
     from mix3d_core.data import feature_cache
     from mix3d_core.data.dataset import BagDataset, DatasetConfig
     from mix3d_core.models.object_tokens import heatmap_summary
-    from mix3d_core.models.vggt.object_head import load_object_head
-    from mix3d_core.policy import PolicyConfig, VLAPolicy
     from mix3d_core.train.run import data_provenance
 
-    ceiling = _bench("bench_privileged_ceiling")
-    # the policy the cache was built for: the tiny preset with this VGGT (the hash names the shards)
-    cfg = PolicyConfig.tiny(vggt_path=vggt, fusion="gated")
-    policy = VLAPolicy(cfg)
-    digest = feature_cache.feature_hash(policy, "vggt")[0]
-    head, _ = load_object_head(Path(vggt))
-    grid = int(round((policy.geo_objects.grid)))
+    cfg, head, grid = policy.config, policy.geo_objects.head, policy.geo_objects.grid
     seeds = {e["bag"]: e["seed"] for e in data_provenance([str(b.parent) for b in bags[:1]])["episodes"]}
     ds = BagDataset(bags, DatasetConfig(camera_names=cfg.camera_names, image_size=(cfg.image_size,) * 2,
                                         chunk_len=horizon))
@@ -106,11 +102,11 @@ def load_frames(bags: list[Path], vggt: str, horizon: int, lift: dict | None = N
 
     for e, ep in enumerate(tqdm(ds.episodes, desc="frames", unit="episode")):
         env.reset(ep.task, seeds[ep.bag.name])
-        priv = ceiling.scene_features(env)  # [18]
+        priv = bench_privileged_ceiling.scene_features(env)  # [18]
         onehot = priv[-len(TASKS):]
         shard = feature_cache.cache_dir(feature_cache.cache_root(ep.bag), "vggt", digest) / f"{ep.bag.name}.safetensors"
         if not feature_cache.shard_ok(shard, digest, ep):
-            raise SystemExit(f"{shard}: no VGGT feature shard for {vggt}; build it with `mix3d cache-features`")
+            raise SystemExit(f"{shard}: no VGGT feature shard for {cfg.vggt_path}; build it with `mix3d cache-features`")
         with safe_open(str(shard), "pt") as f:
             geo = f.get_slice("geo")[: len(ep)].float()  # [n, V*P, 2C]
         with torch.no_grad():
@@ -158,8 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(args.threads)
     from mix3d_core.models.action_expert import ActionExpertConfig
 
-    ceiling, open_loop = _bench("bench_privileged_ceiling"), _bench("bench_open_loop")
-    train_bags, val_bags = open_loop.split_bags(args.data, args.val_fraction, args.split_seed)
+    train_bags, val_bags = bench_open_loop.split_bags(args.data, args.val_fraction, args.split_seed)
     rng = np.random.default_rng(0)
     train_bags = [train_bags[i] for i in sorted(rng.choice(len(train_bags), min(args.train_episodes, len(train_bags)),
                                                            replace=False))]
@@ -168,13 +163,14 @@ def main(argv: list[str] | None = None) -> int:
     if "object_head_xy" in args.features and args.lift_scenes is None:
         ap.error("--features object_head_xy needs --lift-scenes")
     lift = fit_lift(args.vggt, args.lift_scenes) if args.lift_scenes else None
-    tr, va = load_frames(train_bags, args.vggt, horizon, lift), load_frames(val_bags, args.vggt, horizon, lift)
+    policy, digest = cache_policy(args.vggt)
+    tr, va = (load_frames(b, policy, digest, horizon, lift) for b in (train_bags, val_bags))
     mean_first = tr["A"][tr["first"]][:, 0, :3].float().mean(0)
     results = {"mean_action": {"val_first_step_cm": float(100 * (va["A"][va["first"]][:, 0, :3].float() - mean_first)
                                                          .norm(dim=-1).mean())}}
     for feats in args.features:
         data = {"S": tr["S"], "A": tr["A"], "M": tr["M"], "F": tr[feats]}
-        model, losses = ceiling.train(data, args.steps, args.batch, args.lr, 0.0)
+        model, losses = bench_privileged_ceiling.train(data, args.steps, args.batch, args.lr, 0.0)
         results[feats] = {"features": int(tr[feats].shape[1]), "final_loss": float(np.mean(losses[-100:])),
                           "train_first_step_cm": first_step_cm(model, tr, feats, 0),
                           "val_first_step_cm": first_step_cm(model, va, feats, 0)}

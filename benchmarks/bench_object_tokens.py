@@ -19,7 +19,7 @@ import json
 import statistics
 
 import torch
-from cpu_timing import median_ms, parse_cpu_args, tiny_obs
+from cpu_timing import call_ms, parse_cpu_args, tiny_obs
 
 from mix3d_core.policy import PolicyConfig, VLAPolicy
 
@@ -56,7 +56,7 @@ def main() -> int:
                 fn()  # warm-up
             for _ in range(args.repeats):
                 for name in calls:
-                    times[name].append(median_ms(calls[name][key], 1))
+                    times[name].append(call_ms(calls[name][key]))
             for name in calls:
                 runs[name][key] = round(statistics.median(times[name]), 2)
     ratio = {k: round(runs["with_object_tokens"][k] / runs["without"][k], 3) for k in calls["without"]}

@@ -30,12 +30,14 @@ def tiny_obs(config) -> dict:
             "instruction": ["pick up the red cube"], "state": torch.randn(1, config.expert.state_dim)}
 
 
+def call_ms(fn) -> float:
+    """One timed call of `fn`, in ms (no warm-up)."""
+    t = time.perf_counter()
+    fn()
+    return (time.perf_counter() - t) * 1000.0
+
+
 def median_ms(fn, repeats: int) -> float:
     """Median of `repeats` timed calls of `fn`, in ms, after one untimed warm-up call."""
     fn()
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times) * 1000.0
+    return statistics.median(call_ms(fn) for _ in range(repeats))
