@@ -45,16 +45,12 @@ from report_json import emit  # noqa: E402
 def fit_lift(vggt: str, scenes: Path) -> dict:
     """Per object, a quadratic map from the primary view's soft-argmax to table x/y, fitted on the
     probe's 1,500 training scenes (either role: the labels name the source and the target)."""
-    from sim_bridge.tasks import TASKS
-
     from mix3d_core.eval.token_probe import fit_object_readout
 
     probe = bench_token_probe
     train = probe.scene_set(1500, probe.TRAIN_SEED_BASE, ("primary", "wrist"), scenes, 1, False)
     uv = probe.object_uv(vggt, train, [0, 1], 224, 16)  # [N, O, 2]
-    names = probe.object_names(vggt)
-    roles = [(names.index(TASKS[t].source), names.index(TASKS[t].target)) for t in sorted(TASKS)]
-    return fit_object_readout(uv, train["task_ids"], train["labels"], roles)
+    return fit_object_readout(uv, train["task_ids"], train["labels"], probe.task_roles(probe.object_names(vggt)))
 
 
 def lifted_xy(maps: dict, uv: np.ndarray) -> np.ndarray:

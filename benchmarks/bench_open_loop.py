@@ -34,16 +34,13 @@ from report_json import emit  # noqa: E402
 
 
 def split_bags(data: str, val_fraction: float, seed: int) -> tuple[list[Path], list[Path]]:
-    """(train, val) bag paths exactly as `BagDataset.split` splits `find_bags(data)`."""
-    from mix3d_core.data.dataset import find_bags
+    """(train, val) bag paths as `BagDataset.split` splits `find_bags(data)` (the same rule,
+    `split_indices`; the same episodes while every bag is readable, as in a collected set)."""
+    from mix3d_core.data.dataset import find_bags, split_indices
 
     bags = find_bags(data)
-    e = len(bags)
-    n_val = int(round(val_fraction * e))
-    if val_fraction > 0 and e >= 2:
-        n_val = max(1, min(n_val, e - 1))
-    perm = np.random.default_rng(seed).permutation(e)
-    return [bags[i] for i in sorted(perm[n_val:])], [bags[i] for i in sorted(perm[:n_val])]
+    train, val = split_indices(len(bags), val_fraction, seed)
+    return [bags[i] for i in train], [bags[i] for i in val]
 
 
 def chunk_errors(policy, bags: list[Path], mid_frame: int, seed: int) -> dict:

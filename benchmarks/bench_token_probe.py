@@ -162,14 +162,18 @@ def object_uv(vggt_path: str, data: dict, cam_index: list[int], size: int, batch
     return np.concatenate(out)
 
 
-def object_readout(vggt_path: str, train: dict, held: dict, cam_index: list[int], size: int, batch: int) -> dict:
-    """The object head scored by the closed-form readout of `token_probe.fit_object_readout`."""
+def task_roles(names: list[str]) -> list[tuple[int, int]]:
+    """roles[task index] = (source object, target object) as indices into `names`, tasks sorted."""
     from sim_bridge.tasks import TASKS
 
+    return [(names.index(TASKS[t].source), names.index(TASKS[t].target)) for t in sorted(TASKS)]
+
+
+def object_readout(vggt_path: str, train: dict, held: dict, cam_index: list[int], size: int, batch: int) -> dict:
+    """The object head scored by the closed-form readout of `token_probe.fit_object_readout`."""
     from mix3d_core.eval.token_probe import fit_object_readout, predict_object_readout, xy_error_cm
 
-    names = object_names(vggt_path)
-    roles = [(names.index(TASKS[t].source), names.index(TASKS[t].target)) for t in sorted(TASKS)]
+    roles = task_roles(object_names(vggt_path))
     uv_tr, uv_he = (object_uv(vggt_path, d, cam_index, size, batch) for d in (train, held))
     maps = fit_object_readout(uv_tr, train["task_ids"], train["labels"], roles)
     model_err = xy_error_cm(predict_object_readout(maps, uv_he, held["task_ids"], roles), held["labels"])

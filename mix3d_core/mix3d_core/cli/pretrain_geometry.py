@@ -2,6 +2,7 @@
 object-centric head on the last-layer patch tokens)."""
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 from .pretrain_common import LOOP_FLAGS, add_loop_arguments, add_run_arguments, flag_values, start_run
@@ -40,6 +41,11 @@ def register(sub) -> None:
     p.add_argument("--init", metavar="DIR",
                    help="start from this pretrain-geometry checkpoint (VGGT weights, and its object head "
                         "when present) instead of a random init")
+    p.add_argument("--lift-only", action="store_true",
+                   help="train nothing: fit the object lift (the head's soft-argmax -> each object's world "
+                        "position, what PolicyConfig.geo_objects_lift reads) of the finished checkpoint in "
+                        "--out from its pretrain_config.json and render caches, and write "
+                        "object_lift.safetensors/.json there (a checkpoint made before the lift existed)")
     p.add_argument("--no-png", action="store_true", help="skip depth_predictions.png")
     add_run_arguments(p)
     p.set_defaults(func=run)
@@ -66,7 +72,29 @@ def build_config(args):
     return GeometryPretrainConfig.from_dict(data, base=GeometryPretrainConfig.tiny())
 
 
+def _lift_only(args) -> int:
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
+    from mix3d_core.pretrain.geometry import fit_lift_for_checkpoint
+
+    try:
+        m = fit_lift_for_checkpoint(args.out, progress=not args.quiet, environment=args.env)
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"{_PROG}: {exc}", file=sys.stderr)
+        return 2
+    xy = m["xy_err_cm"]
+    mean = xy["model"]["mean"]
+    print(f"object lift: held-out x/y error {'n/a' if mean is None else f'{mean:.2f}'} cm (train-mean x/y "
+          f"{xy['train_mean_xy']['mean'] or float('nan'):.2f} cm) over {m['heldout_objects_in_view']} objects "
+          f"in view {m['view']}; written to {args.out}")
+    return 0
+
+
 def run(args) -> int:
+    if args.lift_only:
+        return _lift_only(args)
     started = start_run(_PROG, args, build_config)
     if started is None:
         return 2

@@ -11,6 +11,10 @@ def register(sub) -> None:
     p.add_argument("--time-budget", type=float, metavar="MINUTES",
                    help="stop (and checkpoint) after this much wall time")
     p.add_argument("--resume", action="store_true", help="continue the checkpoint in --out")
+    p.add_argument("--init-from", metavar="DIR",
+                   help="warm start: begin a fresh run (own config, optimizer, schedule) with the weights of "
+                        "this policy checkpoint; its tensors must fit the new config, tensors it lacks keep "
+                        "their init (e.g. after turning on policy.geo_objects_lift)")
     p.add_argument("--print-config", action="store_true", help="print the merged config and exit")
     p.set_defaults(func=run)
 
@@ -40,7 +44,7 @@ def config_from_args(args):
     overrides = parse_set(args.overrides)
     for flag, key in (("fusion", "policy.fusion"), ("data", "data"), ("out", "out"),
                       ("max_steps", "max_steps"), ("time_budget", "time_budget_min"),
-                      ("vggt_checkpoint", "policy.vggt_path")):
+                      ("vggt_checkpoint", "policy.vggt_path"), ("init_from", "init_from")):
         if getattr(args, flag, None) is not None:
             overrides[key] = getattr(args, flag)
     cfg = load_config(args.preset, files=args.config, overrides=overrides, overrides_source="command line")

@@ -211,19 +211,26 @@ class BagDataset(torch.utils.data.Dataset):
 
     def split(self, val_fraction: float = 0.1, seed: int = 0) -> tuple["BagDataset", "BagDataset"]:
         """(train, val) by whole episodes; val gets round(fraction * E) episodes (>= 1 if E >= 2)."""
-        if not 0.0 <= val_fraction < 1.0:
-            raise ValueError(f"val_fraction must be in [0, 1), got {val_fraction}")
-        E = len(self.episodes)
-        n_val = int(round(val_fraction * E))
-        if val_fraction > 0 and E >= 2:
-            n_val = max(1, min(n_val, E - 1))
-        perm = np.random.default_rng(seed).permutation(E)
-        return self.subset(sorted(perm[n_val:])), self.subset(sorted(perm[:n_val]))
+        train, val = split_indices(len(self.episodes), val_fraction, seed)
+        return self.subset(train), self.subset(val)
 
     def close(self) -> None:
         for f in self._files.values():
             f.close()
         self._files.clear()
+
+
+def split_indices(n: int, val_fraction: float, seed: int) -> tuple[list[int], list[int]]:
+    """(train, val) sorted indices of n episodes: val gets round(fraction * n) of them (>= 1 and
+    <= n - 1 when the fraction is > 0 and n >= 2), drawn by a seeded permutation. The one split rule
+    (`BagDataset.split`, and benchmarks that split bag paths without reading them)."""
+    if not 0.0 <= val_fraction < 1.0:
+        raise ValueError(f"val_fraction must be in [0, 1), got {val_fraction}")
+    n_val = int(round(val_fraction * n))
+    if val_fraction > 0 and n >= 2:
+        n_val = max(1, min(n_val, n - 1))
+    perm = np.random.default_rng(seed).permutation(n)
+    return sorted(int(i) for i in perm[n_val:]), sorted(int(i) for i in perm[:n_val])
 
 
 def collate(samples: Sequence[dict]) -> dict:

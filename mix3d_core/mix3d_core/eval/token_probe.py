@@ -232,9 +232,11 @@ def probe_error_cm(probe: FittedProbe, tokens: Tensor, masks: Tensor, task, labe
 
 
 def quadratic_features(uv: np.ndarray) -> np.ndarray:
-    """[N, 2] (u, v) -> [N, 6]: 1, u, v, u^2, v^2, uv (the object readout's regressors)."""
-    u, v = uv[:, 0], uv[:, 1]
-    return np.stack([np.ones_like(u), u, v, u * u, v * v, u * v], 1)  # [N, 6]
+    """[N, 2] (u, v) -> [N, 6]: 1, u, v, u^2, v^2, uv (the object readout's regressors, those of
+    the policy's object lift)."""
+    from mix3d_core.models.vggt.object_lift import quadratic
+
+    return quadratic(torch.from_numpy(np.asarray(uv, np.float64))).numpy()  # [N, 6]
 
 
 def fit_object_readout(uv: np.ndarray, task, labels, roles: Sequence[tuple[int, int]]) -> dict:

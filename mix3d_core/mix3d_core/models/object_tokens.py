@@ -33,9 +33,11 @@ from torch import Tensor, nn
 
 from mix3d_core.fusion.base import masked_mean
 from mix3d_core.models.vggt.object_head import ObjectHead, load_object_head
+from mix3d_core.models.vggt.object_lift import ObjectLift, load_object_lift
 
 logger = logging.getLogger(__name__)
 
+LIFT_SPAN = 0.25  # normalised lifted x/y -> Fourier input (see forward)
 FOURIER_BANDS = 6  # sin / cos of pi * 2^k * uv, k < 6: the finest period is 1/32 of the view, ~half a patch at 16 x 16
 
 
@@ -68,7 +70,7 @@ class GeoObjectTokens(nn.Module):
     the policy is about to load a checkpoint, or was built without geometry pretraining)."""
 
     def __init__(self, num_views: int, grid: int, dim: int, num_objects: int, head: ObjectHead | None = None,
-                 out_dim: int | None = None, sem_dim: int | None = None) -> None:
+                 out_dim: int | None = None, sem_dim: int | None = None, lift: ObjectLift | None = None) -> None:
         super().__init__()
         if num_objects <= 0:
             raise ValueError(f"GeoObjectTokens needs num_objects > 0, got {num_objects}")
@@ -82,6 +84,19 @@ class GeoObjectTokens(nn.Module):
         self.head.requires_grad_(False)
         n_in = 4 * FOURIER_BANDS + 3
         self.encode = nn.Sequential(nn.Linear(n_in, out), nn.GELU(), nn.Linear(out, out))
+        # the lift (PolicyConfig.geo_objects_lift): the primary view's soft-argmax mapped to each
+        # object's world position (why: module doc of models/vggt/object_lift.py), encoded like
+        # (u, v) (Fourier features of the normalised x/y, plus x, y, z) and added to the object's
+        # content on every view. Its own encoder, with a zero last layer: a policy built with the
+        # lift computes exactly what the same weights without it compute, so a checkpoint trained
+        # without it warm-starts (`mix3d train --init-from`) with nothing changed but a new input.
+        self.lift = self.lift_encode = None
+        if lift is not None:
+            if lift.num_objects != num_objects:
+                raise ValueError(f"the object lift maps {lift.num_objects} objects, the head {num_objects}")
+            self.lift = lift.requires_grad_(False)
+            self.lift_encode = nn.Sequential(nn.Linear(n_in, out), nn.GELU(), nn.Linear(out, out))
+            nn.init.zeros_(self.lift_encode[2].weight), nn.init.zeros_(self.lift_encode[2].bias)
         self.object_embed = nn.Parameter(torch.randn(num_objects, out) * 0.02)  # [O, out]
         self.view_embed = nn.Parameter(torch.zeros(num_views, out))  # [V, out]
         # semantic roles (`sem_dim`: the MLLM width; PolicyConfig.geo_objects_semantic). Which of
@@ -119,6 +134,11 @@ class GeoObjectTokens(nn.Module):
             s = heatmap_summary(centre_logits, mask_logits, self.grid)  # [B, V, O, 5]
         feats = torch.cat([fourier(s[..., :2]), s[..., 2:]], -1)  # [B, V, O, 4F + 3]
         content = self.encode(feats)  # [B, V, O, out]
+        if self.lift is not None:
+            xyz = self.lift.normalised(s[:, 0, :, :2])  # [B, O, 3] from the primary view
+            # normalised x/y span about +-2 (std units): * LIFT_SPAN + 0.5 puts them in [0, 1]
+            lf = torch.cat([fourier(xyz[..., :2] * LIFT_SPAN + 0.5), xyz], -1)  # [B, O, 4F + 3]
+            content = content + self.lift_encode(lf)[:, None]  # [B, V, O, out]
         tok = content + self.object_embed + self.view_embed[:, None]  # [B, V, O, out]
         if self.sem_proj is not None:
             if semantics is None:
@@ -138,26 +158,38 @@ def instruction_summary(out) -> Tensor:
     return masked_mean(out.hidden, text)[:, 0]  # [B, D]
 
 
-def load_geo_object_head(vggt_path: str | None, num_objects: int) -> ObjectHead | None:
-    """The object head saved next to the VGGT checkpoint `vggt_path` (a directory, or a file in
-    one); None with a warning when there is no VGGT checkpoint. A checkpoint without a head, or
-    with one for another number of objects, is an error: the tokens would be noise."""
+def _load_beside_vggt(vggt_path: str | None, num_objects: int, what: str, field: str, load, fix: str):
+    """`load(dir)` -> (module, meta) of the `what` saved beside the VGGT checkpoint `vggt_path` (a
+    directory, or a file in one); None with a warning when there is no VGGT checkpoint. A missing
+    file, or one for another number of objects, is an error: the tokens would be noise."""
     if vggt_path is None:
-        logger.warning("PolicyConfig.geo_objects is on but vggt_path is None: the object head is random")
+        logger.warning("PolicyConfig.%s is on but vggt_path is None: the %s is a stand-in", field, what)
         return None
     d = Path(vggt_path)
     d = d if d.is_dir() else d.parent
     try:
-        head, meta = load_object_head(d)
+        module, meta = load(d)
     except FileNotFoundError as exc:
-        raise FileNotFoundError(f"{exc}. PolicyConfig.geo_objects={num_objects} reads the object head that "
-                                f"`mix3d pretrain-geometry` saves next to the VGGT; set geo_objects=0 for a "
-                                f"VGGT without one") from exc
-    if head.num_objects != num_objects:
-        raise ValueError(f"the object head in {d} has {head.num_objects} objects ({meta.get('object_names')}), "
+        raise FileNotFoundError(f"{exc}. PolicyConfig.{field} reads the {what} that `mix3d pretrain-geometry` "
+                                f"saves next to the VGGT; {fix.format(d=d)}") from exc
+    if module.num_objects != num_objects:
+        raise ValueError(f"the {what} in {d} has {module.num_objects} objects ({meta.get('object_names')}), "
                          f"PolicyConfig.geo_objects is {num_objects}")
-    return head
+    return module
+
+
+def load_geo_object_head(vggt_path: str | None, num_objects: int) -> ObjectHead | None:
+    """The frozen object head of the policy's object tokens (`_load_beside_vggt`)."""
+    return _load_beside_vggt(vggt_path, num_objects, "object head", f"geo_objects={num_objects}", load_object_head,
+                             "set geo_objects=0 for a VGGT without one")
+
+
+def load_geo_object_lift(vggt_path: str | None, num_objects: int) -> ObjectLift | None:
+    """The frozen object lift of the policy's object tokens (`_load_beside_vggt`)."""
+    return _load_beside_vggt(vggt_path, num_objects, "object lift", "geo_objects_lift", load_object_lift,
+                             "fit it with `mix3d pretrain-geometry --out {d} --lift-only`, or set "
+                             "policy.geo_objects_lift=false")
 
 
 __all__ = ["FOURIER_BANDS", "GeoObjectTokens", "fourier", "heatmap_summary", "instruction_summary",
-           "load_geo_object_head"]
+           "load_geo_object_head", "load_geo_object_lift"]

@@ -145,6 +145,11 @@ def _read_weights(weights: Path, parts: frozenset[str], device: str) -> dict[str
         raise ValueError(f"cannot read '{weights}': {exc}") from exc
 
 
+def read_weights(path: str | Path) -> dict[str, torch.Tensor]:
+    """Every tensor of a checkpoint's model.safetensors (all parts; the MLLM lives in mllm/)."""
+    return _read_weights(_checked_weights(_checkpoint_dir(path)), frozenset(PARTS), "cpu")
+
+
 def load_policy(policy_cls, path: str | Path, map_location: str | torch.device = "cpu",
                 parts: Iterable[str] = PARTS):
     """A `policy_cls` (VLAPolicy, passed in so this module never imports the model) restored from

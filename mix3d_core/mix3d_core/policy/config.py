@@ -63,6 +63,9 @@ class PolicyConfig(DictConfig):
         (`GeoObjectTokens`, sem_dim; the tiny preset). Needs geo_objects_context='extra' (the
         tokens are then built after the MLLM has run); ignored while object tokens are off. The
         default False keeps configs saved before the field loading unchanged.
+    geo_objects_lift: add each object's world position, lifted from the primary view's soft-argmax
+        by the per-object map saved beside the object head (`models/vggt/object_lift.py`), to its
+        tokens (tiny preset). Default False for configs saved before the field existed.
     """
 
     expert: ActionExpertConfig = field(default_factory=ActionExpertConfig.tiny)
@@ -86,6 +89,7 @@ class PolicyConfig(DictConfig):
     geo_objects: int = 0
     geo_objects_context: str = "fused"
     geo_objects_semantic: bool = False
+    geo_objects_lift: bool = False
     preset: str = "custom"
 
     def __post_init__(self) -> None:
@@ -184,7 +188,8 @@ class PresetSpec:
 PRESET_SPECS = {
     "tiny": PresetSpec(ActionExpertConfig.tiny, VGGTConfig.tiny, MLLMConfig.tiny, {"groot": 4, "pi": 2},
                        {"image_size": 224, "geo_position": "sincos", "geo_objects": 8,
-                        "geo_objects_context": "extra", "geo_objects_semantic": True}),
+                        "geo_objects_context": "extra", "geo_objects_semantic": True,
+                        "geo_objects_lift": True}),
     "full": PresetSpec(ActionExpertConfig.full, VGGTConfig.full, MLLMConfig.full, {"groot": 16, "pi": 16},
                        {"image_size": 518}),
 }

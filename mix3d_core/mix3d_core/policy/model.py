@@ -22,7 +22,9 @@ from torch import Tensor, nn
 from mix3d_core.fusion import Conditioning, FusionScheme, build_fusion, corrupt_geometry, fusion_scheme
 from mix3d_core.models.action_expert import ActionExpert
 from mix3d_core.models.mllm.encoder import MLLMOutput
-from mix3d_core.models.object_tokens import GeoObjectTokens, instruction_summary, load_geo_object_head
+from mix3d_core.models.object_tokens import (GeoObjectTokens, instruction_summary, load_geo_object_head,
+                                             load_geo_object_lift)
+from mix3d_core.models.vggt.object_lift import ObjectLift
 from mix3d_core.models.token_positions import GeoPositionCode
 
 from . import checkpoint
@@ -90,8 +92,13 @@ class VLAPolicy(nn.Module):
                 # fused: VGGT-token width, into the scheme; extra: the expert's context width
                 width = vcfg.feature_dim if config.geo_objects_context == "fused" else d_model
                 sem_dim = dims.hidden_size if config.geo_objects_semantic else None
+                lift = None
+                if config.geo_objects_lift:
+                    lift = load_geo_object_lift(config.vggt_path, config.geo_objects) if load_backbone_weights else None
+                    if lift is None:  # a checkpoint load (or no VGGT): a placeholder the saved buffers replace
+                        lift = ObjectLift.placeholder(config.geo_objects)
                 self.geo_objects = GeoObjectTokens(config.num_views, grid, vcfg.feature_dim, config.geo_objects,
-                                                   head, out_dim=width, sem_dim=sem_dim)
+                                                   head, out_dim=width, sem_dim=sem_dim, lift=lift)
         self.expert = ActionExpert(config.expert) if "expert" in self.parts else None
         self.action_norm = Normalizer(config.expert.action_dim, config.norm_mode)
         self.state_norm = Normalizer(config.expert.state_dim, config.norm_mode)

@@ -12,6 +12,8 @@ make the tokens say where the task objects are.
 
 Outputs in `out`: `model.safetensors` + `config.json` (`save_vggt`, loadable by `load_vggt(out)`),
 `object_head.safetensors` + `object_head.json` (`load_object_head(out)`; unknown to `load_vggt`),
+`object_lift.safetensors` + `object_lift.json` (the head's soft-argmax -> world position per object,
+fitted on the training renders after training: `object_lift_fit`, read by PolicyConfig.geo_objects_lift),
 `metrics.json` (loss curve, held-out depth / camera / point-map errors and object centre / mask
 errors against trivial baselines, `geometry_eval`), `pretrain_config.json`,
 `depth_predictions.png`, and the render caches `renders-*.npz`.
@@ -39,19 +41,22 @@ from tqdm import tqdm
 
 from mix3d_core.envs import DEFAULT_ENVIRONMENT
 from mix3d_core.models.vggt import VGGT, save_vggt
+from mix3d_core.models.vggt.object_lift import LIFT_CONFIG, LIFT_WEIGHTS, save_object_lift
 from mix3d_core.train.optim import build_adamw
 
 from .geometry_config import GeometryPretrainConfig
 from .geometry_data import load_or_render, make_batch
 from .geometry_eval import evaluate, evaluate_objects, write_depth_png
 from .geometry_losses import vggt_loss
+from .object_lift_fit import fit_lift
 from .object_targets import (HEAD_CONFIG, HEAD_WEIGHTS, ObjectHead, forward_with_tokens, load_object_head,
                              object_loss, object_targets, save_object_head)
 from .schedule import StepBudget
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["GeometryPretrainConfig", "GeometryPretrainResult", "pretrain_geometry", "train_geometry"]
+__all__ = ["GeometryPretrainConfig", "GeometryPretrainResult", "fit_lift_for_checkpoint", "pretrain_geometry",
+           "train_geometry"]
 
 
 def _fp32(tree):
@@ -167,6 +172,47 @@ def _initialise(model: VGGT, head: ObjectHead | None, source: Path, names: list[
     logger.info("initialised from %s%s", source, " (with its object head)" if with_head else "")
 
 
+def _fit_and_save_lift(model: VGGT, head: ObjectHead, train, heldout, cfg: GeometryPretrainConfig,
+                       out: Path) -> dict[str, Any]:
+    lift, metrics = fit_lift(model, head, train, heldout, cfg.primary_view, cfg.vggt_config.patch_size,
+                             cfg.object_min_pixels, cfg.eval_batch_size)
+    xy = metrics["xy_err_cm"]
+    save_object_lift(lift, out, [str(n) for n in train["object_names"]],
+                     {"mean": xy["model"]["mean"], **xy["model"]["by_object"]})
+    logger.info("object lift: held-out x/y error %s cm (train-mean baseline %s cm) over %d objects in view",
+                _fmt(xy["model"]["mean"]), _fmt(xy["train_mean_xy"]["mean"]), metrics["heldout_objects_in_view"])
+    return metrics
+
+
+def _fmt(x: float | None) -> str:
+    return "n/a" if x is None else f"{x:.2f}"
+
+
+def fit_lift_for_checkpoint(out: str | Path, progress: bool = True,
+                            environment: str = DEFAULT_ENVIRONMENT) -> dict[str, Any]:
+    """Fit (or refit) the object lift of the finished pretrain-geometry checkpoint `out` from its
+    own config and render caches (rendered again only if a cache is gone), without training;
+    updates `metrics.json` and returns the lift's metrics (`pretrain-geometry --lift-only`)."""
+    from mix3d_core.models.vggt import load_vggt
+
+    out = Path(out)
+    cfg_file = out / "pretrain_config.json"
+    if not cfg_file.is_file() or not (out / HEAD_WEIGHTS).is_file():
+        raise FileNotFoundError(f"{out} is not a pretrain-geometry checkpoint with an object head "
+                                f"(needs pretrain_config.json and {HEAD_WEIGHTS})")
+    cfg = GeometryPretrainConfig.from_dict(json.loads(cfg_file.read_text()), base=GeometryPretrainConfig.tiny())
+    train = load_or_render(cfg.render_spec("train"), out, "train", progress, environment)
+    heldout = load_or_render(cfg.render_spec("heldout"), out, "heldout", progress, environment)
+    model = load_vggt(out)  # with its heads: forward_with_tokens runs VGGT.forward (dense heads off)
+    head, _ = load_object_head(out)
+    lift_metrics = _fit_and_save_lift(model, head, train, heldout, cfg, out)
+    metrics_file = out / "metrics.json"
+    metrics = json.loads(metrics_file.read_text()) if metrics_file.is_file() else {}
+    metrics.setdefault("heldout", {})["object_lift"] = lift_metrics
+    metrics_file.write_text(json.dumps(metrics, indent=2) + "\n")
+    return lift_metrics
+
+
 @dataclass
 class GeometryPretrainResult:
     model: VGGT  # the trained model, in eval mode (the same weights as `out/model.safetensors`)
@@ -199,13 +245,14 @@ def pretrain_geometry(cfg: GeometryPretrainConfig, out: str | Path, progress: bo
     weights = save_vggt(model, out)
     if head is not None:
         save_object_head(head, out, names, vcfg.patch_size, cfg.object_sigma)
-    else:  # a head left by an earlier run in `out` would not match these weights
-        for f in (HEAD_WEIGHTS, HEAD_CONFIG):
+    else:  # a head (and its lift) left by an earlier run in `out` would not match these weights
+        for f in (HEAD_WEIGHTS, HEAD_CONFIG, LIFT_WEIGHTS, LIFT_CONFIG):
             (out / f).unlink(missing_ok=True)
     results = evaluate(model, train, heldout, cfg.max_depth, cfg.eval_batch_size)
     if head is not None:
         results["objects"] = evaluate_objects(model, head, train, heldout, cfg.primary_view, vcfg.patch_size,
                                               cfg.object_sigma, cfg.object_min_pixels, cfg.eval_batch_size)
+        results["object_lift"] = _fit_and_save_lift(model, head, train, heldout, cfg, out)
     depth = results["depth"]
     metrics = {
         "checkpoint": str(out),

@@ -61,6 +61,8 @@ class TrainConfig(DictConfig):
     precision: str = "auto"               # auto = bf16 autocast on CUDA with bf16, else fp32
     # bookkeeping
     seed: int = 0
+    init_from: str = ""                   # warm start: a policy checkpoint whose weights a fresh run
+                                          # begins with (train/warm_start.py); --resume ignores it
     val_fraction: float = 0.2             # fraction of episodes held out (split by episode)
     val_every: int = 25                   # steps between validation passes
     val_batches: int = 4                  # batches per validation pass (0 = whole split)

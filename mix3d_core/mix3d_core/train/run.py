@@ -127,6 +127,13 @@ def run_training(cfg: TrainConfig, *, resume: bool = False) -> TrainResult:
             policy = VLAPolicy.from_pretrained(str(out))
         else:
             policy = build_policy(cfg)
+            if cfg.init_from:
+                from mix3d_core.train.warm_start import warm_start
+
+                warm_start(policy, cfg.init_from, load_mllm=not cfg.freeze_mllm)
+        if resume_state is not None and cfg.init_from:
+            logger.info("resuming %s: init_from %s is not read (the checkpoint already holds the run's weights)",
+                        out, cfg.init_from)
         train_ds, val_ds = build_datasets(cfg, policy.config)
         if resume_state is None:
             fit_normalizers(policy, train_ds)

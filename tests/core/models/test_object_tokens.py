@@ -7,9 +7,7 @@ import torch
 
 from mix3d_core.models.object_tokens import (GeoObjectTokens, fourier, heatmap_summary, instruction_summary,
                                              load_geo_object_head)
-from mix3d_core.models.vggt import VGGT, save_vggt
-from mix3d_core.models.vggt.object_head import ObjectHead, save_object_head
-from mix3d_core.models.vggt.vggt import VGGTConfig
+from mix3d_core.models.vggt.object_head import ObjectHead
 from mix3d_core.policy import PolicyConfig, VLAPolicy
 
 
@@ -72,25 +70,15 @@ def test_object_tokens_refuse_a_wrong_token_grid_or_head():
         GeoObjectTokens(2, 4, 16, 5, ObjectHead(16, 3))
 
 
-def _vggt_dir(tmp_path, with_head: bool, objects: int = 8):
-    cfg = VGGTConfig.tiny()
-    d = tmp_path / "vggt"
-    save_vggt(VGGT(cfg), d)
-    if with_head:
-        save_object_head(ObjectHead(cfg.feature_dim, objects), d, [f"obj{i}" for i in range(objects)],
-                         cfg.patch_size, 1.0)
-    return d
-
-
 def _obs():
     return {"images": torch.rand(1, 2, 3, 112, 112), "instruction": ["put the carrot on the plate"],
             "state": torch.zeros(1, 8)}
 
 
-def test_the_policy_gives_the_expert_one_token_per_view_and_object_and_saves_the_head(tmp_path):
+def test_the_policy_gives_the_expert_one_token_per_view_and_object_and_saves_the_head(tmp_path, tiny_vggt_dir):
     """Tiny preset (context `extra`): the 16 object tokens are the DiT's second context; the
     main context is what it is without them."""
-    d = _vggt_dir(tmp_path, with_head=True)
+    d = tiny_vggt_dir(tmp_path)
     torch.manual_seed(0)
     pol = VLAPolicy(PolicyConfig.tiny(vggt_path=str(d), image_size=112, expert_kw={"horizon": 4}))
     assert pol.config.geo_objects_context == "extra" and pol.config.expert.extra_cross_attn
@@ -116,8 +104,8 @@ def test_the_policy_gives_the_expert_one_token_per_view_and_object_and_saves_the
     assert torch.allclose(again.sample_actions(obs, noise=noise), pol.sample_actions(obs, noise=noise), atol=1e-5)
 
 
-def test_fused_object_tokens_join_the_geometry_tokens(tmp_path):
-    d = _vggt_dir(tmp_path, with_head=True)
+def test_fused_object_tokens_join_the_geometry_tokens(tmp_path, tiny_vggt_dir):
+    d = tiny_vggt_dir(tmp_path)
     cfg = PolicyConfig.tiny(vggt_path=str(d), image_size=112, geo_objects_context="fused", expert_kw={"horizon": 4})
     assert not cfg.expert.extra_cross_attn
     pol = VLAPolicy(cfg)
@@ -146,8 +134,8 @@ def test_with_extra_appends_to_a_schemes_own_extra_context():
     assert own.extra_mask.tolist() == [[True] * 5 + [False] + [True] * 3] * 2
 
 
-def test_a_vggt_without_an_object_head_is_a_clear_error(tmp_path):
-    d = _vggt_dir(tmp_path, with_head=False)
+def test_a_vggt_without_an_object_head_is_a_clear_error(tmp_path, tiny_vggt_dir):
+    d = tiny_vggt_dir(tmp_path, with_head=False)
     with pytest.raises(FileNotFoundError, match="geo_objects=0"):
         VLAPolicy(PolicyConfig.tiny(vggt_path=str(d), image_size=112))
 

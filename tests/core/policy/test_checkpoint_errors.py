@@ -66,6 +66,6 @@ def test_shipped_checkpoint_configs_load_into_the_typed_tree(name):
     again = json.loads(json.dumps(cfg.to_dict()))
     assert {k: again[k] for k in saved} == saved
     added = set(again) - set(saved)
-    assert added <= {"geo_position", "geo_objects", "geo_objects_context", "geo_objects_semantic"}
+    assert added <= {"geo_position", "geo_objects", "geo_objects_context", "geo_objects_semantic", "geo_objects_lift"}
     assert all(getattr(cfg, k) == PolicyConfig.__dataclass_fields__[k].default for k in added)
     assert len(training_data_seeds(root)) > 0  # the one training.json reader

@@ -8,11 +8,12 @@ import math
 import numpy as np
 import pytest
 import torch
+from safetensors.torch import load_file
 
 from mix3d_core.cli.main import main
 from mix3d_core.models.vggt import VGGT, VGGTConfig, load_vggt
 from mix3d_core.pretrain import geometry_data
-from mix3d_core.pretrain.geometry import GeometryPretrainConfig, pretrain_geometry
+from mix3d_core.pretrain.geometry import GeometryPretrainConfig, fit_lift_for_checkpoint, pretrain_geometry
 from mix3d_core.pretrain.geometry_data import _quat_xyzw, camera_targets, make_batch, unproject
 from mix3d_core.pretrain.geometry_losses import LossWeights, camera_loss, dense_loss, quat_angle_deg
 from mix3d_core.train.optim import warmup_cosine_fraction
@@ -197,6 +198,11 @@ def test_short_pretraining_beats_mean_depth_and_checkpoint_round_trips(tmp_path,
     assert objects["view"] == 0 and set(objects["mask_soft_iou"]) == {"model", "train_mean_map"}
     assert (out / "object_head.safetensors").is_file() and (out / "object_head.json").is_file()
     assert "object_centre" in curve[-1] and "object_mask" in curve[-1]
+    # the object lift is fitted after training, beside the head, and scored on the held-out renders
+    lift = m["heldout"]["object_lift"]
+    assert (out / "object_lift.safetensors").is_file() and (out / "object_lift.json").is_file()
+    assert lift["train_renders"] == 12 and lift["view"] == 0
+    assert (lift["heldout_objects_in_view"] > 0) == (lift["xy_err_cm"]["model"]["mean"] is not None)
 
     loaded = load_vggt(out)
     assert loaded.config == result.model.config
@@ -212,12 +218,18 @@ def test_short_pretraining_beats_mean_depth_and_checkpoint_round_trips(tmp_path,
         raise AssertionError("renders should come from the cache")
 
     monkeypatch.setattr(geometry_data, "render_set", no_sim)
+    # --lift-only refits the same lift from the checkpoint and its caches, and records it
+    saved = load_file(str(out / "object_lift.safetensors"))
+    refit = fit_lift_for_checkpoint(out, progress=False)
+    for k, v in load_file(str(out / "object_lift.safetensors")).items():
+        torch.testing.assert_close(v, saved[k], rtol=0, atol=1e-6)
+    assert json.loads((out / "metrics.json").read_text())["heldout"]["object_lift"] == refit
     again = pretrain_geometry(GeometryPretrainConfig.from_dict({"steps": 2, "png_samples": 0, "loss": {"object": 0.0}}, base=cfg),
                               out, progress=False)
     assert again.metrics["renders"]["train"] == 12 and again.metrics["train"]["steps"] == 2
     # without an object head no stale one is left beside the new weights
     assert again.object_head is None and "objects" not in again.metrics["heldout"]
-    assert not (out / "object_head.safetensors").exists()
+    assert not (out / "object_head.safetensors").exists() and not (out / "object_lift.safetensors").exists()
 
 
 def _tiny_render_set(n: int = 4, size: int = 28) -> dict[str, np.ndarray]:
@@ -305,3 +317,10 @@ def test_cli_init_must_name_a_checkpoint(tmp_path, capsys):
     assert "not a pretrain-geometry checkpoint" in capsys.readouterr().err
     assert main(["pretrain-geometry", "--out", str(tmp_path / "o"), "--dense-every", "0"]) == 2
     assert "dense_every must be a positive integer" in capsys.readouterr().err
+
+
+def test_cli_lift_only_needs_a_checkpoint_with_an_object_head(tmp_path, capsys):
+    (tmp_path / "plain").mkdir()
+    assert main(["pretrain-geometry", "--out", str(tmp_path / "plain"), "--lift-only", "--quiet"]) == 2
+    assert "not a pretrain-geometry checkpoint with an object head" in capsys.readouterr().err
+    assert not any((tmp_path / "plain").iterdir())  # nothing written

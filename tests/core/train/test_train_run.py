@@ -61,23 +61,19 @@ def test_short_run_lowers_val_loss_and_resume_continues_schedule(bags, tmp_path)
     assert mix3d(["train", "--data", str(bags), "--out", str(tmp_path / "full"), "--max-steps", "2"]) == 2
 
 
-def test_checkpoint_loads_and_reproduces_actions(bags, tmp_path):
+def test_checkpoint_loads_and_reproduces_actions(bags, tmp_path, tiny_vggt_dir):
     from mix3d_core.data import collate
     from mix3d_core.policy import VLAPolicy
     from mix3d_core.train.config import load_config
     from mix3d_core.train.run import build_datasets, build_policy, fit_normalizers
     from mix3d_core.train.trainer import Trainer
 
-    from mix3d_core.models.vggt import VGGT, VGGTConfig, save_vggt
+    from mix3d_core.models.vggt import VGGT, VGGTConfig
 
     torch.manual_seed(1)
     vggt = VGGT(VGGTConfig.tiny())  # stands for a `mix3d pretrain-geometry` checkpoint
-    save_vggt(vggt, tmp_path / "vggt")
-    from mix3d_core.models.vggt.object_head import ObjectHead, save_object_head
-
-    # pretrain-geometry saves its object head beside the VGGT; the tiny preset's object tokens read it
-    save_object_head(ObjectHead(vggt.config.feature_dim, 8), tmp_path / "vggt", [f"obj{i}" for i in range(8)],
-                     vggt.config.patch_size, 1.0)
+    # pretrain-geometry saves its object head and lift beside the VGGT; the tiny preset's object tokens read them
+    tiny_vggt_dir(tmp_path, model=vggt)
     cfg = load_config("tiny", overrides={"data": str(bags), "out": str(tmp_path / "ck"), "max_steps": 3,
                                          "batch_size": 4, "num_workers": 0, "val_batches": 1,
                                          "vggt_checkpoint": str(tmp_path / "vggt")})
