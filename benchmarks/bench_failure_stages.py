@@ -16,6 +16,11 @@ expert on the same seeds.
     python benchmarks/bench_failure_stages.py --ckpt runs/v2_none --ckpt runs/v2_gated \
         --episodes 8 --out benchmarks/results_failure_stages_<date>.json
 
+`--track-lift` adds, for a policy with the object lift (PolicyConfig.geo_objects_lift), where the
+policy itself believed the source was: at every plan, the lift's world x/y of the source against
+the sim's, as `lift_err_cm` per plan (and split into plans made while the gripper was more or
+less than --near-m from the source: the arm occludes the object in the primary view as it nears).
+
 Not a product feature: the sim is read for object poses, which a real robot does not have.
 """
 from __future__ import annotations
@@ -34,41 +39,75 @@ from report_json import emit  # noqa: E402
 LIFT_M = 0.02
 
 
-def run_episode(env, policy, task: str, seed: int, source: str) -> dict:
+class LiftTap:
+    """Captures the object lift's world positions [O, 3] from the policy's last forward."""
+
+    def __init__(self, vla) -> None:
+        self.last = None
+        obj = getattr(vla, "geo_objects", None)
+        if obj is None or obj.lift is None:
+            raise SystemExit("--track-lift: the policy has no object lift (PolicyConfig.geo_objects_lift)")
+        obj.lift.register_forward_hook(lambda mod, inp, out: setattr(self, "last", out[0].detach().numpy().copy()))
+
+
+def lift_summary(plans: list[tuple[float, float]], near_m: float) -> dict:
+    """plans: (gripper-source distance m, lift x/y error cm) at each plan -> medians."""
+    if not plans:
+        return {}
+    d, e = np.array(plans).T
+    med = (lambda x: round(float(np.median(x)), 2) if len(x) else None)
+    return {"lift_err_cm": med(e), "lift_err_cm_near": med(e[d < near_m]), "lift_err_cm_far": med(e[d >= near_m]),
+            "n_plans": len(e), "n_plans_near": int((d < near_m).sum())}
+
+
+def run_episode(env, policy, task: str, seed: int, source: str, tap: LiftTap | None = None,
+                near_m: float = 0.08) -> dict:
     from mix3d_core.eval.chunking import ChunkExecutor, ExecutionConfig
+    from sim_bridge.objects import OBJECTS
 
     obs = env.reset(task, seed)
     policy.reset(task, env.instruction, seed)
     executor = ChunkExecutor(ExecutionConfig(), policy.horizon)
     start = env.object_position(source).copy()  # [3] world
     closest, lift, success, step, done = np.inf, 0.0, False, 0, False
+    src_index, plans = list(OBJECTS).index(source), []
     while not done and step < env.cfg.max_steps:
+        p = env.object_position(source)  # [3]
         if executor.needs_plan(step):
             executor.add(step, policy.plan(obs))
-        p = env.object_position(source)  # [3]
+            if tap is not None and tap.last is not None:
+                err = 100 * float(np.linalg.norm(tap.last[src_index, :2] - p[:2]))
+                plans.append((float(np.linalg.norm(np.asarray(obs.ee_pose[:3]) - p)), err))
         closest = min(closest, float(np.linalg.norm(np.asarray(obs.ee_pose[:3]) - p)))
         lift = max(lift, float(p[2] - start[2]))
         obs, ok, done = env.step(executor.action(step))
         step += 1
         success = success or bool(ok)
     src, tgt = env.task_objects()  # world [3] each
-    return {"task": task, "seed": seed, "success": success, "steps": step,
-            "min_ee_source_m": round(closest, 4), "source_lift_m": round(lift, 4),
-            "final_source_target_xy_m": round(float(np.linalg.norm((src - tgt)[:2])), 4)}
+    row = {"task": task, "seed": seed, "success": success, "steps": step,
+           "min_ee_source_m": round(closest, 4), "source_lift_m": round(lift, 4),
+           "final_source_target_xy_m": round(float(np.linalg.norm((src - tgt)[:2])), 4)}
+    if tap is not None:
+        row["plans"] = [(round(d, 4), round(e, 2)) for d, e in plans]
+        row.update(lift_summary(plans, near_m))
+    return row
 
 
-def summarize(rows: list[dict], reach_m: float) -> dict:
+def summarize(rows: list[dict], reach_m: float, near_m: float = 0.08) -> dict:
     n = len(rows)
     if not n:
         return {"episodes": 0}
     col = {k: np.array([r[k] for r in rows], dtype=float)
            for k in ("min_ee_source_m", "source_lift_m", "final_source_target_xy_m")}
-    return {"episodes": n,
-            "success": sum(r["success"] for r in rows) / n,
+    out = {"episodes": n,
+           "success": sum(r["success"] for r in rows) / n,
             "reached": float(np.mean(col["min_ee_source_m"] < reach_m)),
             "lifted": float(np.mean(col["source_lift_m"] > LIFT_M)),
             "median_min_ee_source_m": float(np.median(col["min_ee_source_m"])),
-            "median_final_source_target_xy_m": float(np.median(col["final_source_target_xy_m"]))}
+           "median_final_source_target_xy_m": float(np.median(col["final_source_target_xy_m"]))}
+    if all("plans" in r for r in rows):  # --track-lift: pooled over every plan of every episode
+        out.update(lift_summary([tuple(x) for r in rows for x in r["plans"]], near_m))
+    return out
 
 
 def seed_plan(tasks: list[str], episodes: int, held_out_base: int) -> dict[str, list[tuple[str, int]]]:
@@ -84,6 +123,9 @@ def main() -> int:
     p.add_argument("--episodes", type=int, default=8, help="seeds per task and seed set")
     p.add_argument("--seed-base", type=int, default=1_000_000, help="first held-out seed")
     p.add_argument("--reach-m", type=float, default=0.03)
+    p.add_argument("--track-lift", action="store_true",
+                   help="also report the policies' own lifted source positions against the sim's (module doc)")
+    p.add_argument("--near-m", type=float, default=0.08, help="--track-lift: 'near' = gripper within this of the source")
     p.add_argument("--out", default=None, help="also write the JSON here")
     p.add_argument("--note", default="", help="free text stored in the results file")
     args = p.parse_args()
@@ -109,19 +151,22 @@ def main() -> int:
             print(f"warning: {ck} was not trained on seeds {missing[:5]}: its 'train' rows are not "
                   "training scenes", file=sys.stderr)
         policies[Path(ck).name] = VLAPolicyAdapter(VLAPolicy.from_pretrained(ck))
+    taps = {label: LiftTap(pol.policy) for label, pol in policies.items()
+            if args.track_lift and isinstance(pol, VLAPolicyAdapter)}
     results, t0 = {}, time.perf_counter()
     for label, policy in policies.items():
         results[label] = {}
         for split, pairs in plan.items():
-            rows = [run_episode(env, policy, t, s, TASKS[t].source) for t, s in pairs]
-            results[label][split] = {"summary": summarize(rows, args.reach_m),
-                                     "per_task": {t: summarize([r for r in rows if r["task"] == t], args.reach_m)
-                                                  for t in tasks},
+            rows = [run_episode(env, policy, t, s, TASKS[t].source, taps.get(label), args.near_m) for t, s in pairs]
+            results[label][split] = {"summary": summarize(rows, args.reach_m, args.near_m),
+                                     "per_task": {t: summarize([r for r in rows if r["task"] == t], args.reach_m,
+                                                               args.near_m) for t in tasks},
                                      "episodes": rows}
             s = results[label][split]["summary"]
             print(f"{label:>16} {split:>8}: success {s['success']:.0%}, reached {s['reached']:.0%}, "
-                  f"lifted {s['lifted']:.0%}, median closest {100 * s['median_min_ee_source_m']:.1f} cm",
-                  file=sys.stderr)
+                  f"lifted {s['lifted']:.0%}, median closest {100 * s['median_min_ee_source_m']:.1f} cm"
+                  + (f"; lift error {s['lift_err_cm']} cm (near {s['lift_err_cm_near']}, far {s['lift_err_cm_far']})"
+                     if "lift_err_cm" in s else ""), file=sys.stderr)
     env.close()
     emit({"benchmark": "failure_stages", "date": datetime.date.today().isoformat(),
           "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]), "note": args.note,

@@ -19,6 +19,13 @@ MODULES = {"vggt": ("vggt",), "mllm": ("mllm",), "fusion": ("fusion", "geo_posit
 
 def _saved(tmp_path, fusion: str, **kw):
     policy = make_policy(fusion, **kw).eval()
+    obj = policy.geo_objects
+    if obj is not None and obj.lift is not None:
+        # a fitted-looking lift and a trained encoder (a fresh one is zero, and without a VGGT
+        # path the lift is a placeholder): the stages must carry both, or their outputs differ
+        with torch.no_grad():
+            obj.lift.weights.normal_()
+            torch.nn.init.normal_(obj.lift_encode[2].weight)
     batch = make_batch()
     policy.fit_normalizers(batch["actions"], batch["state"])
     path = str(tmp_path / fusion)
@@ -30,8 +37,8 @@ def _same(a, b) -> bool:
     return (a is None and b is None) or (a is not None and b is not None and torch.equal(a, b))
 
 
-# gated: the default (VGGT tokens + position code into cross-attention, object tokens as the
-# expert's second context); ae_fusion: a second
+# gated: the default (VGGT tokens + position code into cross-attention, object tokens with the
+# object lift as the expert's second context); ae_fusion: a second
 # context for the expert; tokens3d: hooks inside the MLLM and no VGGT at inference; pi style:
 # one conditioning entry per MLLM layer
 @pytest.mark.slow

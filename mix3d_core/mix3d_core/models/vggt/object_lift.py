@@ -70,7 +70,7 @@ class ObjectLift(nn.Module):
         return torch.where(self.fitted[None, :, None], xyz, self.mean.expand_as(xyz))
 
     def normalised(self, uv: Tensor) -> Tensor:
-        return (self.forward(uv) - self.mean) / self.std  # [B, O, 3]
+        return (self(uv) - self.mean) / self.std  # [B, O, 3] (through __call__: forward hooks see it)
 
 
 def save_object_lift(lift: ObjectLift, directory: str | Path, object_names, heldout_cm: dict | None = None) -> Path:

@@ -1,0 +1,34 @@
+"""benchmarks/bench_failure_stages.py --track-lift: the tap reads what the policy's object lift
+computed, and the summary splits plans by the gripper's distance to the source."""
+from __future__ import annotations
+
+import pytest
+import torch
+
+from mix3d_core.models.vggt.object_lift import ObjectLift
+
+
+@pytest.fixture(scope="module")
+def bench(load_benchmark):
+    return load_benchmark("bench_failure_stages")
+
+
+def test_lift_summary_splits_plans_near_and_far(bench):
+    plans = [(0.20, 1.0), (0.15, 3.0), (0.05, 5.0), (0.02, 9.0), (0.01, 7.0)]  # (distance m, error cm)
+    s = bench.lift_summary(plans, near_m=0.08)
+    assert s == {"lift_err_cm": 5.0, "lift_err_cm_near": 7.0, "lift_err_cm_far": 2.0, "n_plans": 5, "n_plans_near": 3}
+    assert bench.lift_summary([], 0.08) == {}
+
+
+def test_the_tap_sees_the_lifts_output_and_refuses_a_policy_without_one(bench):
+    lift = ObjectLift.placeholder(3)
+    with torch.no_grad():
+        lift.weights[:, 0] = torch.tensor([[1.0, 2.0, 3.0]])  # constant term: object k at (1, 2, 3)
+    holder = torch.nn.Module()
+    holder.geo_objects = torch.nn.Module()
+    holder.geo_objects.lift = lift
+    tap = bench.LiftTap(holder)
+    lift.normalised(torch.rand(1, 3, 2))  # what GeoObjectTokens calls
+    assert tap.last.shape == (3, 3) and tap.last[1].tolist() == [1.0, 2.0, 3.0]
+    with pytest.raises(SystemExit, match="no object lift"):
+        bench.LiftTap(torch.nn.Module())
