@@ -6,6 +6,8 @@ Payloads: a 150 KB rgb8 image (224x224x3, sensor_msgs/Image) and float32 tensors
 22 MB (mix3d_msgs/Tensor; 22 MB ~ the full preset's VGGT tokens for 2 views in fp32). Modes:
   shm    mix3d_ros.shm_link: CDR serialised into a shared-memory slot, a small ShmRef over DDS,
          the reader copies the slot out (checked against overwrite) and parses it (numpy views)
+  shm_view  the same link read with views=True: the reader pins the slot and parses it in place
+         (numpy views of the shared memory, no copy on the reading side; mix3d_ros.shm_pins)
   fast   rosbags CDR -> Publisher.publish(bytes) -> raw subscription -> rosbags parse (numpy view)
   plain  rclpy message (data=bytes) -> publish -> typed subscription -> numpy.frombuffer
   memcpy one numpy copy of the same bytes, in one process (the issue's baseline)
@@ -16,7 +18,11 @@ process busy-polls (the fastest notification there is), then the reader copying 
 moving between cores, which a same-process memcpy of hot buffers does not: they are what no
 transport built on copies between processes can beat on this machine.
 The sink stamps arrival with CLOCK_MONOTONIC (shared by processes on Linux) and acks each message,
-so messages never queue. Also reported: the fast path's serialise + parse cost without DDS.
+so messages never queue. shm and shm_view take turns message by message, so a background job's
+load falls on both alike; fast and plain run after them, each on its own (interleaved with them,
+a large DDS message's after-work, freeing and acknowledging, landed in the next shared-memory hop
+and inflated it several times). memcpy is measured first, in a tight loop of hot buffers, as the
+issue defines it. Also reported: the fast path's serialise + parse cost without DDS.
 Prints one JSON object. Usage: python benchmarks/bench_transport.py [--iters 30] [--out F --note T]
 """
 from __future__ import annotations
@@ -27,6 +33,7 @@ import os
 import subprocess
 import sys
 import time
+from functools import partial
 
 import numpy as np
 
@@ -38,7 +45,7 @@ from mix3d_ros.shm_link import LinkPublisher, LinkSubscription  # noqa: E402
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from report_json import emit  # noqa: E402
 
-MODES = tuple(os.environ.get("BENCH_MODES", "shm,fast,plain").split(","))
+MODES = tuple(os.environ.get("BENCH_MODES", "shm,shm_view,fast,plain").split(","))
 PAYLOADS = {
     "image_150KB": (transport.IMAGE, (224, 224, 3), np.uint8),
     "tensor_1MB": (transport.TENSOR, (1, 256, 1024), np.float32),     # [B, N, C]
@@ -78,7 +85,7 @@ def run_sink() -> int:
 
     def done(payload: str, mode: str, sent_ns: int, arr: np.ndarray) -> None:
         lat = time.monotonic_ns() - sent_ns
-        ack.publish(String(data=json.dumps({"payload": payload, "mode": mode, "latency_ns": lat,
+        ack.publish(String(data=json.dumps({"payload": payload, "mode": mode, "latency_ns": lat, "sent_ns": sent_ns,
                                             "nbytes": int(arr.nbytes), "sum": float(arr.flat[-1])})))
 
     for payload, (typename, shape, dtype) in PAYLOADS.items():
@@ -90,13 +97,15 @@ def run_sink() -> int:
             arr = np.frombuffer(msg.data, dtype=np.dtype(dtype))
             done(payload, "plain", transport.stamp_ns(msg.header.stamp), arr)
 
-        def on_shm(msg, payload=payload, typename=typename):
+        def on_shm(msg, payload=payload, typename=typename, mode="shm"):
             arr = transport.image_array(msg) if typename == transport.IMAGE else transport.tensor_array(msg)
-            done(payload, "shm", transport.stamp_ns(msg.header.stamp), arr)
+            done(payload, mode, transport.stamp_ns(msg.header.stamp), arr)
 
         transport.raw_subscription(node, typename, _topic("fast", payload), on_fast, qos)
         node.create_subscription(transport.rclpy_type(typename), _topic("plain", payload), on_plain, qos)
         LinkSubscription(node, typename, _topic("shm", payload), on_shm, qos, mode="shm")
+        LinkSubscription(node, typename, _topic("shm_view", payload), partial(on_shm, mode="shm_view"), qos,
+                         mode="shm", views=True)
     stress = {"ok": 0, "torn": 0, "drops": {}, "sequences": []}
 
     def on_stress(msg):
@@ -123,10 +132,12 @@ def run_sink() -> int:
                                                 "received": len(seqs), "max_sequence": max(seqs, default=-1)})))
     node.create_subscription(String, "/bench/control", report_stress, qos)
     print("ready", flush=True)
+    from rclpy.executors import ExternalShutdownException
+
     try:
         while rclpy.ok():
             rclpy.spin_once(node, timeout_sec=0.1)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ExternalShutdownException):   # the bench ends it with SIGTERM
         pass
     finally:
         node.destroy_node()
@@ -226,6 +237,7 @@ def run_bench(iters: int, warmup: int = 10, stress_n: int = 10_000) -> dict:
         pubs = {}
         for payload, (typename, _, _) in PAYLOADS.items():
             pubs["shm", payload] = LinkPublisher(node, typename, _topic("shm", payload), qos, mode="shm")
+            pubs["shm_view", payload] = LinkPublisher(node, typename, _topic("shm_view", payload), qos, mode="shm")
             pubs["fast", payload] = transport.RawPublisher(node, typename, _topic("fast", payload), qos)
             pubs["plain", payload] = node.create_publisher(transport.rclpy_type(typename), _topic("plain", payload), qos)
         deadline = time.monotonic() + 20
@@ -250,23 +262,17 @@ def run_bench(iters: int, warmup: int = 10, stress_n: int = 10_000) -> dict:
                 local.append(time.monotonic_ns() - t0)
             entry = {"bytes": int(arr.nbytes), "memcpy": _stats(copies[warmup:]),
                      "fast_serialize_parse_no_dds": _stats(local[warmup:])}
-            for mode in MODES:
-                lats = []
+            lats: dict[str, list[int | None]] = {mode: [] for mode in MODES}
+            shm_modes = tuple(m for m in MODES if m.startswith("shm"))
+            for group in ([shm_modes] if shm_modes else []) + [(m,) for m in MODES if m not in shm_modes]:
                 for i in range(iters + warmup):
-                    acks.clear()
-                    t0 = time.monotonic_ns()
-                    msg = (_plain_msg if mode == "plain" else _fast_msg)(typename, arr, t0)
-                    pubs[mode, payload].publish(msg)
-                    end = time.monotonic() + 5
-                    while not acks and time.monotonic() < end:
-                        rclpy.spin_once(node, timeout_sec=0.01)
-                    if not acks:
-                        raise RuntimeError(f"{mode} {payload}: no ack within 5 s")
-                    a = acks[0]
-                    assert a["nbytes"] == arr.nbytes and a["sum"] == float(arr.flat[-1]), a
-                    if i >= warmup:
-                        lats.append(a["latency_ns"])
-                entry[mode] = _stats(lats)
+                    for mode in group:
+                        lat = _hop(node, acks, pubs[mode, payload], mode, typename, arr)
+                        if i >= warmup:
+                            lats[mode].append(lat)
+            for mode in MODES:
+                got = [x for x in lats[mode] if x is not None]
+                entry[mode] = {**_stats(got), "lost": len(lats[mode]) - len(got)}
             if typename == transport.TENSOR:
                 entry.update(run_floor(arr, iters, warmup))
             mc = entry["memcpy"]["median_ms"]
@@ -276,8 +282,9 @@ def run_bench(iters: int, warmup: int = 10, stress_n: int = 10_000) -> dict:
                 if key in entry:
                     entry[f"ratio_{key}_over_memcpy"] = round(entry[key]["median_ms"] / mc, 2)
             entry["ratio_fast_no_dds_over_memcpy"] = round(entry["fast_serialize_parse_no_dds"]["median_ms"] / mc, 2)
-            if "shm" in MODES and "plain" in MODES:
-                entry["speedup_shm_over_plain"] = round(entry["plain"]["median_ms"] / entry["shm"]["median_ms"], 2)
+            for mode in ("shm", "shm_view"):
+                if mode in MODES and "plain" in MODES:
+                    entry[f"speedup_{mode}_over_plain"] = round(entry["plain"]["median_ms"] / entry[mode]["median_ms"], 2)
             result[payload] = entry
         if stress_n:
             result["stress"] = _stress(node, acks, stress_n)
@@ -288,18 +295,39 @@ def run_bench(iters: int, warmup: int = 10, stress_n: int = 10_000) -> dict:
             sink.stdin.close()
         sink.terminate()
         sink.wait(timeout=10)
-    if "shm" in MODES:
-        ratios = {p: result[p]["ratio_shm_over_memcpy"] for p in ("tensor_1MB", "tensor_5MB", "tensor_22MB")}
-        floors = {p: result[p]["ratio_floor_copy_out_over_memcpy"] for p in ratios}
-        views = {p: result[p]["ratio_floor_view_over_memcpy"] for p in ratios}
-        result["goal_shm_within_3x_memcpy"] = {
+    tensors = ("tensor_1MB", "tensor_5MB", "tensor_22MB")
+    for mode, floor in (("shm", "floor_copy_out"), ("shm_view", "floor_view")):
+        if mode not in MODES:
+            continue
+        ratios = {p: result[p][f"ratio_{mode}_over_memcpy"] for p in tensors}
+        result[f"goal_{mode}_within_3x_memcpy"] = {
             "ratios": ratios, "met": {p: r <= 3.0 for p, r in ratios.items()},
-            "floor_copy_out_ratios": floors, "floor_view_ratios": views,
-            "what_limits_it": "floor_*: the same bytes between two processes by shared memory alone (no "
-                              "ROS, a busy-polling reader); shm above floor_copy_out is the link's own "
-                              "cost (the ShmRef's trip through DDS and rclpy, CDR of the skeleton)"}
+            f"{floor}_ratios": {p: result[p][f"ratio_{floor}_over_memcpy"] for p in tensors},
+            "what_limits_it": f"{floor}: the same bytes between two processes by shared memory alone (no "
+                              f"ROS, a busy-polling reader); {mode} above it is the link's own cost (the "
+                              "ShmRef's trip through DDS and rclpy, CDR of the skeleton)"}
     result["rmw"] = os.environ.get("RMW_IMPLEMENTATION", "default")
     return result
+
+
+def _hop(node, acks: list, pub, mode: str, typename: str, arr: np.ndarray, wait_s: float = 10.0) -> int | None:
+    """One message by ``mode``; its latency (ns) as the sink measured it, or None if it never came
+    (on this loaded VM a 22 MB DDS message was, twice in 2026-12-17's runs; an ack that comes late
+    is told apart by its send stamp and ignored)."""
+    import rclpy
+
+    acks.clear()
+    t0 = time.monotonic_ns()
+    pub.publish((_plain_msg if mode == "plain" else _fast_msg)(typename, arr, t0))
+    end = time.monotonic() + wait_s
+    while time.monotonic() < end:
+        mine = [a for a in acks if a["sent_ns"] == t0]
+        if mine:
+            a = mine[0]
+            assert a["nbytes"] == arr.nbytes and a["sum"] == float(arr.flat[-1]) and a["mode"] == mode, a
+            return a["latency_ns"]
+        rclpy.spin_once(node, timeout_sec=0.01)
+    return None
 
 
 def _stress(node, acks: list, n: int, rate_hz: float = 1000.0) -> dict:
@@ -322,9 +350,9 @@ def _stress(node, acks: list, n: int, rate_hz: float = 1000.0) -> dict:
     acks.clear()
     ctl.publish(String(data="stress_done"))
     end = time.monotonic() + 20
-    while not acks and time.monotonic() < end:
+    while not any("stress" in a for a in acks) and time.monotonic() < end:   # not a late hop's ack
         rclpy.spin_once(node, timeout_sec=0.05)
-    got = acks[0]
+    got = next(a for a in acks if "stress" in a)
     drops = got["stress"]["drops"]
     unaccounted = n - got["received"] - sum(drops.values())
     return {"messages": n, "rate_hz": rate_hz, "bytes_each": int(np.prod(STRESS_SHAPE) * 4),

@@ -11,10 +11,15 @@ each stamp once; the first reference it cannot use (another kernel's boot id, or
 good, with a log line, and the publisher then sends it T over DDS. ``shm`` and ``dds`` force one
 transport on either side.
 
-What a reader gets is the same rosbags message either way (its arrays are numpy views of a
-private copy of the payload). A message overwritten in the ring before the reader copied it is a
-counted drop (``overwritten``), never torn data; a publisher that died leaves references to a
-segment that is gone: the reader reports the link as stale (``stale_link``).
+What a reader gets is the same rosbags message either way. By default its arrays are numpy views
+of a private copy of the payload; with ``views=True`` (opt-in) they are read-only views of the
+slot itself, no copy on the reading side: the slot stays pinned, and the publisher writes around
+it, for as long as any array of the message lives (`mix3d_ros.shm_pins`), so a callback may keep
+messages as long as it likes. Keeping more than the ring's slots makes the publisher move to a
+new segment while the old one lives on under those arrays: memory, as copies would take, but
+shared with every reader. A message overwritten in the ring before the reader copied (or pinned)
+it is a counted drop (``overwritten``), never torn data; a publisher that died leaves references
+to a segment that is gone: the reader reports the link as stale (``stale_link``).
 """
 from __future__ import annotations
 
@@ -114,7 +119,8 @@ def _serialize_into(msg: Any, typename: str, writer: ShmWriter) -> Ref:
 
 
 def _parse_slot(payload: np.ndarray, typename: str) -> Any:
-    """The message of a slot copy (its arrays are views of ``payload``)."""
+    """The message in a slot's payload, a private copy or a pinned view (its arrays are views of
+    ``payload`` either way)."""
     n_skel, n = struct.unpack_from("<QI", payload, 0)
     table = 12 + 20 * n
     entries = {k: (off, size) for k, off, size in
@@ -198,9 +204,10 @@ class LinkSubscription:
     def __init__(self, node, typename: str, topic: str, callback: Callable[[Any], None], qos,
                  mode: str = "auto", on_error: Callable[[Exception, bytes], None] | None = None,
                  on_drop: Callable[[str, str], None] | None = None, count_gaps: bool = False,
-                 event_callbacks=None):
+                 event_callbacks=None, views: bool = False):
         self.node, self.typename, self.topic, self.qos = node, typename, topic, qos
         self.mode = check_mode(mode)
+        self.views = views   # zero-copy: messages whose arrays pin their slot (see the module doc)
         self.callback, self.on_error = callback, on_error
         self.on_drop = on_drop or (lambda cause, detail: logger.warning("%s: %s", cause, detail))
         self.reader = ShmReader()
@@ -252,7 +259,7 @@ class LinkSubscription:
         if self.count_gaps and last is not None and ref.sequence > last + 1:
             self.on_drop("missed", f"{self.topic}: {ref.sequence - last - 1} messages never reached this reader")
         try:
-            payload = self.reader.read(ref)
+            payload = self.reader.view(ref).array if self.views else self.reader.read(ref)
         except Overwritten as exc:
             return self.on_drop("overwritten", f"{self.topic}: {exc}")
         except ShmError as exc:

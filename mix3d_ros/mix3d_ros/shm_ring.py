@@ -1,14 +1,21 @@
 """Rings of slots in POSIX shared memory for large messages between processes on one host.
 
 No ROS here: `mix3d_ros.shm_link` puts a ring under a topic. A writer owns one segment
-(``multiprocessing.shared_memory``) of ``slots`` slots and fills them in turn; a reader is told
-(by a small DDS message, a `Ref`) which slot holds which message and copies it out.
+(``multiprocessing.shared_memory``) of ``slots`` slots and fills them oldest first; a reader is
+told (by a small DDS message, a `Ref`) which slot holds which message and either copies it out
+(`ShmReader.read`) or takes a view of it in place (`ShmReader.view`).
 
 Torn data is impossible by construction (a seqlock per slot): the writer makes the slot's
-generation odd before it writes and even (a new value) after; a reader checks that the
+generation odd before it writes and even (a new value) after; a copying reader checks that the
 generation equals the one in its `Ref` before and after its copy, and reports `Overwritten`
 otherwise. A slot is rewritten only after ``slots - 1`` newer messages, so a reader that keeps up
 never loses one; one that lags gets counted drops, never wrong bytes.
+
+A view cannot be checked after the fact, so it pins its slot (`mix3d_ros.shm_pins`: a lock on
+the slot's byte that the kernel keeps and drops when the reader dies) and then re-checks the
+generation; the writer skips pinned slots. When every slot is pinned the writer neither waits
+nor overwrites: it moves to a fresh segment (counted in ``full_rings``), and the old one lives
+on, unlinked, for as long as readers map it (the kernel frees it with the last mapping).
 
 Segments are named ``mix3d_<pid>_<tag>_<n>`` and unlinked by `ShmWriter.close` (normal exit).
 A writer that was SIGKILLed cannot clean up, so every new writer first unlinks the segments of
@@ -28,6 +35,8 @@ from multiprocessing import resource_tracker, shared_memory
 from pathlib import Path
 
 import numpy as np
+
+from mix3d_ros.shm_pins import Pins, SlotView, claim, pinned, unlock
 
 SHM_DIR = Path("/dev/shm")
 PREFIX = "mix3d_"
@@ -101,8 +110,9 @@ def _tag(text: str) -> str:
 
 
 class ShmWriter:
-    """One publisher's ring. `write(size, fill)` puts a message in the next slot and returns its
-    `Ref`; the segment grows (a new one) when a message is larger than a slot."""
+    """One publisher's ring. `write(size, fill)` puts a message in the oldest slot no reader pins
+    and returns its `Ref`; the segment is replaced by a new one when a message is larger than a
+    slot, or when readers pin every slot."""
 
     def __init__(self, tag: str, slots: int = 8, min_capacity: int = 1 << 16):
         if slots < 2:
@@ -112,6 +122,8 @@ class ShmWriter:
         self.shm: shared_memory.SharedMemory | None = None
         self.capacity = 0
         self.sequence = 0
+        self.full_rings = 0               # times every slot was pinned and a new segment was taken
+        self._written = [-1] * slots      # per slot, the sequence it last held (-1: never written)
         self._n = 0
         self.swept = sweep_stale_segments()
 
@@ -127,24 +139,52 @@ class ShmWriter:
         _untrack(shm)
         struct.pack_into("8sIIQ", shm.buf, 0, _MAGIC, _VERSION, self.slots, capacity)
         self.shm, self.capacity = shm, capacity
+        self._written = [-1] * self.slots
         if old is not None:  # readers that mapped it keep their mapping; the name goes now
             _close(old, unlink=True)
+
+    def _claim(self) -> int | None:
+        """Lock the oldest slot that no reader pins for rewriting; None when all are pinned."""
+        for slot in sorted(range(self.slots), key=self._written.__getitem__):
+            if claim(self.shm._fd, slot):  # noqa: SLF001 - the segment's descriptor carries the locks
+                return slot
+        return None
 
     def write(self, size: int, fill) -> Ref:
         """``fill(memoryview of size bytes)`` writes the payload straight into the slot."""
         if self.shm is None or size > self.capacity:
             self._grow(size)
-        slot = self.sequence % self.slots
+        slot = self._claim()
+        if slot is None:
+            # Every slot is pinned by views still alive: waiting could block the publisher
+            # forever (a reader may keep a message as long as it likes) and overwriting would
+            # change bytes under those views, so the views keep the old segment and we go on in
+            # a fresh one (no Ref names it yet, so no reader can pin it).
+            self.full_rings += 1
+            self._grow(max(size, self.capacity))
+            slot = self._claim()
+            if slot is None:
+                raise ShmError(f"no slot of the fresh segment {self.shm.name} could be locked")
         off = self._slot_offset(slot)
         buf = self.shm.buf
-        gen = struct.unpack_from("Q", buf, off)[0]
-        struct.pack_into("Q", buf, off, gen + 1)              # odd: being written
-        fill(buf[off + _SLOT_HEADER: off + _SLOT_HEADER + size])
-        gen += 2
-        struct.pack_into("QQQ", buf, off, gen, size, self.sequence)  # even: complete
+        try:
+            gen = struct.unpack_from("Q", buf, off)[0]
+            struct.pack_into("Q", buf, off, gen + 1)              # odd: being written
+            fill(buf[off + _SLOT_HEADER: off + _SLOT_HEADER + size])
+            gen += 2
+            struct.pack_into("QQQ", buf, off, gen, size, self.sequence)  # even: complete
+        finally:
+            unlock(self.shm._fd, slot)  # noqa: SLF001
+        self._written[slot] = self.sequence
         ref = Ref(self.shm.name, slot, off + _SLOT_HEADER, size, self.sequence, gen, self.pid)
         self.sequence += 1
         return ref
+
+    def pinned_slots(self) -> list[int]:
+        """The slots of the current segment that readers hold views of."""
+        if self.shm is None:
+            return []
+        return [s for s in range(self.slots) if pinned(self.shm._fd, s)]  # noqa: SLF001
 
     def close(self) -> None:
         if self.shm is not None:
@@ -155,8 +195,16 @@ class ShmWriter:
 def _close(shm: shared_memory.SharedMemory, unlink: bool) -> None:
     try:
         shm.close()
-    except BufferError:  # a view is still exported; the mapping goes with the process
-        pass
+    except BufferError:
+        # Arrays still use the mapping (views, even the one being freed right now when a view's
+        # last array goes): the mmap object lives on in their buffer exports and is unmapped
+        # with the last of them. The descriptor, and with it any lock, goes now; leaving these
+        # to SharedMemory.__del__ would only retry the close (an unraisable BufferError) and
+        # leak the descriptor.
+        shm._buf = shm._mmap = None  # noqa: SLF001
+        if shm._fd >= 0:  # noqa: SLF001
+            os.close(shm._fd)  # noqa: SLF001
+            shm._fd = -1  # noqa: SLF001
     if unlink:  # not shm.unlink(): it would tell the resource tracker, which never knew the name
         try:
             shared_memory._posixshmem.shm_unlink(shm._name)  # noqa: SLF001
@@ -165,11 +213,15 @@ def _close(shm: shared_memory.SharedMemory, unlink: bool) -> None:
 
 
 class ShmReader:
-    """Copies messages out of the rings of one or more writers (segments attached on demand)."""
+    """Reads messages out of the rings of one or more writers (segments attached on demand):
+    copies (`read`) or pinned views (`view`). One thread calls `read` / `view`; the pins of views
+    may be released from any thread (by the garbage collector)."""
 
     def __init__(self, max_segments: int = 4):
         self._segments: OrderedDict[str, shared_memory.SharedMemory] = OrderedDict()
         self.max_segments = max_segments
+        self._closed = False
+        self.pins = Pins(on_last=self._unpinned)
 
     def _segment(self, name: str) -> shared_memory.SharedMemory:
         shm = self._segments.get(name)
@@ -185,10 +237,23 @@ class ShmReader:
                 _close(shm, unlink=False)
                 raise ShmError(f"shared-memory segment {name} is not a mix3d ring")
             self._segments[name] = shm
-            while len(self._segments) > self.max_segments:
-                _close(self._segments.popitem(last=False)[1], unlink=False)
+            self._closed = False
+            # closing a segment's descriptor would drop its pins: only unpinned ones are evicted
+            held = self.pins.segments()
+            for old in [n for n in self._segments if n not in held and n != name]:
+                if len(self._segments) <= self.max_segments:
+                    break
+                self._detach(old)
         self._segments.move_to_end(name)
         return shm
+
+    def _detach(self, name: str) -> None:
+        _close(self._segments.pop(name), unlink=False)
+
+    def _unpinned(self, name: str) -> None:
+        """The last pin of segment ``name`` went; after `close` that closes the segment too."""
+        if self._closed and name in self._segments:
+            self._detach(name)
 
     def read(self, ref: Ref) -> np.ndarray:
         """The payload as a private uint8 array (copied), or `Overwritten` / `ShmError`."""
@@ -205,7 +270,26 @@ class ShmReader:
                               f"(message {ref.sequence})")
         return out
 
+    def view(self, ref: Ref) -> SlotView:
+        """The payload in place, pinned (see `SlotView`): no copy. `Overwritten` if the slot no
+        longer holds the message (the reader lags the ring) or is being rewritten, `ShmError` if
+        the segment is gone."""
+        shm = self._segment(ref.segment)
+        head = ref.offset - _SLOT_HEADER
+
+        def still_valid() -> bool:
+            return struct.unpack_from("QQQ", shm.buf, head) == (ref.generation, ref.size, ref.sequence)
+
+        if not self.pins.hold(ref.segment, shm._fd, ref.slot, still_valid):  # noqa: SLF001
+            raise Overwritten(f"slot {ref.slot} of {ref.segment} was rewritten before it was viewed "
+                              f"(message {ref.sequence}; the reader lags the ring)")
+        # a read-only memoryview of its own, owned by the array: it goes with the view's last array
+        array = np.frombuffer(shm.buf.toreadonly(), np.uint8, ref.size, ref.offset)
+        return SlotView(array, self.pins, ref.segment, ref.slot)
+
     def close(self) -> None:
-        for shm in self._segments.values():
-            _close(shm, unlink=False)
-        self._segments.clear()
+        """Detaches every segment, except those that views still pin: they go with their last pin."""
+        self._closed = True
+        held = self.pins.segments()
+        for name in [n for n in self._segments if n not in held]:
+            self._detach(name)

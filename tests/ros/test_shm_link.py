@@ -1,8 +1,10 @@
 """Same-host links over a real rclpy graph (issue 19): messages go by shared memory when both ends
 can, by DDS to plain subscribers and after a fallback, each delivered once and identical either
-way; a SIGKILLed publisher leaves no segment once it restarts, and the flow recovers."""
+way; read as views they stay pinned and unchanged while kept; a SIGKILLed publisher leaves no
+segment once it restarts, and the flow recovers."""
 from __future__ import annotations
 
+import gc
 import os
 import signal
 import subprocess
@@ -129,6 +131,41 @@ def test_reader_on_another_host_falls_back_to_identical_dds_messages(graph, monk
             k_m = contract.stamp_ns(m.header.stamp) - 1_000_000_000
             for name, a in _arrays(_bundle(k_m)).items():
                 np.testing.assert_array_equal(_arrays(m)[name], a)
+    finally:
+        sub.destroy()
+        pub.destroy()
+
+
+def test_views_deliver_the_same_messages_pinned_for_as_long_as_they_are_kept(graph):
+    """views=True: the messages' arrays are the slots themselves (read-only); a callback that keeps
+    every message keeps their slots pinned, so the publisher writes around them and, the ring
+    full, moves to a fresh segment; none of the kept messages changes; dropping them unpins."""
+    qos = tr.qos_reliable(20)
+    pub = LinkPublisher(graph["link_pub"], tr.BUNDLE, TOPIC + "_views", qos)
+    got = []
+    sub = LinkSubscription(graph["link_sub"], tr.BUNDLE, TOPIC + "_views", got.append, qos, views=True)
+    try:
+        _wait(lambda: pub.refs.get_subscription_count() == 1, what="the link subscriber")
+        for k in range(5):
+            pub.publish(_bundle(k))
+        first = pub.ring.shm.name
+        _wait(lambda: len(got) == 5, what="5 messages")
+        assert sorted(pub.ring.pinned_slots()) == list(range(5)) and pub.ring.full_rings == 0
+        cond = contract.bundle_arrays(got[0])["cond.0"]
+        assert not cond.flags.writeable and sub.reader.pins.segments() == {first}
+        for k in range(5, 12):                  # more than the ring's 8 slots, all kept
+            pub.publish(_bundle(k))
+        _wait(lambda: len(got) == 12, what="7 more")
+        assert pub.ring.full_rings == 1 and pub.ring.shm.name != first
+        assert sub.received == {"shm": 12, "dds": 0}
+        for k, m in enumerate(got):             # every kept message is still what was sent
+            for name, a in _arrays(_bundle(k)).items():
+                np.testing.assert_array_equal(_arrays(m)[name], a)
+        del cond, m
+        got.clear()
+        gc.collect()
+        _wait(lambda: not sub.reader.pins.segments(), what="the pins to go with the messages", timeout=5)
+        assert pub.ring.pinned_slots() == []
     finally:
         sub.destroy()
         pub.destroy()

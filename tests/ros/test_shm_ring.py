@@ -1,6 +1,7 @@
 """The shared-memory ring of the same-host links (issue 19), without ROS: exact round trips of every
-dtype and shape, counted drops (never torn data) for a reader that lags, and no segment left in
-/dev/shm after a writer is SIGKILLed and another starts."""
+dtype and shape, read as a copy or as a pinned view, counted drops (never torn data) for a reader
+that lags, and no segment left in /dev/shm after a writer is SIGKILLed and another starts. (What
+pins guarantee to views, across processes, is in test_shm_pins.py.)"""
 from __future__ import annotations
 
 import multiprocessing as mp
@@ -24,14 +25,23 @@ def _ours(pid: int | None = None) -> list[str]:
     return sorted(p.name for p in SHM_DIR.glob(f"mix3d_{pid or os.getpid()}_*"))
 
 
-def _round_trip(writer: ShmWriter, reader: ShmReader, msg, typename: str):
+def _read(reader: ShmReader, ref: Ref, how: str) -> np.ndarray:
+    """The slot's payload as a private copy, or as a pinned view (pinned while the array lives)."""
+    return reader.read(ref) if how == "copy" else reader.view(ref).array
+
+
+def _round_trip(writer: ShmWriter, reader: ShmReader, msg, typename: str, how: str = "copy"):
     ref = _serialize_into(msg, typename, writer)
-    return _parse_slot(reader.read(ref), typename)
+    return _parse_slot(_read(reader, ref, how), typename)
 
 
+HOW = pytest.mark.parametrize("how", ["copy", "view"])
+
+
+@HOW
 @pytest.mark.parametrize("dtype", DTYPES)
 @pytest.mark.parametrize("shape", [(0,), (3, 0, 2), (5,), (2, 3, 4), (1, 257, 33)])
-def test_tensor_round_trip_is_exact(dtype, shape):
+def test_tensor_round_trip_is_exact(dtype, shape, how):
     import torch
 
     from mix3d_ros import transport as tr
@@ -42,21 +52,25 @@ def test_tensor_round_trip_is_exact(dtype, shape):
     writer, reader = ShmWriter("test_round_trip"), ShmReader()
     try:
         arr, name = tr.from_torch(t)
-        back = _round_trip(writer, reader, contract.tensor_msg(arr, "x", 7, dtype=name), contract.TENSOR)
-        out = tr.to_torch(contract.tensor_array(back), back.dtype)
+        back = _round_trip(writer, reader, contract.tensor_msg(arr, "x", 7, dtype=name), contract.TENSOR, how)
+        got = contract.tensor_array(back)
+        out = tr.to_torch(got, back.dtype)
         assert out.dtype == t.dtype and tuple(out.shape) == shape
         assert torch.equal(out, t)
+        if how == "view":   # in place, and nobody can write through it into the ring
+            assert not got.flags.writeable and reader.pins.segments() == {writer.shm.name}
     finally:
         reader.close()
         writer.close()
 
 
-def test_non_contiguous_and_bundle_round_trip():
+@HOW
+def test_non_contiguous_and_bundle_round_trip(how):
     writer, reader = ShmWriter("test_bundle"), ShmReader()
     try:
         a = np.arange(60, dtype=np.float32).reshape(3, 4, 5)[:, ::2, 1:]   # not contiguous
         b = np.asfortranarray(np.arange(12, dtype=np.int64).reshape(3, 4))
-        back = _round_trip(writer, reader, contract.bundle_msg({"a": a, "b": b}, 5), contract.BUNDLE)
+        back = _round_trip(writer, reader, contract.bundle_msg({"a": a, "b": b}, 5), contract.BUNDLE, how)
         got = contract.bundle_arrays(back)
         np.testing.assert_array_equal(got["a"], a)
         np.testing.assert_array_equal(got["b"], b)
@@ -79,15 +93,17 @@ def test_growing_messages_get_a_new_segment_and_old_refs_stay_valid_or_fail_clea
         writer.close()
 
 
-def test_a_lagging_reader_gets_overwritten_not_wrong_bytes():
+@HOW
+def test_a_lagging_reader_gets_overwritten_not_wrong_bytes(how):
     writer, reader = ShmWriter("test_lag", slots=4), ShmReader()
     try:
         refs = [writer.write(8, lambda v, i=i: v.__setitem__(slice(None), np.full(8, i, np.uint8).tobytes()))
                 for i in range(10)]
-        with pytest.raises(Overwritten, match="rewritten before it was read"):
-            reader.read(refs[0])
+        with pytest.raises(Overwritten, match="rewritten before it was (read|viewed)"):
+            _read(reader, refs[0], how)
+        assert not writer.pinned_slots()                            # a failed view leaves no pin
         for i in range(6, 10):                                      # the last `slots` are intact
-            assert set(reader.read(refs[i]).tolist()) == {i}
+            assert set(_read(reader, refs[i], how).tolist()) == {i}
     finally:
         reader.close()
         writer.close()
@@ -104,35 +120,47 @@ def _stress_writer(q, n: int, size: int) -> None:
     w.close()
 
 
-@pytest.mark.slow
-def test_stress_10000_messages_slow_reader_no_torn_reads():
-    """A writer process sends 10,000 messages of 64 KB through a 4-slot ring to a reader that
-    is deliberately slow every 8th message: every copy it accepts is intact, the rest are drops."""
+def _intact(data: np.ndarray, seq: int) -> bool:
+    """What `_stress_writer` wrote: bytes 0..7 the sequence, the rest sequence % 251."""
+    return int(np.frombuffer(data[:8].tobytes(), np.int64)[0]) == seq and bool(np.all(data[8:] == seq % 251))
+
+
+def run_stress(n: int, size: int, take, queue: int = 0) -> tuple[int, int, int]:
+    """`_stress_writer` in a process; here ``take(reader, ref, k)`` (True: the bytes were intact)
+    on the k-th Ref. Returns (read, dropped, torn); `Overwritten` / `ShmError` count as drops.
+    ``queue`` > 0 bounds the Refs in flight: the writer then keeps pace, at most that many
+    messages ahead, and so is writing while the reader holds a slot."""
     ctx = mp.get_context("spawn")
-    q = ctx.Queue()
-    proc = ctx.Process(target=_stress_writer, args=(q, 10_000, 1 << 16))
+    q = ctx.Queue(queue)
+    proc = ctx.Process(target=_stress_writer, args=(q, n, size))
     proc.start()
     reader, ok, dropped, torn, k = ShmReader(), 0, 0, 0, 0
     try:
         while (ref := q.get(timeout=60)) is not None:
             k += 1
-            if k % 8 == 0:
-                time.sleep(0.002)
             try:
-                data = reader.read(ref)
-            except Overwritten:
+                torn += not take(reader, ref, k)
+            except (Overwritten, ShmError):
                 dropped += 1
                 continue
-            except ShmError:
-                dropped += 1
-                continue
-            seq = int(np.frombuffer(data[:8].tobytes(), np.int64)[0])
-            if seq != ref.sequence or np.any(data[8:] != ref.sequence % 251):
-                torn += 1
             ok += 1
     finally:
         reader.close()
         proc.join(timeout=30)
+    return ok, dropped, torn
+
+
+def _slow_copy(reader: ShmReader, ref: Ref, k: int) -> bool:
+    if k % 8 == 0:
+        time.sleep(0.002)
+    return _intact(reader.read(ref), ref.sequence)
+
+
+@pytest.mark.slow
+def test_stress_10000_messages_slow_reader_no_torn_reads():
+    """A writer process sends 10,000 messages of 64 KB through a 4-slot ring to a reader that
+    is deliberately slow every 8th message: every copy it accepts is intact, the rest are drops."""
+    ok, dropped, torn = run_stress(10_000, 1 << 16, _slow_copy)
     assert torn == 0 and ok + dropped == 10_000 and ok > 0
     assert dropped > 0, "the slow reader should have lagged the 4-slot ring at least once"
 
@@ -159,14 +187,15 @@ def test_missing_segment_is_a_clear_error():
         reader.read(Ref("mix3d_1_nope_0", 0, 128, 8, 0, 2, 1))
 
 
-def test_observation_round_trip_images_and_joints():
+@HOW
+def test_observation_round_trip_images_and_joints(how):
     rng = np.random.default_rng(1)
     views = {"primary": rng.integers(0, 256, (224, 224, 3), np.uint8),
              "wrist": rng.integers(0, 256, (224, 224, 3), np.uint8)}
     msg = contract.observation_msg(views, 9, joint_names=["a", "b"], joint_positions=np.array([0.5, -1.0]))
     writer, reader = ShmWriter("test_obs"), ShmReader()
     try:
-        back = _round_trip(writer, reader, msg, contract.OBSERVATION)
+        back = _round_trip(writer, reader, msg, contract.OBSERVATION, how)
         images, names, q = contract.observation_arrays(back)
         assert list(names) == ["primary", "wrist"] and q.tolist() == [0.5, -1.0]
         for got, want in zip(images, views.values()):
