@@ -29,22 +29,28 @@ def main() -> int:
     p.add_argument("--none", default=str(ROOT / "checkpoints" / "mix3d_tiny_none"))
     p.add_argument("--out", default=str(ROOT / "runs" / "bench_eval"))
     p.add_argument("--no-expert", action="store_true")
+    p.add_argument("--execution", choices=("open_loop", "ensemble"), default=None,
+                   help="chunk execution for both policies (default: mix3d eval's)")
+    p.add_argument("--execute-steps", type=int, default=None, help="k of open_loop for both policies")
+    p.add_argument("--note", default="", help="free text stored in the result")
     args = p.parse_args()
 
     from mix3d_core.eval.report import markdown_table
-    from mix3d_core.eval.stats import two_proportion_z
+    from mix3d_core.eval.stats import difference_interval, two_proportion_z, two_sided_p
 
     out = Path(args.out)
     jobs = {"3D-Mix (gated)": ["--ckpt", args.gated], "none (base VLA)": ["--ckpt", args.none]}
     if not args.no_expert:
         jobs["scripted expert"] = ["--expert"]
+    execution = ([] if args.execution is None else ["--execution", args.execution]) + \
+        ([] if args.execute_steps is None else ["--execute-steps", str(args.execute_steps)])
     env = os.environ | {"OMP_NUM_THREADS": "1", "TQDM_DISABLE": "1"}
     procs, t0 = {}, time.perf_counter()
     for i, (label, src) in enumerate(jobs.items()):
         d = out / f"policy{i}"
         cmd = [sys.executable, "-m", "mix3d_core.cli.main", "eval", *src, "--tasks", args.tasks,
                "--episodes", str(args.episodes), "--seed-base", str(args.seed_base), "--out", str(d),
-               "--label", label]
+               "--label", label, *(execution if "--ckpt" in src else [])]
         d.mkdir(parents=True, exist_ok=True)
         procs[label] = (subprocess.Popen(cmd, env=env, stdout=open(d / "log.txt", "w"), stderr=subprocess.STDOUT), d)
     summaries = {}
@@ -68,8 +74,12 @@ def main() -> int:
                                   for t, v in s["tasks"].items()}}
                      for label, s in summaries.items()},
         "gated_minus_none_mean_success": g["mean_success_rate"] - n["mean_success_rate"],
-        "gated_vs_none_z": two_proportion_z(kg, g["episodes"], kn, n["episodes"]),
+        "gated_minus_none_ci95": difference_interval(kg, len(g["per_episode"]), kn, len(n["per_episode"])),
+        "gated_vs_none_z": (z := two_proportion_z(kg, len(g["per_episode"]), kn, len(n["per_episode"]))),
+        "gated_vs_none_p_two_sided": two_sided_p(z),
         "wall_s_total": wall,
+        "note": args.note,
+        "command": "python benchmarks/bench_eval.py " + " ".join(sys.argv[1:]),
     }
     if "scripted expert" in summaries:
         result["gated_over_expert"] = g["mean_success_rate"] / max(summaries["scripted expert"]["mean_success_rate"], 1e-9)
