@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import subprocess
 import sys
@@ -27,13 +26,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from report_json import emit  # noqa: E402
 
 
-def two_sided_p(z: float) -> float:
-    return math.erfc(abs(z) / math.sqrt(2.0))
-
-
 def compare(ros: list[dict], inproc: list[dict]) -> dict:
     """Per-episode dicts ({task, seed, success}) of the two runs -> the module doc's statistics."""
-    from mix3d_core.eval.stats import two_proportion_z, wilson_interval
+    from mix3d_core.eval.stats import two_proportion_z, two_sided_p, wilson_interval
 
     by_seed = {(e["task"], int(e["seed"])): bool(e["success"]) for e in inproc}
     missing = [(e["task"], e["seed"]) for e in ros if (e["task"], int(e["seed"])) not in by_seed]

@@ -73,12 +73,12 @@ def run_episode(env, policy, task: str, seed: int, source: str, tap: LiftTap | N
     src_index, plans = list(OBJECTS).index(source), []
     while not done and step < env.cfg.max_steps:
         p = env.object_position(source)  # [3]
+        dist = float(np.linalg.norm(np.asarray(obs.ee_pose[:3]) - p))
         if executor.needs_plan(step):
             executor.add(step, policy.plan(obs))
             if tap is not None and tap.last is not None:
-                err = 100 * float(np.linalg.norm(tap.last[src_index, :2] - p[:2]))
-                plans.append((float(np.linalg.norm(np.asarray(obs.ee_pose[:3]) - p)), err))
-        closest = min(closest, float(np.linalg.norm(np.asarray(obs.ee_pose[:3]) - p)))
+                plans.append((dist, 100 * float(np.linalg.norm(tap.last[src_index, :2] - p[:2]))))
+        closest = min(closest, dist)
         lift = max(lift, float(p[2] - start[2]))
         obs, ok, done = env.step(executor.action(step))
         step += 1

@@ -11,7 +11,6 @@ object's training-mean position (baseline of the same run). Nothing is written i
 from __future__ import annotations
 
 import argparse
-import json
 import shlex
 import sys
 from pathlib import Path
@@ -31,23 +30,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
-    from mix3d_core.models.vggt import load_vggt
-    from mix3d_core.models.vggt.object_head import load_object_head
-    from mix3d_core.pretrain.geometry_config import GeometryPretrainConfig
-    from mix3d_core.pretrain.geometry_data import load_or_render
-    from mix3d_core.pretrain.object_lift_fit import fit_lift
+    from mix3d_core.pretrain.geometry import refit_lift
 
-    d = Path(args.vggt)
-    cfg = GeometryPretrainConfig.from_dict(json.loads((d / "pretrain_config.json").read_text()),
-                                           base=GeometryPretrainConfig.tiny())
-    data = {s: load_or_render(cfg.render_spec(s), d, s, progress=False) for s in ("train", "heldout")}
-    head, _ = load_object_head(d)
-    _, m = fit_lift(load_vggt(d), head, data["train"], data["heldout"], cfg.primary_view,
-                    cfg.vggt_config.patch_size, cfg.object_min_pixels, cfg.eval_batch_size)
+    _, m, cfg, _ = refit_lift(args.vggt, progress=False)
     xy = m["xy_err_cm"]
     r3 = (lambda v: None if v is None else round(v, 3))
     report = {"benchmark": "object_lift", "vggt": args.vggt, "train_renders": m["train_renders"],
-              "heldout_renders": len(data["heldout"]["seeds"]), "heldout_objects_in_view": m["heldout_objects_in_view"],
+              "heldout_renders": cfg.heldout, "heldout_objects_in_view": m["heldout_objects_in_view"],
               "heldout_xy_cm": r3(xy["model"]["mean"]), "heldout_xy_cm_median": r3(xy["model"]["median"]),
               "baseline_train_mean_xy_cm": r3(xy["train_mean_xy"]["mean"]),
               "ratio_model_over_baseline": r3(xy["model"]["mean"] / xy["train_mean_xy"]["mean"]),

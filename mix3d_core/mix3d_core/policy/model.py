@@ -95,8 +95,8 @@ class VLAPolicy(nn.Module):
                 lift = None
                 if config.geo_objects_lift:
                     lift = load_geo_object_lift(config.vggt_path, config.geo_objects) if load_backbone_weights else None
-                    if lift is None:  # a checkpoint load (or no VGGT): a placeholder the saved buffers replace
-                        lift = ObjectLift.placeholder(config.geo_objects)
+                    if lift is None:  # a checkpoint load (its saved buffers replace these) or no VGGT
+                        lift = ObjectLift.unfitted(config.geo_objects)
                 self.geo_objects = GeoObjectTokens(config.num_views, grid, vcfg.feature_dim, config.geo_objects,
                                                    head, out_dim=width, sem_dim=sem_dim, lift=lift)
         self.expert = ActionExpert(config.expert) if "expert" in self.parts else None

@@ -56,7 +56,7 @@ from .schedule import StepBudget
 logger = logging.getLogger(__name__)
 
 __all__ = ["GeometryPretrainConfig", "GeometryPretrainResult", "fit_lift_for_checkpoint", "pretrain_geometry",
-           "train_geometry"]
+           "refit_lift", "train_geometry"]
 
 
 def _fp32(tree):
@@ -172,27 +172,23 @@ def _initialise(model: VGGT, head: ObjectHead | None, source: Path, names: list[
     logger.info("initialised from %s%s", source, " (with its object head)" if with_head else "")
 
 
-def _fit_and_save_lift(model: VGGT, head: ObjectHead, train, heldout, cfg: GeometryPretrainConfig,
-                       out: Path) -> dict[str, Any]:
-    lift, metrics = fit_lift(model, head, train, heldout, cfg.primary_view, cfg.vggt_config.patch_size,
-                             cfg.object_min_pixels, cfg.eval_batch_size)
+def _save_lift(lift, metrics: dict[str, Any], train, out: Path) -> None:
     xy = metrics["xy_err_cm"]
     save_object_lift(lift, out, [str(n) for n in train["object_names"]],
                      {"mean": xy["model"]["mean"], **xy["model"]["by_object"]})
     logger.info("object lift: held-out x/y error %s cm (train-mean baseline %s cm) over %d objects in view",
                 _fmt(xy["model"]["mean"]), _fmt(xy["train_mean_xy"]["mean"]), metrics["heldout_objects_in_view"])
-    return metrics
 
 
 def _fmt(x: float | None) -> str:
     return "n/a" if x is None else f"{x:.2f}"
 
 
-def fit_lift_for_checkpoint(out: str | Path, progress: bool = True,
-                            environment: str = DEFAULT_ENVIRONMENT) -> dict[str, Any]:
-    """Fit (or refit) the object lift of the finished pretrain-geometry checkpoint `out` from its
-    own config and render caches (rendered again only if a cache is gone), without training;
-    updates `metrics.json` and returns the lift's metrics (`pretrain-geometry --lift-only`)."""
+def refit_lift(out: str | Path, progress: bool = True,
+               environment: str = DEFAULT_ENVIRONMENT) -> tuple[Any, dict[str, Any], GeometryPretrainConfig, dict]:
+    """The object lift of the finished pretrain-geometry checkpoint `out`, fitted from its own
+    config and render caches (rendered again only if a cache is gone), without training and
+    without writing anything: (lift, its metrics, the checkpoint's config, the training renders)."""
     from mix3d_core.models.vggt import load_vggt
 
     out = Path(out)
@@ -205,7 +201,18 @@ def fit_lift_for_checkpoint(out: str | Path, progress: bool = True,
     heldout = load_or_render(cfg.render_spec("heldout"), out, "heldout", progress, environment)
     model = load_vggt(out)  # with its heads: forward_with_tokens runs VGGT.forward (dense heads off)
     head, _ = load_object_head(out)
-    lift_metrics = _fit_and_save_lift(model, head, train, heldout, cfg, out)
+    lift, metrics = fit_lift(model, head, train, heldout, cfg.primary_view, cfg.vggt_config.patch_size,
+                             cfg.object_min_pixels, cfg.eval_batch_size)
+    return lift, metrics, cfg, train
+
+
+def fit_lift_for_checkpoint(out: str | Path, progress: bool = True,
+                            environment: str = DEFAULT_ENVIRONMENT) -> dict[str, Any]:
+    """`refit_lift`, then save the lift into `out` and record it in `metrics.json`; returns the
+    lift's metrics (`pretrain-geometry --lift-only`)."""
+    out = Path(out)
+    lift, lift_metrics, _, train = refit_lift(out, progress, environment)
+    _save_lift(lift, lift_metrics, train, out)
     metrics_file = out / "metrics.json"
     metrics = json.loads(metrics_file.read_text()) if metrics_file.is_file() else {}
     metrics.setdefault("heldout", {})["object_lift"] = lift_metrics
@@ -252,7 +259,9 @@ def pretrain_geometry(cfg: GeometryPretrainConfig, out: str | Path, progress: bo
     if head is not None:
         results["objects"] = evaluate_objects(model, head, train, heldout, cfg.primary_view, vcfg.patch_size,
                                               cfg.object_sigma, cfg.object_min_pixels, cfg.eval_batch_size)
-        results["object_lift"] = _fit_and_save_lift(model, head, train, heldout, cfg, out)
+        lift, results["object_lift"] = fit_lift(model, head, train, heldout, cfg.primary_view, vcfg.patch_size,
+                                                cfg.object_min_pixels, cfg.eval_batch_size)
+        _save_lift(lift, results["object_lift"], train, out)
     depth = results["depth"]
     metrics = {
         "checkpoint": str(out),

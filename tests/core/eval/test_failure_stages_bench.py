@@ -21,9 +21,10 @@ def test_lift_summary_splits_plans_near_and_far(bench):
 
 
 def test_the_tap_sees_the_lifts_output_and_refuses_a_policy_without_one(bench):
-    lift = ObjectLift.placeholder(3)
+    lift = ObjectLift.unfitted(3)
     with torch.no_grad():
         lift.weights[:, 0] = torch.tensor([[1.0, 2.0, 3.0]])  # constant term: object k at (1, 2, 3)
+        lift.fitted[:] = True
     holder = torch.nn.Module()
     holder.geo_objects = torch.nn.Module()
     holder.geo_objects.lift = lift

@@ -22,7 +22,7 @@ def _saved(tmp_path, fusion: str, **kw):
     obj = policy.geo_objects
     if obj is not None and obj.lift is not None:
         # a fitted-looking lift and a trained encoder (a fresh one is zero, and without a VGGT
-        # path the lift is a placeholder): the stages must carry both, or their outputs differ
+        # path the lift is unfitted): the stages must carry both, or their outputs differ
         with torch.no_grad():
             obj.lift.weights.normal_()
             torch.nn.init.normal_(obj.lift_encode[2].weight)

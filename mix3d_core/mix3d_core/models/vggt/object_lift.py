@@ -56,9 +56,10 @@ class ObjectLift(nn.Module):
         self.register_buffer("std", std.float().clamp_min(1e-6))  # [3]
 
     @classmethod
-    def placeholder(cls, num_objects: int) -> "ObjectLift":
-        """Buffers of the right shapes (every object at the origin) for a checkpoint to load into."""
-        return cls(torch.zeros(num_objects, 6, 3), torch.ones(num_objects, dtype=torch.bool), torch.zeros(3),
+    def unfitted(cls, num_objects: int) -> "ObjectLift":
+        """A lift with no object fitted (every object lifted to the mean, the origin): the buffers a
+        checkpoint's saved lift is loaded into, and a policy built without a VGGT checkpoint."""
+        return cls(torch.zeros(num_objects, 6, 3), torch.zeros(num_objects, dtype=torch.bool), torch.zeros(3),
                    torch.ones(3))
 
     @property
