@@ -1,5 +1,6 @@
-"""Smoke check of the committed 3D-Mix checkpoint: small safetensors with its provenance, and it
-runs closed loop on held-out seeds (success rates: README / benchmarks/bench_eval.py)."""
+"""The committed 3D-Mix checkpoint: small safetensors with its provenance, and it does the job on
+held-out seeds that were chosen before it was trained (success rates over 200 seeds: README /
+benchmarks/bench_eval.py)."""
 from __future__ import annotations
 
 import json
@@ -18,6 +19,10 @@ pytestmark = pytest.mark.slow
 ROOT = Path(__file__).resolve().parents[3]
 CKPT = ROOT / "checkpoints" / "mix3d_tiny_gated"
 SEED_BASE = 1_000_000       # the evaluation default (mix3d eval --seed-base)
+# Chosen (and written into docs/training.md, "Chosen before these runs finished") before the
+# shipped pair's training runs ended: the first three held-out seeds of every task, and the bar
+# that at least one of them succeeds per task.
+CHOSEN_PER_TASK = 3
 
 
 @pytest.fixture(scope="module")
@@ -25,7 +30,8 @@ def adapter():
     from mix3d_core.policy import VLAPolicy
 
     assert (CKPT / "model.safetensors").is_file(), f"shipped checkpoint missing at {CKPT}"
-    # one thread: the rollouts are then bit-reproducible on any machine of this kind
+    # one thread, as `mix3d eval` in benchmarks/bench_eval.py: the rollouts are then
+    # bit-reproducible on any machine of this kind
     torch.set_num_threads(1)
     return VLAPolicyAdapter(VLAPolicy.from_pretrained(str(CKPT)))
 
@@ -39,23 +45,39 @@ def test_checkpoint_is_small_safetensors_with_its_provenance():
     check_held_out(plan, prov["data_seeds"])  # evaluation seeds were never trained on
 
 
-def test_runs_closed_loop_on_held_out_seeds(adapter):
-    """One held-out episode per task: the committed weights load, plan chunks of the configured
-    shape with finite actions and a valid gripper command, and the episode runs to its end.
-    (Success rates of these weights are in README / benchmarks/bench_eval.py.)"""
-    import numpy as np
+@pytest.fixture(scope="module")
+def env():
     from sim_bridge.config import SimConfig
     from sim_bridge.env import SimEnv
+
+    e = SimEnv(SimConfig(render_depth=False))  # as `mix3d eval`: the policy reads RGB only
+    yield e
+    e.close()
+
+
+def _task_cases():
     from sim_bridge.tasks import TASKS
 
-    env = SimEnv(SimConfig(render_depth=False, max_steps=16))
-    for task_index, task in enumerate(TASKS):
-        seed = episode_seeds(task_index, 1, SEED_BASE)[0]
+    # carrot_on_plate: 0 of its 3 chosen seeds succeed with the shipped weights (22% over its 50
+    # held-out seeds, benchmarks/results_eval_v7_final_2026-12-17.json). Left in, strict, so the
+    # test says so and flips to a failure the day a checkpoint passes it unmarked.
+    miss = pytest.mark.xfail(strict=True, reason="shipped weights: 0/3 carrot successes on the chosen seeds")
+    return [pytest.param(i, t, marks=miss if t == "carrot_on_plate" else ()) for i, t in enumerate(TASKS)]
+
+
+@pytest.mark.parametrize("task_index,task", _task_cases())
+def test_succeeds_on_held_out_seeds_chosen_before_training(adapter, env, task_index, task):
+    """At least one of the task's first three held-out seeds ends in success (the sim's own
+    success check), closed loop with `mix3d eval`'s default chunk execution. Each episode's first
+    plan is checked on the way: the configured chunk shape, finite actions, a valid gripper command."""
+    import numpy as np
+
+    outcomes = []
+    for seed in episode_seeds(task_index, CHOSEN_PER_TASK, SEED_BASE):
         obs = env.reset(task, seed)
         adapter.reset(task, env.instruction, seed)
         chunk = adapter.plan(obs)
         assert chunk.shape == (adapter.horizon, 7) and np.isfinite(chunk).all()
         assert (-0.1 <= chunk[:, 6]).all() and (chunk[:, 6] <= 1.1).all()  # gripper 1 open / 0 closed
-        r = run_episode(env, adapter, task, seed, ExecutionConfig())
-        assert r.steps == 16 or r.success
-    env.close()
+        outcomes.append(bool(run_episode(env, adapter, task, seed, ExecutionConfig()).success))
+    assert any(outcomes), f"{task}: no success on seeds {episode_seeds(task_index, CHOSEN_PER_TASK, SEED_BASE)}"

@@ -1,7 +1,9 @@
 """The README's main job (`mix3d demo`, what scripts/run_demo.sh runs) end to end on a live graph.
 
 N=1 episode of a tiny random checkpoint: the episode line, a bag that `BagReader` reads with the
-episode's task and seed, the episode's MP4 (decoded, one frame per primary image), the replay command; Ctrl-C mid-run stops every process it started.
+episode's task and seed, the episode's MP4 (decoded, one frame per primary image), the replay
+command; Ctrl-C mid-run stops every process it started. N=4 episodes of the shipped checkpoint:
+whether the main job succeeds at all.
 """
 from __future__ import annotations
 
@@ -101,6 +103,22 @@ def test_demo_ctrl_c_stops_every_process(ckpt, tmp_path):
     assert not [p for p in pids if _alive(p)]
     bags = sorted((out / "bags").iterdir())
     assert bags and (bags[0] / "metadata.yaml").is_file()   # finished episodes keep their bags
+
+
+@pytest.mark.xfail(strict=True, reason="shipped weights: 0/4 through the graph on these seeds (issue 17 open; "
+                                       "25% over 200 held-out seeds in process)")
+def test_main_job_with_the_shipped_checkpoint_has_a_success(tmp_path):
+    """The README's main job as a user runs it, N = 4 (the first held-out seed of each task, the
+    shipped gated checkpoint, the four-node graph): at least one episode ends in success."""
+    out = tmp_path / "run"
+    proc = subprocess.run([*CLI, "--episodes", "4", "--out", str(out)], capture_output=True, text=True,
+                          timeout=900, env=_env())
+    log = proc.stdout + proc.stderr
+    assert proc.returncode == 0, log
+    done = re.search(r"(\d+)/4 episodes succeeded", proc.stdout)
+    assert done, log
+    assert len(re.findall(r"^episode \d/4 ", proc.stdout, re.M)) == 4, log
+    assert int(done.group(1)) >= 1, proc.stdout
 
 
 def test_demo_missing_checkpoint_is_a_clear_error(tmp_path):
