@@ -40,15 +40,15 @@ def _at_most(measured: float, target: float) -> dict:
 def eval_goals(ev: dict, source: str) -> dict:
     g = ev["policies"][GATED]
     tasks = {t: _at_least(v["success_rate"], TASK_TARGET) | {"ci95": v["ci95"]} for t, v in g["tasks"].items()}
+    ci = ev.get("gated_minus_none_ci95")  # None in results written before bench_eval reported it: missed
     return {
         "heldout_mean_success": _at_least(g["mean_success_rate"], MEAN_TARGET)
         | {"episodes_per_task": ev["episodes_per_task"], "seed_base": ev["seed_base"], "source": source},
         "heldout_every_task": {"target": f">= {TASK_TARGET:g} each", "met": all(v["met"] for v in tasks.values()),
                                "tasks": tasks, "source": source},
         "gated_minus_none": {"target": "reported with an interval from the same run",
-                             "measured": ev["gated_minus_none_mean_success"], "ci95": ev["gated_minus_none_ci95"],
-                             "z": ev["gated_vs_none_z"], "met": ev.get("gated_minus_none_ci95") is not None,
-                             "source": source},
+                             "measured": ev["gated_minus_none_mean_success"], "ci95": ci,
+                             "z": ev["gated_vs_none_z"], "met": ci is not None, "source": source},
     }
 
 

@@ -44,8 +44,8 @@ def test_missed_goals_say_by_how_much(bench, tmp_path):
 def test_met_goals_have_no_shortfall(bench, tmp_path):
     ev = tmp_path / "eval.json"
     ev.write_text(json.dumps(_eval({"a": 0.6, "b": 0.5}, 0.55)))
-    r = json.loads((tmp_path / "g.json").read_text()) if bench.main(
-        ["--eval", str(ev), "--out", str(tmp_path / "g.json")]) == 0 else None
+    assert bench.main(["--eval", str(ev), "--out", str(tmp_path / "g.json")]) == 0
+    r = json.loads((tmp_path / "g.json").read_text())
     assert r["missed"] == [] and r["goals"]["heldout_mean_success"]["short_by"] == 0.0
 
 
