@@ -158,17 +158,21 @@ def instruction_summary(out) -> Tensor:
     return masked_mean(out.hidden, text)[:, 0]  # [B, D]
 
 
-def _load_beside_vggt(vggt_path: str | None, num_objects: int, what: str, field: str, load, fix: str):
+def _load_beside_vggt(vggt_path: str | None, num_objects: int, what: str, field: str, load, load_from_policy,
+                     fix: str):
     """`load(dir)` -> (module, meta) of the `what` saved beside the VGGT checkpoint `vggt_path` (a
-    directory, or a file in one); None with a warning when there is no VGGT checkpoint. A missing
+    directory, or a file in one), or `load_from_policy(dir)` when `vggt_path` is a policy checkpoint
+    (`mix3d_core.policy.frozen_source`); None with a warning when there is no VGGT checkpoint. A missing
     file, or one for another number of objects, is an error: the tokens would be noise."""
     if vggt_path is None:
         logger.warning("PolicyConfig.%s is on but vggt_path is None: the %s is a stand-in", field, what)
         return None
+    from mix3d_core.policy.frozen_source import is_policy_checkpoint  # lazy: policy imports this module
+
     d = Path(vggt_path)
     d = d if d.is_dir() else d.parent
     try:
-        module, meta = load(d)
+        module, meta = load_from_policy(d) if is_policy_checkpoint(d) else load(d)
     except FileNotFoundError as exc:
         raise FileNotFoundError(f"{exc}. PolicyConfig.{field} reads the {what} that `mix3d pretrain-geometry` "
                                 f"saves next to the VGGT; {fix.format(d=d)}") from exc
@@ -180,13 +184,19 @@ def _load_beside_vggt(vggt_path: str | None, num_objects: int, what: str, field:
 
 def load_geo_object_head(vggt_path: str | None, num_objects: int) -> ObjectHead | None:
     """The frozen object head of the policy's object tokens (`_load_beside_vggt`)."""
+    from mix3d_core.policy.frozen_source import object_head_from_policy
+
     return _load_beside_vggt(vggt_path, num_objects, "object head", f"geo_objects={num_objects}", load_object_head,
+                             object_head_from_policy,
                              "set geo_objects=0 for a VGGT without one")
 
 
 def load_geo_object_lift(vggt_path: str | None, num_objects: int) -> ObjectLift | None:
     """The frozen object lift of the policy's object tokens (`_load_beside_vggt`)."""
+    from mix3d_core.policy.frozen_source import object_lift_from_policy
+
     return _load_beside_vggt(vggt_path, num_objects, "object lift", "geo_objects_lift", load_object_lift,
+                             object_lift_from_policy,
                              "fit it with `mix3d pretrain-geometry --out {d} --lift-only`, or set "
                              "policy.geo_objects_lift=false")
 

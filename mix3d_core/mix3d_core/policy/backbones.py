@@ -88,11 +88,16 @@ def grid_side(vcfg: VGGTConfig, image_size: int) -> int:
 
 
 def load_aggregator(path: str, vcfg: VGGTConfig) -> Aggregator:
-    """The aggregator of the VGGT checkpoint at `path` (via `load_vggt`)."""
+    """The aggregator of the VGGT checkpoint at `path` (via `load_vggt`), or of the policy
+    checkpoint at `path` (`frozen_source`)."""
     from mix3d_core.models.vggt import load_vggt
+
+    from mix3d_core.policy.frozen_source import aggregator_from_policy, is_policy_checkpoint
 
     if not Path(path).exists():
         raise FileNotFoundError(f"VGGT checkpoint '{path}' does not exist")
+    if is_policy_checkpoint(path):
+        return aggregator_from_policy(path, vcfg)
     model = load_vggt(path, config=vcfg)
     return model.aggregator
 
