@@ -276,6 +276,11 @@ class LinkSubscription:
             return self.on_drop("bad_message", f"{self.topic}: {exc}")
         self._deliver(msg, "shm")
 
+    def describe(self) -> str:
+        """How this link's messages arrived so far, for /diagnostics: e.g. "shm views 120, dds 0"."""
+        how = "views" if self.views else "copies"
+        return f"shm {how} {self.received['shm']}, dds {self.received['dds']}"
+
     def destroy(self) -> None:
         for sub in (self._shm_sub, self._dds_sub):
             if sub is not None:

@@ -26,6 +26,7 @@ killed process group).
 """
 from __future__ import annotations
 
+import mmap
 import os
 import re
 import struct
@@ -196,11 +197,10 @@ def _close(shm: shared_memory.SharedMemory, unlink: bool) -> None:
     try:
         shm.close()
     except BufferError:
-        # Arrays still use the mapping (views, even the one being freed right now when a view's
-        # last array goes): the mmap object lives on in their buffer exports and is unmapped
-        # with the last of them. The descriptor, and with it any lock, goes now; leaving these
-        # to SharedMemory.__del__ would only retry the close (an unraisable BufferError) and
-        # leak the descriptor.
+        # Arrays still use the writer's mapping (one a ``fill`` kept): the mmap object lives on
+        # in their buffer exports and is unmapped with the last of them. The descriptor, and
+        # with it any lock, goes now; leaving these to SharedMemory.__del__ would only retry the
+        # close (an unraisable BufferError) and leak the descriptor.
         shm._buf = shm._mmap = None  # noqa: SLF001
         if shm._fd >= 0:  # noqa: SLF001
             os.close(shm._fd)  # noqa: SLF001
@@ -212,29 +212,57 @@ def _close(shm: shared_memory.SharedMemory, unlink: bool) -> None:
             pass
 
 
+class _ReadOnlySegment:
+    """A reader's mapping of a writer's segment: opened read-only and mapped ``PROT_READ``, so no
+    reader can change a ring's bytes. A view's arrays are read-only to numpy, but torch (and
+    anything else given the raw pointer) ignores that flag: with a writable mapping, one node's
+    in-place op on a tensor it was handed would silently rewrite the message under every other
+    reader of the topic. With this mapping it faults in that node instead."""
+
+    def __init__(self, name: str):
+        try:
+            self.fd = os.open(SHM_DIR / name, os.O_RDONLY)
+        except FileNotFoundError as exc:
+            raise ShmError(f"shared-memory segment {name} not found (a publisher on another host "
+                           "or in a container without this /dev/shm, or it was replaced)") from exc
+        try:
+            self.mapping = mmap.mmap(self.fd, os.fstat(self.fd).st_size, access=mmap.ACCESS_READ)
+        except (OSError, ValueError) as exc:  # e.g. an empty file: a writer that died creating it
+            os.close(self.fd)
+            raise ShmError(f"shared-memory segment {name} cannot be mapped: {exc}") from exc
+        self.buf = memoryview(self.mapping)  # read-only, as the mapping is
+
+    def close(self) -> None:
+        try:
+            self.buf.release()
+            self.mapping.close()
+        except BufferError:
+            # Arrays still use the mapping (views, even the one being freed right now when a
+            # view's last array goes): it lives on in their buffer exports and is unmapped with
+            # the last of them. The descriptor, and with it any lock, goes now.
+            pass
+        if self.fd >= 0:
+            os.close(self.fd)
+            self.fd = -1
+
+
 class ShmReader:
-    """Reads messages out of the rings of one or more writers (segments attached on demand):
-    copies (`read`) or pinned views (`view`). One thread calls `read` / `view`; the pins of views
-    may be released from any thread (by the garbage collector)."""
+    """Reads messages out of the rings of one or more writers (segments attached on demand,
+    mapped read-only): copies (`read`) or pinned views (`view`). One thread calls `read` / `view`;
+    the pins of views may be released from any thread (by the garbage collector)."""
 
     def __init__(self, max_segments: int = 4):
-        self._segments: OrderedDict[str, shared_memory.SharedMemory] = OrderedDict()
+        self._segments: OrderedDict[str, _ReadOnlySegment] = OrderedDict()
         self.max_segments = max_segments
         self._closed = False
         self.pins = Pins(on_last=self._unpinned)
 
-    def _segment(self, name: str) -> shared_memory.SharedMemory:
+    def _segment(self, name: str) -> _ReadOnlySegment:
         shm = self._segments.get(name)
         if shm is None:
-            try:
-                shm = shared_memory.SharedMemory(name=name)
-            except FileNotFoundError as exc:
-                raise ShmError(f"shared-memory segment {name} not found (a publisher on another host "
-                               "or in a container without this /dev/shm, or it was replaced)") from exc
-            _untrack(shm)
-            magic = struct.unpack_from("8s", shm.buf, 0)[0]
-            if magic != _MAGIC:
-                _close(shm, unlink=False)
+            shm = _ReadOnlySegment(name)
+            if len(shm.buf) < _SEG_HEADER or struct.unpack_from("8s", shm.buf, 0)[0] != _MAGIC:
+                shm.close()
                 raise ShmError(f"shared-memory segment {name} is not a mix3d ring")
             self._segments[name] = shm
             self._closed = False
@@ -248,7 +276,7 @@ class ShmReader:
         return shm
 
     def _detach(self, name: str) -> None:
-        _close(self._segments.pop(name), unlink=False)
+        self._segments.pop(name).close()
 
     def _unpinned(self, name: str) -> None:
         """The last pin of segment ``name`` went; after `close` that closes the segment too."""
@@ -280,11 +308,11 @@ class ShmReader:
         def still_valid() -> bool:
             return struct.unpack_from("QQQ", shm.buf, head) == (ref.generation, ref.size, ref.sequence)
 
-        if not self.pins.hold(ref.segment, shm._fd, ref.slot, still_valid):  # noqa: SLF001
+        if not self.pins.hold(ref.segment, shm.fd, ref.slot, still_valid):
             raise Overwritten(f"slot {ref.slot} of {ref.segment} was rewritten before it was viewed "
                               f"(message {ref.sequence}; the reader lags the ring)")
         # a read-only memoryview of its own, owned by the array: it goes with the view's last array
-        array = np.frombuffer(shm.buf.toreadonly(), np.uint8, ref.size, ref.offset)
+        array = np.frombuffer(memoryview(shm.mapping), np.uint8, ref.size, ref.offset)
         return SlotView(array, self.pins, ref.segment, ref.slot)
 
     def close(self) -> None:

@@ -157,7 +157,7 @@ def test_views_deliver_the_same_messages_pinned_for_as_long_as_they_are_kept(gra
             pub.publish(_bundle(k))
         _wait(lambda: len(got) == 12, what="7 more")
         assert pub.ring.full_rings == 1 and pub.ring.shm.name != first
-        assert sub.received == {"shm": 12, "dds": 0}
+        assert sub.received == {"shm": 12, "dds": 0} and sub.describe() == "shm views 12, dds 0"
         for k, m in enumerate(got):             # every kept message is still what was sent
             for name, a in _arrays(_bundle(k)).items():
                 np.testing.assert_array_equal(_arrays(m)[name], a)

@@ -203,3 +203,39 @@ def test_observation_round_trip_images_and_joints(how):
     finally:
         reader.close()
         writer.close()
+
+
+_WRITE_THROUGH_TORCH = """
+import json, sys
+import torch
+from mix3d_ros.shm_ring import Ref, ShmReader
+view = ShmReader().view(Ref(**json.loads(sys.argv[1])))
+t = torch.from_numpy(view.array)  # torch ignores numpy's read-only flag: only the mapping can stop it
+print("viewed", flush=True)
+t.add_(1)
+print("wrote", flush=True)
+"""
+
+
+def test_readers_cannot_change_the_bytes_of_a_ring():
+    """numpy refuses to make a view writable, and a torch in-place op on a view (which numpy's
+    flag cannot stop) faults in the reader's process instead of rewriting the slot that other
+    readers of the topic see."""
+    import dataclasses
+    import json
+
+    writer, reader = ShmWriter("test_readonly"), ShmReader()
+    try:
+        ref = writer.write(64, lambda v: v.__setitem__(slice(None), bytes([7]) * 64))
+        view = reader.view(ref)
+        with pytest.raises(ValueError):
+            view.array.flags.writeable = True
+        view.close()
+        proc = subprocess.run([sys.executable, "-c", _WRITE_THROUGH_TORCH, json.dumps(dataclasses.asdict(ref))],
+                              capture_output=True, text=True, timeout=120)
+        assert proc.stdout.split() == ["viewed"], proc.stdout + proc.stderr
+        assert proc.returncode == -signal.SIGSEGV, proc.stderr
+        assert reader.read(ref).tolist() == [7] * 64
+    finally:
+        reader.close()
+        writer.close()

@@ -30,7 +30,7 @@ class ActionNode(PolicyStage):
         self.expect(self.p["observation_topic"])
         self.expect(self.p["conditioning_topic"])
         self.subscribe(tr.OBSERVATION, self.p["observation_topic"], self._on_obs, tr.qos_sensor())
-        self.subscribe(tr.BUNDLE, self.p["conditioning_topic"], self._on_cond, internal_qos())
+        self.subscribe(tr.BUNDLE, self.p["conditioning_topic"], self._on_cond, internal_qos(), views=True)
 
     def _on_obs(self, msg) -> None:
         stamp = tr.stamp_ns(msg.header.stamp)

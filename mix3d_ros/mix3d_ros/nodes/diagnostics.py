@@ -82,6 +82,7 @@ class StageMonitor:
         self.last_error = ""
         self.faults: Counter[str] = Counter()        # onsets of each graph fault
         self.active_faults: dict[str, str] = {}      # cause -> what is wrong now
+        self.links: dict[str, Callable[[], str]] = {}  # input topic -> how its messages arrive
 
     def expect(self, topic: str, timeout_s: float) -> None:
         """Report ``topic`` as missing when silent for ``timeout_s`` seconds."""
@@ -148,6 +149,8 @@ class StageMonitor:
         for topic, w in sorted(self._in.items()):
             values[f"rate_in {topic} (Hz)"] = f"{w.rate(now):.2f}"
             values[f"received {topic}"] = str(w.total)
+        for topic, describe in sorted(self.links.items()):
+            values[f"transport {topic}"] = describe()
         for topic, w in sorted(self._out.items()):
             values[f"rate_out {topic} (Hz)"] = f"{w.rate(now):.2f}"
             values[f"published {topic}"] = str(w.total)

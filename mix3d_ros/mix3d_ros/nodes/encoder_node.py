@@ -37,7 +37,7 @@ class EncoderNode(PolicyStage):
         if self.use_geo:
             self.matcher = StampMatcher(("obs", "geo"), self.gate, keep_unmatched=("obs",))
             self.expect(self.p["geometry_topic"])
-            self.subscribe(tr.TENSOR, self.p["geometry_topic"], self._on_geo, internal_qos())
+            self.subscribe(tr.TENSOR, self.p["geometry_topic"], self._on_geo, internal_qos(), views=True)
         self.subscribe(tr.OBSERVATION, self.p["observation_topic"], self._on_obs, tr.qos_sensor())
 
     def _on_obs(self, msg) -> None:

@@ -29,7 +29,8 @@ class GeometryNode(PolicyStage):
             return
         self.expect(self.p["observation_topic"])
         self.pub = self.output_publisher(tr.TENSOR, self.p["geometry_topic"], internal_qos())
-        self.subscribe(tr.OBSERVATION, self.p["observation_topic"], self._on_obs, tr.qos_sensor_latest())
+        self.subscribe(tr.OBSERVATION, self.p["observation_topic"], self._on_obs, tr.qos_sensor_latest(),
+                       views=True)
 
     def _on_obs(self, msg) -> None:
         t0 = time.monotonic()

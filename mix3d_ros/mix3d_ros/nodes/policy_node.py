@@ -46,7 +46,8 @@ class PolicyNode(PolicyStage):
         self.obs_topic = self.node.resolve_topic_name(self.p["observation_topic"])
         mode = self.p["input"]
         if mode != "topics":
-            self.subscribe(tr.OBSERVATION, self.p["observation_topic"], self._on_obs, tr.qos_sensor_latest())
+            self.subscribe(tr.OBSERVATION, self.p["observation_topic"], self._on_obs, tr.qos_sensor_latest(),
+                           views=True)
         if mode != "observation":
             self.sync = ViewSync(self, self._on_views, self.joints, monitor_joints=True)
         if mode == "observation":

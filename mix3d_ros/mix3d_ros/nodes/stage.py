@@ -42,6 +42,8 @@ COMMON_PARAMS = (
     Param("transport", str, "auto", "large internal messages (observations, geometry, conditioning): "
           "auto = shared memory with readers on this host, DDS otherwise; shm or dds forces one",
           choices=LINK_MODES),
+    Param("shm_views", bool, True, "read large tensors from shared memory in place (zero-copy, "
+          "read-only) where the stage uses them at once; false copies them out first"),
 )
 POLICY_PARAMS = (
     Param("checkpoint", str, "", "policy checkpoint directory (VLAPolicy.save_pretrained)", required=True,
@@ -166,8 +168,13 @@ class Stage(abc.ABC):
         return wrapped
 
     def subscribe(self, typename: str, topic: str, callback: Callable[[Any], None], qos,
-                  monitored: bool = True):
-        """Raw (fast) subscription; parse failures count as bad_message, callback errors as error."""
+                  monitored: bool = True, views: bool = False):
+        """Raw (fast) subscription; parse failures count as bad_message, callback errors as error.
+
+        ``views``: the callback uses the message at once (it keeps no more than a few), so over
+        shared memory it may get read-only views of the ring's slot instead of a copy (when
+        ``shm_views`` allows). A kept view pins its slot: a stage that buffers many messages of a
+        topic (the encoder's observations, kept for the geometry that follows) copies them."""
         safe_cb = self.safe(callback)
 
         def on_msg(msg):
@@ -191,8 +198,9 @@ class Stage(abc.ABC):
         if typename in LINK_TYPES:  # a large internal message: shared memory on one host
             link = LinkSubscription(self.node, typename, topic, on_msg, qos, mode=self.p["transport"],
                                     on_error=on_error, on_drop=lambda cause, detail: self.reject(cause, detail),
-                                    event_callbacks=events)
+                                    event_callbacks=events, views=views and self.p["shm_views"])
             self._links.append(link)
+            self.monitor.links[topic] = link.describe
             return link
         return tr.raw_subscription(self.node, typename, topic, on_msg, qos, on_error=on_error, event_callbacks=events)
 

@@ -1,8 +1,12 @@
 """The four-node split graph and policy_node on the same observations: stamps, rate, equal chunks,
-diagnostics, and recovery after geometry_node is killed and restarted."""
+diagnostics, and recovery after geometry_node is killed and restarted. Every link is forced onto
+shared memory (`transport: shm`; the tiny preset's messages are under the 1 MB that `auto` sends
+that way): the split graph's chunks are computed from in-place views of the rings, policy_node's
+from copies."""
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import time
@@ -13,6 +17,7 @@ import pytest
 from mix3d_core.contract import action_chunk_to_array
 from mix3d_ros import transport as tr
 from mix3d_ros.nodes.diagnostics import status_values
+from mix3d_ros.shm_link import LinkPublisher
 from mix3d_ros.graph.graph_tools import Probe, fake_observation, node_command, save_tiny_checkpoint, stop_processes
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -51,21 +56,24 @@ def _diag(probe, name):
 @pytest.mark.flaky(reruns=2)
 def test_split_graph_and_policy_node(checkpoint, tmp_path):
     common = {"checkpoint": checkpoint, "threads": 1, "diagnostics_period": 0.5,
-              "missing_input_timeout": 1.5}
+              "missing_input_timeout": 1.5, "transport": "shm"}
     procs = {
         "geometry_node": _start("geometry_node", common, tmp_path),
         "encoder_node": _start("encoder_node", common | {"instruction": "put the cube in the bowl"}, tmp_path),
         "action_node": _start("action_node", common | {"noise_seed": 7}, tmp_path),
+        # policy_node copies its observations out of the ring (shm_views false), the split graph
+        # reads in place: equal chunks from both say the two reading paths deliver the same data
         "policy_node": _start("policy_node", common | {"noise_seed": 7, "action_topic": FUSED_TOPIC,
+                                                       "shm_views": False,
                                                        "instruction": "put the cube in the bowl"}, tmp_path),
     }
     logs = lambda: "\n".join(f"--- {p.name}\n{p.read_text()[-3000:]}" for p in tmp_path.glob("*.log"))  # noqa: E731
-    probe = Probe("graph_probe")
+    probe, obs_pub = Probe("graph_probe"), None
     try:
         probe.listen(tr.TRAJECTORY, SPLIT_TOPIC, tr.qos_reliable(10))
         probe.listen(tr.TRAJECTORY, FUSED_TOPIC, tr.qos_reliable(10))
         probe.listen(tr.DIAGNOSTIC_ARRAY, "/diagnostics", tr.qos_reliable(50))
-        obs_pub = probe.publisher(tr.OBSERVATION, OBS_TOPIC, tr.qos_sensor())
+        obs_pub = LinkPublisher(probe.node, tr.OBSERVATION, OBS_TOPIC, tr.qos_sensor(), mode="shm")
         sent: dict[int, int] = {}
         k = [0]
 
@@ -111,6 +119,14 @@ def test_split_graph_and_policy_node(checkpoint, tmp_path):
             level, msg, values = _diag(probe, name)
             assert values["drops_stale"] == "0" and values["drops_error"] == "0", (name, values)
             assert values["missing_inputs"] == "", (name, msg)
+        # every input came through shared memory: read in place where the stage uses it at once
+        # (shm_views default), copied where it keeps observations for a later match, and copied
+        # by policy_node, told so
+        for name, topic, how in (("geometry_node", OBS_TOPIC, "views"), ("encoder_node", "/mix3d/geometry", "views"),
+                                 ("action_node", "/mix3d/conditioning", "views"),
+                                 ("encoder_node", OBS_TOPIC, "copies"), ("policy_node", OBS_TOPIC, "copies")):
+            via = _diag(probe, name)[2][f"transport {topic}"]
+            assert re.fullmatch(rf"shm {how} [1-9]\d*, dds 0", via), (name, topic, via)
 
         # kill geometry_node: split chunks stop, encoder reports the missing input, the rest lives
         os.killpg(procs["geometry_node"].pid, signal.SIGKILL)
@@ -132,5 +148,7 @@ def test_split_graph_and_policy_node(checkpoint, tmp_path):
             feed(0.5)
         assert probe.get(SPLIT_TOPIC), logs()
     finally:
+        if obs_pub is not None:
+            obs_pub.destroy()   # unlinks its ring
         probe.close()
         _stop(list(procs.values()))
