@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import json
 import logging
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -135,19 +135,30 @@ def read_mllm_dims(path: str | Path) -> MLLMDims:
         raise ValueError(f"'{cfg_file}' names no integer text hidden_size / num_hidden_layers") from exc
 
 
-def _read_weights(weights: Path, parts: frozenset[str], device: str) -> dict[str, torch.Tensor]:
-    """The tensors of `parts` (+ those of no part): a stage never reads another stage's weights."""
-    keep = parts | {None}
+def _read_weights(weights: Path, keep: Callable[[str], bool], device: str) -> dict[str, torch.Tensor]:
+    """The tensors whose names `keep` accepts, only those read from the file."""
     try:
         with safe_open(str(weights), framework="pt", device=device) as f:
-            return {k: f.get_tensor(k) for k in f.keys() if part_of(k) in keep}
+            return {k: f.get_tensor(k) for k in f.keys() if keep(k)}
     except Exception as exc:  # safetensors raises its own error types for corrupt files
         raise ValueError(f"cannot read '{weights}': {exc}") from exc
 
 
+def _of_parts(parts: frozenset[str]) -> Callable[[str], bool]:
+    """Tensors of `parts` (+ those of no part): a stage never reads another stage's weights."""
+    keep = parts | {None}
+    return lambda k: part_of(k) in keep
+
+
 def read_weights(path: str | Path) -> dict[str, torch.Tensor]:
     """Every tensor of a checkpoint's model.safetensors (all parts; the MLLM lives in mllm/)."""
-    return _read_weights(_checked_weights(_checkpoint_dir(path)), frozenset(PARTS), "cpu")
+    return _read_weights(_checked_weights(_checkpoint_dir(path)), _of_parts(frozenset(PARTS)), "cpu")
+
+
+def read_weights_under(path: str | Path, prefix: str) -> dict[str, torch.Tensor]:
+    """The tensors of a checkpoint's model.safetensors named `prefix`..., with the prefix stripped."""
+    state = _read_weights(_checked_weights(_checkpoint_dir(path)), lambda k: k.startswith(prefix), "cpu")
+    return {k[len(prefix):]: t for k, t in state.items()}
 
 
 def load_policy(policy_cls, path: str | Path, map_location: str | torch.device = "cpu",
@@ -166,7 +177,7 @@ def load_policy(policy_cls, path: str | Path, map_location: str | torch.device =
     else:
         built = {"mllm_dims": read_mllm_dims(root)}
     policy = policy_cls(cfg, load_backbone_weights=False, parts=parts, **built)
-    state = _read_weights(weights, parts, str(map_location))
+    state = _read_weights(weights, _of_parts(parts), str(map_location))
     missing, unexpected = policy.load_state_dict(state, strict=False)
     missing = [k for k in missing if not k.startswith(_MLLM_PREFIX)]
     if missing or unexpected:

@@ -15,7 +15,7 @@ from pathlib import Path
 import torch
 from safetensors import safe_open
 
-from mix3d_core.policy.checkpoint import FORMAT, WEIGHTS_FILE, load_config
+from mix3d_core.policy.checkpoint import FORMAT, WEIGHTS_FILE, load_config, read_weights_under
 from mix3d_core.policy.config import scheme_reads_vggt
 
 AGGREGATOR, HEAD, LIFT = "vggt.aggregator.", "geo_objects.head.", "geo_objects.lift."
@@ -39,9 +39,7 @@ def frozen_tensors(path: str | Path, prefix: str, what: str) -> dict[str, torch.
     fusion = load_config(path).fusion
     if not scheme_reads_vggt(fusion):  # such a policy still carries a VGGT, but an unused stand-in
         raise FileNotFoundError(f"policy checkpoint {path} holds no {what}: its scheme '{fusion}' runs no VGGT")
-    weights = Path(path) / WEIGHTS_FILE
-    with safe_open(str(weights), framework="pt") as f:
-        out = {k[len(prefix):]: f.get_tensor(k) for k in f.keys() if k.startswith(prefix)}
+    out = read_weights_under(path, prefix)
     if not out:
         raise FileNotFoundError(f"policy checkpoint {path} holds no {what} (no '{prefix}*' tensors)")
     return out
@@ -55,7 +53,8 @@ def aggregator_from_policy(path: str | Path, vcfg):
     try:
         agg.load_state_dict(frozen_tensors(path, AGGREGATOR, "VGGT aggregator"), strict=True)
     except RuntimeError as exc:
-        raise RuntimeError(f"the VGGT in policy checkpoint {path} does not fit this policy's VGGT config: {exc}") from exc
+        raise RuntimeError(f"the VGGT in policy checkpoint {path} does not fit this policy's VGGT config: "
+                           f"{exc}") from exc
     agg.reset_buffers()
     return agg.eval()
 

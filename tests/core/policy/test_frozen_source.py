@@ -31,7 +31,8 @@ def test_a_policy_built_on_a_checkpoint_has_the_frozen_tensors_of_the_pretrain_d
     new = VLAPolicy(_cfg(tmp_path / "ckpt", geo_objects_lift=True))
     a, b = src.state_dict(), new.state_dict()
     frozen = [k for k in a if k.startswith(FROZEN_PREFIXES)]
-    assert any(k.startswith("geo_objects.lift.") for k in frozen) and any(k.startswith("geo_objects.head.") for k in frozen)
+    assert any(k.startswith("geo_objects.lift.") for k in frozen)
+    assert any(k.startswith("geo_objects.head.") for k in frozen)
     for k in frozen:
         torch.testing.assert_close(b[k], a[k], rtol=0, atol=0, msg=k)
     assert feature_hash(new, "vggt")[0] == feature_hash(src, "vggt")[0]
@@ -42,6 +43,6 @@ def test_a_policy_built_on_a_checkpoint_has_the_frozen_tensors_of_the_pretrain_d
 def test_a_checkpoint_whose_scheme_runs_no_vggt_is_refused_by_name(tmp_path, tiny_vggt_dir):
     """A `none` policy carries an unused stand-in VGGT in its weights: it is no source of one."""
     d = tiny_vggt_dir(tmp_path)
-    VLAPolicy(_cfg(d, fusion="none")).save_pretrained(tmp_path / "none")  # no VGGT in its weights
+    VLAPolicy(_cfg(d, fusion="none")).save_pretrained(tmp_path / "none")  # its VGGT: an unused stand-in
     with pytest.raises(FileNotFoundError, match="holds no VGGT aggregator: its scheme .none. runs no VGGT"):
         VLAPolicy(_cfg(tmp_path / "none"))

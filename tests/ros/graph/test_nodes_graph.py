@@ -1,8 +1,8 @@
 """The four-node split graph and policy_node on the same observations: stamps, rate, equal chunks,
 diagnostics, and recovery after geometry_node is killed and restarted. Every link is forced onto
 shared memory (`transport: shm`; the tiny preset's messages are under the 1 MB that `auto` sends
-that way): the split graph's chunks are computed from in-place views of the rings, policy_node's
-from copies."""
+that way): the split graph reads its observations into geometry_node, its geometry tokens and its
+conditioning as in-place views of the rings, policy_node copies its observations out."""
 from __future__ import annotations
 
 import os
