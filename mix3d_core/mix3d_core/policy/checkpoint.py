@@ -112,10 +112,15 @@ def write_training_info(directory: str | Path, info: dict[str, Any]) -> None:
     (Path(directory) / TRAINING_FILE).write_text(json.dumps(info, indent=2))
 
 
-def _checked_weights(root: Path) -> Path:
+def _weights_file(root: Path) -> Path:
     weights = root / WEIGHTS_FILE
     if not weights.is_file():
         raise FileNotFoundError(f"policy checkpoint '{root}' has no {WEIGHTS_FILE}")
+    return weights
+
+
+def _checked_weights(root: Path) -> Path:
+    weights = _weights_file(root)
     if not (root / MLLM_DIR).is_dir():
         raise FileNotFoundError(f"policy checkpoint '{root}' has no {MLLM_DIR}/ directory (MLLM files)")
     return weights
@@ -156,8 +161,9 @@ def read_weights(path: str | Path) -> dict[str, torch.Tensor]:
 
 
 def read_weights_under(path: str | Path, prefix: str) -> dict[str, torch.Tensor]:
-    """The tensors of a checkpoint's model.safetensors named `prefix`..., with the prefix stripped."""
-    state = _read_weights(_checked_weights(_checkpoint_dir(path)), lambda k: k.startswith(prefix), "cpu")
+    """The tensors of a checkpoint's model.safetensors named `prefix`..., with the prefix stripped
+    (no MLLM is built from them, so mllm/ need not be there)."""
+    state = _read_weights(_weights_file(_checkpoint_dir(path)), lambda k: k.startswith(prefix), "cpu")
     return {k[len(prefix):]: t for k, t in state.items()}
 
 
