@@ -32,6 +32,8 @@ def main() -> int:
     p.add_argument("--execution", choices=("open_loop", "ensemble"), default=None,
                    help="chunk execution for both policies (default: mix3d eval's)")
     p.add_argument("--execute-steps", type=int, default=None, help="k of open_loop for both policies")
+    p.add_argument("--noise-scale", type=float, default=None,
+                   help="flow-noise scale for both policies (default: each checkpoint's expert.noise_scale)")
     p.add_argument("--note", default="", help="free text stored in the result")
     args = p.parse_args()
 
@@ -43,7 +45,8 @@ def main() -> int:
     if not args.no_expert:
         jobs["scripted expert"] = ["--expert"]
     execution = ([] if args.execution is None else ["--execution", args.execution]) + \
-        ([] if args.execute_steps is None else ["--execute-steps", str(args.execute_steps)])
+        ([] if args.execute_steps is None else ["--execute-steps", str(args.execute_steps)]) + \
+        ([] if args.noise_scale is None else ["--noise-scale", str(args.noise_scale)])
     env = os.environ | {"OMP_NUM_THREADS": "1", "TQDM_DISABLE": "1"}
     procs, t0 = {}, time.perf_counter()
     for i, (label, src) in enumerate(jobs.items()):
@@ -69,6 +72,7 @@ def main() -> int:
         "checkpoints": {"3D-Mix (gated)": args.gated, "none (base VLA)": args.none},
         "policies": {label: {k: s[k] for k in ("mean_success_rate", "mean_episode_length", "mean_latency_ms",
                                                "p95_latency_ms", "wall_s", "execution")}
+                     | {k: s[k] for k in ("sampling",) if k in s}
                      | {"tasks": {t: {k: v[k] for k in ("successes", "episodes", "success_rate", "ci95",
                                                         "mean_episode_length")}
                                   for t, v in s["tasks"].items()}}

@@ -29,6 +29,9 @@ def register(sub) -> None:
     p.add_argument("--execute-steps", type=int, default=None, help="k for open_loop (default T//2)")
     p.add_argument("--ensemble-decay", type=float, default=0.1)
     p.add_argument("--num-steps", type=int, default=None, help="denoising steps (default: config)")
+    p.add_argument("--noise-scale", type=float, default=None,
+                   help="scale of the flow noise sampling starts from: 1 = the training prior, 0 = one "
+                        "deterministic chunk per observation (default: the checkpoint's expert.noise_scale)")
     p.add_argument("--video", type=int, default=0, help="record MP4s of the first N episodes per task")
     p.add_argument("--label", default=None, help="column label in the report")
     p.add_argument("--device", default="cpu")
@@ -82,6 +85,7 @@ def _run_ros(args, tasks: list[str]) -> int:
         raise SystemExit(f"mix3d eval: checkpoint directory '{args.ckpt}' does not exist")
     return modes["ros"].load()(str(ckpt), tasks, episodes=args.episodes, seed_base=args.seed_base, out=args.out,
                                graph=args.graph, execute_steps=args.execute_steps, num_steps=args.num_steps,
+                               noise_scale=args.noise_scale,
                                label=args.label, training_seeds=_training_seeds(ckpt))
 
 
@@ -107,7 +111,8 @@ def run(args) -> int:
         ckpt = Path(args.ckpt)
         vla = VLAPolicy.from_pretrained(ckpt)
         env = backend.make(render_depth=False)  # the policy reads RGB only
-        policy, label = VLAPolicyAdapter(vla, num_steps=args.num_steps, device=args.device), \
+        policy, label = VLAPolicyAdapter(vla, num_steps=args.num_steps, noise_scale=args.noise_scale,
+                                         device=args.device), \
             args.label or ckpt.name
         training_seeds = _training_seeds(ckpt)
     summary = evaluate(env, policy, tasks, args.episodes, args.seed_base, execution=execution,

@@ -37,6 +37,7 @@ CORE_VERBS: dict[str, str] = {
     "cache-features": "mix3d_core.cli.cache_features:register",
     "collect": "mix3d_core.cli.collect:register",
     "eval": "mix3d_core.cli.eval:register",
+    "set-sampling": "mix3d_core.cli.set_sampling:register",
     "pretrain-geometry": "mix3d_core.cli.pretrain_geometry:register",
     "pretrain-mllm": "mix3d_core.cli.pretrain_mllm:register",
 }

@@ -20,6 +20,13 @@ class ChunkPolicy(Protocol):
     def plan(self, obs) -> np.ndarray: ...  # [T, d_a] raw actions
 
 
+def sampling_record(expert_cfg, num_steps: int | None = None, noise_scale: float | None = None) -> dict:
+    """The flow sampler's settings an evaluation ran with (an override, else the checkpoint's
+    `ActionExpertConfig`), for its report."""
+    return {"num_steps": int(num_steps or expert_cfg.num_inference_steps),
+            "noise_scale": float(expert_cfg.noise_scale if noise_scale is None else noise_scale)}
+
+
 class VLAPolicyAdapter:
     """A `VLAPolicy` in closed loop: observation -> preprocessed batch of one -> `sample_actions`.
 
@@ -27,12 +34,13 @@ class VLAPolicyAdapter:
     evaluation is reproducible for a given (checkpoint, seed) pair in any execution path.
     """
 
-    def __init__(self, policy, *, num_steps: int | None = None, device: str = "cpu") -> None:
+    def __init__(self, policy, *, num_steps: int | None = None, noise_scale: float | None = None,
+                 device: str = "cpu") -> None:
         import torch
 
         self.policy = policy.to(device).eval()
         self.device = device
-        self.num_steps = num_steps
+        self.num_steps, self.noise_scale = num_steps, noise_scale  # None: the checkpoint's
         cfg = policy.config
         self.horizon = int(cfg.expert.horizon)
         self.camera_names = tuple(cfg.camera_names)
@@ -41,6 +49,9 @@ class VLAPolicyAdapter:
         self._gen = torch.Generator(device="cpu")
         self._instruction = ""
         self.latencies_s: list[float] = []
+
+    def sampling(self) -> dict:
+        return sampling_record(self.policy.config.expert, self.num_steps, self.noise_scale)
 
     def reset(self, task: str, instruction: str, seed: int) -> None:
         self._gen.manual_seed(int(seed))
@@ -57,7 +68,8 @@ class VLAPolicyAdapter:
         noise = torch.randn((1, self.horizon, self.action_dim), generator=self._gen).to(self.device)
         t0 = time.perf_counter()
         with torch.inference_mode():
-            chunk = self.policy.sample_actions(batch, num_steps=self.num_steps, noise=noise)
+            chunk = self.policy.sample_actions(batch, num_steps=self.num_steps, noise=noise,
+                                               noise_scale=self.noise_scale)
         self.latencies_s.append(time.perf_counter() - t0)
         return chunk[0].float().cpu().numpy()                                  # [T, d_a]
 

@@ -120,4 +120,5 @@ def evaluate(env, policy, tasks: Sequence[str], episodes: int, seed_base: int, *
     """Roll `policy` (a ChunkPolicy) out in `env` for `episodes` seeds per task, in this process."""
     return evaluate_episodes(InProcessRunner(env, policy, execution, video_camera), tasks, episodes, seed_base,
                              execution=execution, label=label, out_dir=out_dir, video_episodes=video_episodes,
-                             training_seeds=training_seeds, progress=progress)
+                             training_seeds=training_seeds, progress=progress,
+                             extras=(lambda: {"sampling": policy.sampling()}) if hasattr(policy, "sampling") else None)

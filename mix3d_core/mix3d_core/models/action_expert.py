@@ -13,7 +13,8 @@ cross-attention to the conditioning, then an MLP:
 
 Flow matching (tau = 0 is noise, tau = 1 is data): s ~ Beta(1.5, 1.0), A_tau = (1 - tau) eps +
 tau A, with tau from s by `tau_sampling` (see `sample_tau`), the network predicts the velocity v = A - eps (MSE over real action steps). Sampling runs
-Euler from pure noise at tau = 0 to tau = 1 over `num_inference_steps` equal steps.
+Euler from noise at tau = 0 to tau = 1 over `num_inference_steps` equal steps; the noise is the
+training prior N(0, I) scaled by `noise_scale` (see the config).
 """
 from __future__ import annotations
 
@@ -47,6 +48,13 @@ class ActionExpertConfig(DictConfig):
     tau_alpha: float = 1.5
     tau_beta: float = 1.0
     tau_sampling: str = "groot"  # "groot": tau = (0.999 - s) / 0.999; "literal": tau = 0.999 s
+    # Sampling only: the standard deviation of the noise the Euler integration starts from. 1 is
+    # the prior the expert was trained on; below 1 starts nearer the prior's mean, which lowers the
+    # chunk's sampling variance (0 gives one deterministic chunk per observation). The paper is
+    # silent (it samples at 1). The default 1.0 keeps checkpoints saved before the field as they
+    # were; a checkpoint's value is tuned on validation seeds after training
+    # (`mix3d set-sampling`; the shipped pair's in checkpoints/README.md).
+    noise_scale: float = 1.0
 
     def __post_init__(self) -> None:
         require_at_least(self, ("action_dim", "state_dim", "horizon", "hidden_dim", "num_layers", "num_heads",
@@ -58,6 +66,9 @@ class ActionExpertConfig(DictConfig):
             )
         if self.mlp_ratio <= 0 or self.tau_alpha <= 0 or self.tau_beta <= 0:
             raise ValueError("ActionExpertConfig.mlp_ratio, tau_alpha and tau_beta must be > 0")
+        if not (0.0 <= self.noise_scale <= 10.0):
+            raise ValueError(f"ActionExpertConfig.noise_scale must be in [0, 10] (1 = the training prior), "
+                             f"got {self.noise_scale}")
         if self.tau_sampling not in TAU_SAMPLINGS:
             raise ValueError(f"ActionExpertConfig.tau_sampling must be one of {TAU_SAMPLINGS}, "
                              f"got {self.tau_sampling!r}")
@@ -218,12 +229,17 @@ class ActionExpert(nn.Module):
         return (err * w).sum() / denom
 
     @torch.no_grad()
-    def sample(self, state: Tensor, cond: Conditioning, noise: Tensor, num_steps: int | None = None) -> Tensor:
-        """Euler integration from noise (tau = 0) to actions (tau = 1); cond is reused every step."""
+    def sample(self, state: Tensor, cond: Conditioning, noise: Tensor, num_steps: int | None = None,
+               noise_scale: float | None = None) -> Tensor:
+        """Euler integration from `noise` [B, T, d_a] (a N(0, I) draw, scaled here by `noise_scale`,
+        default the config's) at tau = 0 to actions at tau = 1; cond is reused every step."""
         steps = num_steps or self.cfg.num_inference_steps
         if steps < 1:
             raise ValueError(f"num_steps must be >= 1, got {steps}")
-        x = noise
+        scale = self.cfg.noise_scale if noise_scale is None else float(noise_scale)
+        if scale < 0:
+            raise ValueError(f"noise_scale must be >= 0, got {scale}")
+        x = noise * scale  # [B, T, d_a]
         dt = 1.0 / steps
         for k in range(steps):
             tau = torch.full((x.shape[0],), k * dt, device=x.device, dtype=x.dtype)  # [B]

@@ -95,6 +95,30 @@ def load_config(path: str | Path) -> PolicyConfig:
         raise ValueError(f"invalid policy config in '{root / CONFIG_FILE}': {exc}") from exc
 
 
+def set_sampling(path: str | Path, *, num_steps: int | None = None,
+                 noise_scale: float | None = None) -> dict[str, tuple[Any, Any]]:
+    """Set a checkpoint's default flow-sampling settings (`expert.num_inference_steps`,
+    `expert.noise_scale`) in its config.json; the weights are not touched. The new config is
+    validated before the file is replaced (atomically), so a bad value changes nothing. Returns
+    {field: (old, new)}."""
+    import dataclasses
+
+    root = _checkpoint_dir(path)
+    changes: dict[str, Any] = {}
+    if num_steps is not None:
+        changes["num_inference_steps"] = int(num_steps)
+    if noise_scale is not None:
+        changes["noise_scale"] = float(noise_scale)
+    if not changes:
+        raise ValueError("nothing to set: give num_steps and/or noise_scale")
+    cfg = load_config(root)
+    new = dataclasses.replace(cfg, expert=dataclasses.replace(cfg.expert, **changes))  # validates
+    tmp = root / (CONFIG_FILE + ".tmp")
+    tmp.write_text(json.dumps(new.to_dict() | {"format": FORMAT, "version": VERSION}, indent=2))
+    tmp.replace(root / CONFIG_FILE)
+    return {k: (getattr(cfg.expert, k), v) for k, v in changes.items()}
+
+
 def read_training_info(path: str | Path) -> dict[str, Any] | None:
     """`training.json` of a checkpoint (data provenance + step, written by the trainer), or None
     for a checkpoint saved outside training. The one reader of that file."""

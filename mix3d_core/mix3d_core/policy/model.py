@@ -231,8 +231,10 @@ class VLAPolicy(nn.Module):
 
     @torch.no_grad()
     def denoise(self, cond: Conditioning, state: Tensor, noise: Tensor | None = None,
-                num_steps: int | None = None) -> Tensor:
-        """Euler flow integration from noise, reusing `cond` every step -> raw actions [B, T, d_a]."""
+                num_steps: int | None = None, noise_scale: float | None = None) -> Tensor:
+        """Euler flow integration from noise, reusing `cond` every step -> raw actions [B, T, d_a].
+        `noise` is a N(0, I) draw (fresh when None); `num_steps` and `noise_scale` default to the
+        expert config's (`ActionExpertConfig`)."""
         c = self.config.expert
         b = state.shape[0]
         if cond.batch_size != b:
@@ -242,12 +244,12 @@ class VLAPolicy(nn.Module):
         elif noise.shape != (b, c.horizon, c.action_dim):
             raise ValueError(f"noise must be [{b}, {c.horizon}, {c.action_dim}], got {tuple(noise.shape)}")
         s = self.state_norm.normalize(state.float())
-        a = self.expert.sample(s, cond, noise.to(s.dtype), num_steps)
+        a = self.expert.sample(s, cond, noise.to(s.dtype), num_steps, noise_scale)
         return self.action_norm.unnormalize(a)  # [B, T, d_a]
 
     def sample_actions(self, obs: dict[str, Any], *, num_steps: int | None = None,
-                       noise: Tensor | None = None) -> Tensor:
-        return self.denoise(self.encode(obs), obs["state"], noise, num_steps)
+                       noise: Tensor | None = None, noise_scale: float | None = None) -> Tensor:
+        return self.denoise(self.encode(obs), obs["state"], noise, num_steps, noise_scale)
 
     # ---- training ---------------------------------------------------------------------------
     def compute_loss(self, batch: dict[str, Any], *, noise: Tensor | None = None,

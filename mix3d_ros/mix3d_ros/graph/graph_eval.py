@@ -36,9 +36,10 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 from mix3d_core.eval import evaluate as core_eval
+from mix3d_core.eval.adapters import sampling_record
 from mix3d_core.eval.chunking import ChunkExecutor, ExecutionConfig
 from mix3d_core.eval.rollout import EpisodeResult
 from mix3d_ros.graph.launcher import Launcher, Profile, ProcessSpec, load_profile
@@ -59,6 +60,7 @@ class GraphEvalConfig:
     real_time_factor: float = 0.0            # sim pacing while executing; 0 = as fast as possible
     noise_seed: int = 0                      # flow noise = f(noise_seed, observation stamp)
     num_steps: int | None = None             # Euler denoising steps; None = the checkpoint's
+    noise_scale: float | None = None         # flow-noise scale; None = the checkpoint's
     threads: int = 1                         # torch threads per policy process
     record_dir: str | None = None            # one bag per episode (recorder_node) when set
     log_dir: str | None = None               # each process's output (a temp dir when None)
@@ -79,6 +81,8 @@ class GraphEvalConfig:
             raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
         if self.num_steps is not None and self.num_steps < 1:
             raise ValueError(f"num_steps must be >= 1, got {self.num_steps}")
+        if self.noise_scale is not None and not 0 <= self.noise_scale <= 10:
+            raise ValueError(f"noise_scale must be in [0, 10], got {self.noise_scale}")
         if self.camera_size < 14 or self.threads < 0:
             raise ValueError(f"camera_size must be >= 14 and threads >= 0, got {self.camera_size}, {self.threads}")
         if self.stall_retries < 0:
@@ -89,12 +93,13 @@ class GraphEvalConfig:
             raise ValueError("timeouts must be positive")
 
 
-def _policy_shape(checkpoint: str) -> tuple[int, int, float]:
-    """(horizon T, image size, control dt) from the checkpoint's config.json (no weights loaded)."""
+def _policy_shape(checkpoint: str) -> tuple[int, int, float, Any]:
+    """(horizon T, image size, control dt, expert config) from the checkpoint's config.json (no
+    weights loaded)."""
     from mix3d_core.policy.checkpoint import load_config
 
     cfg = load_config(checkpoint)
-    return int(cfg.expert.horizon), int(cfg.image_size), float(cfg.control_dt)
+    return int(cfg.expert.horizon), int(cfg.image_size), float(cfg.control_dt), cfg.expert
 
 
 class GraphEvaluation:
@@ -102,7 +107,8 @@ class GraphEvaluation:
 
     def __init__(self, cfg: GraphEvalConfig) -> None:
         self.cfg = cfg
-        self.horizon, self.image_size, self.dt = _policy_shape(cfg.checkpoint)
+        self.horizon, self.image_size, self.dt, expert = _policy_shape(cfg.checkpoint)
+        self.sampling = sampling_record(expert, cfg.num_steps, cfg.noise_scale)
         self.k = ChunkExecutor(cfg.execution, self.horizon).k  # the in-process rule for k
         self.stages = list(GRAPHS[cfg.graph][1])
         self._own_logs = cfg.log_dir is None
@@ -131,6 +137,8 @@ class GraphEvaluation:
         sets[f"{self.stages[-1]}.noise_seed"] = c.noise_seed
         if c.num_steps is not None:
             sets[f"{self.stages[-1]}.num_steps"] = c.num_steps
+        if c.noise_scale is not None:
+            sets[f"{self.stages[-1]}.noise_scale"] = float(c.noise_scale)
         prof = load_profile(GRAPHS[c.graph][0], c.checkpoint, [f"{k}={json.dumps(v)}" for k, v in sets.items()])
         procs = prof.processes
         if self.record_dir is not None:  # first, so it is listening before the first episode
@@ -248,7 +256,7 @@ class GraphEvaluation:
 
     def extras(self) -> dict:
         """The report's `ros` section, added to the in-process report's keys."""
-        return {"ros": ros_section(self.cfg, self.k, self.bags)}
+        return {"ros": ros_section(self.cfg, self.k, self.bags), "sampling": self.sampling}
     def _await_end(self, episode_id: str, task: str, seed: int, t0: float, final: bool):
         """The episode's END; None when it stalled and may be retried."""
         c, drv = self.cfg, self.driver
@@ -318,11 +326,11 @@ def evaluate_graph(cfg: GraphEvalConfig, tasks: Sequence[str], episodes: int, se
 
 def run_from_cli(ckpt: str, tasks: Sequence[str], *, episodes: int, seed_base: int, out: str, graph: str,
                  execute_steps: int | None, num_steps: int | None, label: str | None,
-                 training_seeds: Sequence[int] | None) -> int:
+                 training_seeds: Sequence[int] | None, noise_scale: float | None = None) -> int:
     """`mix3d eval --mode ros` (the `mix3d.eval_modes` entry point `ros`): the exit status."""
     try:
         cfg = GraphEvalConfig(str(ckpt), graph=graph, execution=ExecutionConfig(execute_steps=execute_steps),
-                              num_steps=num_steps)
+                              num_steps=num_steps, noise_scale=noise_scale)
         summary = evaluate_graph(cfg, list(tasks), episodes, seed_base, label=label or Path(ckpt).name,
                                  out_dir=out, training_seeds=training_seeds)
     except (ValueError, FileNotFoundError, FileExistsError) as exc:

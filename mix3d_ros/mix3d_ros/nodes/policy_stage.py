@@ -29,6 +29,8 @@ NOISE_PARAMS = (
     Param("noise_seed", int, -1, "flow noise seed; >= 0 makes noise a function of (seed, observation "
           "stamp), so equal observations give equal chunks; -1 = random", min=-1),
     Param("num_steps", int, 0, "Euler denoising steps (0 = the checkpoint's default)", min=0),
+    Param("noise_scale", float, -1.0, "scale of the flow noise the denoising starts from (1 = the "
+          "training prior, 0 = deterministic; < 0 = the checkpoint's expert.noise_scale)", min=-1.0, max=10.0),
     Param("action_topic", str, ACTION_TOPIC, "output action chunks (trajectory_msgs/JointTrajectory)"),
 )
 
@@ -152,7 +154,8 @@ class PolicyStage(Stage):
 
     def denoise_and_publish(self, pub, cond, state, stamp: int, t0: float) -> None:
         noise = policy_io.noise_for(self.policy, stamp, self.p["noise_seed"])
-        actions = self.policy.denoise(cond, state, noise, self.p["num_steps"] or None)  # [1, T, d_a]
+        scale = self.p["noise_scale"] if self.p["noise_scale"] >= 0 else None
+        actions = self.policy.denoise(cond, state, noise, self.p["num_steps"] or None, scale)  # [1, T, d_a]
         pub.publish(policy_io.chunk_msg(self.policy, actions, stamp))
         self.monitor.published(self.p["action_topic"], time.monotonic() - t0)
 

@@ -58,9 +58,10 @@ def env():
 def _task_cases():
     from sim_bridge.tasks import TASKS
 
-    # carrot_on_plate: 0 of its 3 chosen seeds succeed with the shipped weights (22% over its 50
-    # held-out seeds, benchmarks/results_eval_v7_final_2026-12-17.json). Left in, strict, so the
-    # test says so and flips to a failure the day a checkpoint passes it unmarked.
+    # carrot_on_plate: 0 of its 3 chosen seeds succeed with the shipped weights, with the sampling
+    # they were trained with and with the tuned one they ship with (26% over its 50 held-out
+    # seeds, benchmarks/results_eval_sampled_2026-12-17.json). Left in, strict, so the test says
+    # so and flips to a failure the day a checkpoint passes it unmarked.
     miss = pytest.mark.xfail(strict=True, reason="shipped weights: 0/3 carrot successes on the chosen seeds")
     return [pytest.param(i, t, marks=miss if t == "carrot_on_plate" else ()) for i, t in enumerate(TASKS)]
 

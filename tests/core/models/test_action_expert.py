@@ -108,6 +108,25 @@ def test_euler_sampling_steps_and_determinism():
     assert e.sample(s, c, noise, num_steps=2).shape == (B, T, DA)
 
 
+def test_noise_scale_starts_the_euler_integration_from_scaled_noise():
+    # sampling from noise n at scale c is sampling from c * n at scale 1; scale 0 starts at the
+    # prior's mean, so every noise draw gives the same chunk; the config's value is the default
+    torch.manual_seed(0)
+    e = ActionExpert(cfg()).eval()
+    s, c, noise = torch.randn(B, DS), cond(), torch.randn(B, T, DA)
+    torch.testing.assert_close(e.sample(s, c, noise, noise_scale=0.5), e.sample(s, c, 0.5 * noise))
+    torch.testing.assert_close(e.sample(s, c, noise, noise_scale=0.0), e.sample(s, c, torch.randn(B, T, DA), noise_scale=0.0))
+    assert not torch.allclose(e.sample(s, c, noise), e.sample(s, c, noise, noise_scale=0.0))
+    e0 = ActionExpert(cfg(noise_scale=0.0)).eval()
+    e0.load_state_dict(e.state_dict())
+    torch.testing.assert_close(e0.sample(s, c, noise), e.sample(s, c, noise, noise_scale=0.0))
+    torch.testing.assert_close(e0.sample(s, c, noise, noise_scale=1.0), e.sample(s, c, noise))
+    with pytest.raises(ValueError, match="noise_scale"):
+        cfg(noise_scale=-0.1)
+    with pytest.raises(ValueError, match="noise_scale"):
+        e.sample(s, c, noise, noise_scale=-1.0)
+
+
 def test_tau_sampling_follows_beta_1p5_1():
     # s ~ Beta(1.5, 1) has mean 0.6; "groot" maps tau = (0.999 - s)/0.999 (mass near noise, tau -> 0),
     # "literal" maps tau = 0.999 s (mass near data). Both stay in [0, 1).

@@ -105,8 +105,6 @@ def test_demo_ctrl_c_stops_every_process(ckpt, tmp_path):
     assert bags and (bags[0] / "metadata.yaml").is_file()   # finished episodes keep their bags
 
 
-@pytest.mark.xfail(strict=True, reason="shipped weights: 0/4 through the graph on these seeds (issue 17 open; "
-                                       "25% over 200 held-out seeds in process)")
 def test_main_job_with_the_shipped_checkpoint_has_a_success(tmp_path):
     """The README's main job as a user runs it, N = 4 (the first held-out seed of each task, the
     shipped gated checkpoint, the four-node graph): at least one episode ends in success."""

@@ -60,6 +60,7 @@ def test_ros_eval_report_matches_in_process_keys_and_lockstep(ckpt, tmp_path):
     assert [set(e) for e in ros["per_episode"]] == [set(e) for e in inproc["per_episode"]]
     assert ros["tasks"]["stack_blocks"]["seeds"] == inproc["tasks"]["stack_blocks"]["seeds"] == [1_000_000, 1_000_001]
     assert ros["execution"] == inproc["execution"] and ros["seed_base"] == inproc["seed_base"]
+    assert ros["sampling"] == inproc["sampling"] == {"num_steps": 4, "noise_scale": 1.0}  # the checkpoint's
     assert ros["ros"]["graph"] == "split" and ros["ros"]["executed_steps_per_chunk"] == K
     on_disk = json.loads((tmp_path / "ros" / "eval.json").read_text())
     assert on_disk["tasks"] == ros["tasks"] and (tmp_path / "ros" / "eval.md").is_file()
@@ -127,8 +128,8 @@ def test_cli_eval_mode_ros_calls_the_graph_evaluator_in_process(ckpt, tmp_path, 
     monkeypatch.setattr(graph_eval, "evaluate_graph", fake_evaluate_graph)
     rc = main(["eval", "--mode", "ros", "--ckpt", ckpt, "--tasks", "stack_blocks", "--episodes", "2",
                "--seed-base", "5000", "--out", str(tmp_path), "--graph", "policy_node", "--execute-steps", "3",
-               "--num-steps", "2", "--label", "x"])
+               "--num-steps", "2", "--noise-scale", "0.25", "--label", "x"])
     assert rc == 0 and "| report |" in capsys.readouterr().out
     cfg = seen["cfg"]
-    assert (cfg.graph, cfg.execution.execute_steps, cfg.num_steps) == ("policy_node", 3, 2)
+    assert (cfg.graph, cfg.execution.execute_steps, cfg.num_steps, cfg.noise_scale) == ("policy_node", 3, 2, 0.25)
     assert (seen["tasks"], seen["episodes"], seen["seed_base"], seen["label"]) == (["stack_blocks"], 2, 5000, "x")
