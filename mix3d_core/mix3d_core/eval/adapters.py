@@ -23,8 +23,8 @@ class ChunkPolicy(Protocol):
 def sampling_record(expert_cfg, num_steps: int | None = None, noise_scale: float | None = None) -> dict:
     """The flow sampler's settings an evaluation ran with (an override, else the checkpoint's
     `ActionExpertConfig`), for its report."""
-    return {"num_steps": int(num_steps or expert_cfg.num_inference_steps),
-            "noise_scale": float(expert_cfg.noise_scale if noise_scale is None else noise_scale)}
+    steps, scale = expert_cfg.sampling(num_steps, noise_scale)
+    return {"num_steps": steps, "noise_scale": scale}
 
 
 class VLAPolicyAdapter:

@@ -73,6 +73,16 @@ class ActionExpertConfig(DictConfig):
             raise ValueError(f"ActionExpertConfig.tau_sampling must be one of {TAU_SAMPLINGS}, "
                              f"got {self.tau_sampling!r}")
 
+    def sampling(self, num_steps: int | None = None, noise_scale: float | None = None) -> tuple[int, float]:
+        """(Euler steps, noise scale) a sample runs with: each override, else this config's."""
+        steps = num_steps or self.num_inference_steps
+        if steps < 1:
+            raise ValueError(f"num_steps must be >= 1, got {steps}")
+        scale = self.noise_scale if noise_scale is None else float(noise_scale)
+        if scale < 0:
+            raise ValueError(f"noise_scale must be >= 0, got {scale}")
+        return int(steps), scale
+
     @classmethod
     def tiny(cls, **kw: Any) -> "ActionExpertConfig":
         return cls(**{"hidden_dim": 128, "num_layers": 4, "num_heads": 4, "cond_dim": 128, **kw})
@@ -233,12 +243,7 @@ class ActionExpert(nn.Module):
                noise_scale: float | None = None) -> Tensor:
         """Euler integration from `noise` [B, T, d_a] (a N(0, I) draw, scaled here by `noise_scale`,
         default the config's) at tau = 0 to actions at tau = 1; cond is reused every step."""
-        steps = num_steps or self.cfg.num_inference_steps
-        if steps < 1:
-            raise ValueError(f"num_steps must be >= 1, got {steps}")
-        scale = self.cfg.noise_scale if noise_scale is None else float(noise_scale)
-        if scale < 0:
-            raise ValueError(f"noise_scale must be >= 0, got {scale}")
+        steps, scale = self.cfg.sampling(num_steps, noise_scale)
         x = noise * scale  # [B, T, d_a]
         dt = 1.0 / steps
         for k in range(steps):
