@@ -33,21 +33,36 @@ def wait_until(pred: Callable[[], bool], timeout: float = 60.0, what: str = "con
     raise TimeoutError(f"timed out after {timeout} s waiting for {what}")
 
 
+def child_pids(pid: int) -> list[int]:
+    """Direct children of process `pid`, from /proc/<pid>/task/*/children.
+
+    A thread can exit between the task listing and the read of its `children` file (the launcher's
+    threads come and go), so a vanished task is skipped rather than raised."""
+    from pathlib import Path
+
+    out: list[int] = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            out += [int(c) for c in (task / "children").read_text().split()]
+        except (FileNotFoundError, ProcessLookupError):
+            continue
+    return out
+
+
 def launcher_children(pid: int) -> dict[str, int]:
     """node name (its `__node:=` remap) -> pid, for the direct children of launcher process `pid`."""
     from pathlib import Path
 
     out = {}
-    for task in Path(f"/proc/{pid}/task").glob("*"):
-        for c in (task / "children").read_text().split():
-            try:
-                # split on blanks too: a warm standby's title is the node's command in one string
-                cmd = Path(f"/proc/{c}/cmdline").read_bytes().decode().replace("\0", " ").split()
-            except FileNotFoundError:
-                continue  # exited between the listing and the read
-            name = next((a.split(":=")[1] for a in cmd if a.startswith("__node:=")), None)
-            if name:
-                out[name] = int(c)
+    for c in child_pids(pid):
+        try:
+            # split on blanks too: a warm standby's title is the node's command in one string
+            cmd = Path(f"/proc/{c}/cmdline").read_bytes().decode().replace("\0", " ").split()
+        except FileNotFoundError:
+            continue  # exited between the listing and the read
+        name = next((a.split(":=")[1] for a in cmd if a.startswith("__node:=")), None)
+        if name:
+            out[name] = c
     return out
 
 

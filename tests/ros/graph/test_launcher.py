@@ -13,16 +13,10 @@ from pathlib import Path
 import pytest
 import yaml
 
+from mix3d_ros.graph.graph_tools import child_pids
 from mix3d_ros.graph.launcher import list_profiles, load_profile
 
 pytestmark = pytest.mark.ros
-
-
-def _children(pid: int) -> list[int]:
-    out = []
-    for task in Path(f"/proc/{pid}/task").glob("*"):
-        out += [int(c) for c in (task / "children").read_text().split()]
-    return out
 
 
 def _alive(pid: int) -> bool:
@@ -68,11 +62,11 @@ def _light_profile(tmp_path):
 def _wait_children(pid, n, timeout=30):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        kids = _children(pid)
+        kids = child_pids(pid)
         if len(kids) >= n:
             return kids
         time.sleep(0.1)
-    raise AssertionError(f"launcher started {_children(pid)} (wanted {n} processes)")
+    raise AssertionError(f"launcher started {child_pids(pid)} (wanted {n} processes)")
 
 
 def test_ctrl_c_stops_everything_within_5s(tmp_path):
@@ -123,7 +117,7 @@ def test_up_sim_policy_drives_the_sim(tmp_path):
             ok = probe.wait_for(lambda: len(probe.get("/mix3d/action_chunk")) >= 3, 120)
         logs = "\n".join(p.read_text()[-2000:] for p in tmp_path.glob("*.log"))
         assert ok, logs
-        kids = _children(up.pid)  # the three nodes, and the warm standby once it is due
+        kids = child_pids(up.pid)  # the three nodes, and the warm standby once it is due
         assert len(launcher_children(up.pid)) == 3 and len(kids) in (3, 4)
         t0 = time.monotonic()
         os.killpg(up.pid, signal.SIGINT)
@@ -200,13 +194,13 @@ def test_a_dead_child_is_respawned_with_back_off(tmp_path):
     try:
         first = _wait_children(up.pid, 1)
         time.sleep(6.0)  # cam_bad exits 2 (duplicate camera names); cam_a is up
-        kids = _children(up.pid)
+        kids = child_pids(up.pid)
         assert len(kids) == 1
         os.kill(kids[0], signal.SIGKILL)
         deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and not [k for k in _children(up.pid) if k != kids[0] and _alive(k)]:
+        while time.monotonic() < deadline and not [k for k in child_pids(up.pid) if k != kids[0] and _alive(k)]:
             time.sleep(0.1)
-        again = [k for k in _children(up.pid) if k != kids[0] and _alive(k)]
+        again = [k for k in child_pids(up.pid) if k != kids[0] and _alive(k)]
         assert again, "the killed node was not respawned"
         time.sleep(1.0)
         os.killpg(up.pid, signal.SIGINT)
@@ -271,7 +265,7 @@ def test_a_killed_torch_stage_is_respawned_in_the_warm_standby(tmp_path):
         torch_s = float(re.search(r"import torch ([0-9.]+) s", second).group(1))
         assert torch_s < 0.5, second  # already imported (a fresh process takes seconds here)
         wait_for(lambda: len(ready_pids()) == 2, "a new warm standby after the take-over")
-        everyone = _children(up.pid)
+        everyone = child_pids(up.pid)
         assert ready_pids()[1] in everyone and spare in everyone
         t0 = time.monotonic()
         os.killpg(up.pid, signal.SIGINT)
