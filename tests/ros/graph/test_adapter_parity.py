@@ -36,8 +36,8 @@ def test_expert_through_the_adapter_succeeds_where_it_succeeds_natively():
 def test_expert_through_the_adapter_on_the_menagerie_wx250s():
     # Not spoon_on_towel: through the adapter on this arm the expert's spoon grasp is marginal, not
     # at parity (3/5 in benchmarks/results_adapter_parity_2026-12-16.json, reported in
-    # docs/robot-adapter.md; seed 1,000,001 alone went 3 of 6 at real time and at half speed), so a
-    # one-episode comparison there is a coin flip. Carrot and stack went 5/5 in the benchmark.
+    # docs/robot-adapter.md), so a one-episode comparison there is a coin flip. Carrot and stack
+    # went 5/5 in the benchmark.
     episodes = [("carrot_on_plate", 1_000_001), ("stack_blocks", 1_000_001)]
     native = _outcomes("native", episodes, str(MENAGERIE))
     adapter = _outcomes("adapter", episodes, str(MENAGERIE))
