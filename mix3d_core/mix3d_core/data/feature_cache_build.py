@@ -108,16 +108,20 @@ def build_feature_cache(policy, data_dirs: str | Path | Sequence[str | Path] = (
     kinds: ("vggt", "mllm") or a subset; None = every kind the policy's fusion allows. Complete
     shards of the current hash are skipped unless `rebuild`. `refuse_stale` (training): a cache
     of another hash and none of this one raises FeatureCacheError unless `rebuild`.
-    -> a report: kinds, hashes, cache dirs, bags built / skipped, frames and seconds per frame.
+    -> a report: kinds, hashes, cache dirs, bags (readable bags of this shard) split into `built`
+    and `up_to_date` (complete shards of the current hash, left as they are), `unreadable` (bags
+    the indexer could not read, logged and not cached), frames built and seconds per frame.
     """
     from mix3d_core.data.dataset import BagDataset, find_bags
 
     kinds = feature_cache.check_kinds(policy, tuple(kinds) if kinds is not None else feature_cache.applicable_kinds(policy))
     i, n = shard
+    unreadable = 0
     if dataset is None:
         ds = BagDataset(find_bags(data_dirs)[i::n], dataset_config(policy))
         for bag, why in ds.skipped:
             logger.warning("feature cache: skipped bag %s: %s", bag, why)
+        unreadable = len(ds.skipped)
         mine = list(range(len(ds.episodes)))
     else:
         ds = dataset
@@ -159,7 +163,8 @@ def build_feature_cache(policy, data_dirs: str | Path | Sequence[str | Path] = (
     seconds = time.perf_counter() - t0
     report = {"kinds": list(kinds), "hashes": {k: v[0] for k, v in hashes.items()},
               "dirs": sorted({str(d) for d in dirs.values()}), "shard": f"{i}/{n}",
-              "bags": len(mine), "built": len(todo), "skipped": len(mine) - len(todo),
+              "bags": len(mine), "built": len(todo), "up_to_date": len(mine) - len(todo),
+              "unreadable": unreadable,
               "frames_built": frames, "seconds": round(seconds, 2),
               "s_per_frame": round(seconds / frames, 4) if frames else None}
     logger.info("feature cache %s", report)

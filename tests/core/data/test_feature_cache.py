@@ -144,7 +144,7 @@ def test_build_resumes_splits_and_is_atomic(policy, bags):
     (d / ".ep1.safetensors.123.tmp").write_bytes(b"half a shard")  # an interrupted writer
     (d / "ep2.safetensors").write_bytes(b"truncated")  # not a complete shard: rebuilt
     again = build_feature_cache(policy, bags, kinds=["vggt"])
-    assert (again["built"], again["skipped"]) == (1, 2)
+    assert (again["built"], again["up_to_date"], again["unreadable"]) == (1, 2, 0)
     assert build_feature_cache(policy, bags, kinds=["vggt"], rebuild=True)["built"] == 3
 
 
