@@ -1,7 +1,7 @@
 preset: tiny
 data:
 - runs/demos_v2
-out: runs/v7_gated
+out: runs/v9_gated
 policy:
   expert:
     action_dim: 7
@@ -17,6 +17,7 @@ policy:
     tau_alpha: 1.5
     tau_beta: 1.0
     tau_sampling: groot
+    noise_scale: 1.0
   fusion: gated
   style: groot
   sparse_k: 0
@@ -57,11 +58,11 @@ policy:
     - 1
     - 1
     dpt_head_features_2: 16
-  vggt_path: runs/vggt_v4
+  vggt_path: checkpoints/mix3d_tiny_gated
   vggt_trainable: false
   mllm:
     arch: qwen3_vl
-    model_dir: runs/mllm_v2
+    model_dir: checkpoints/mix3d_tiny_gated/mllm
     hidden_size: 128
     num_hidden_layers: 2
     num_attention_heads: 4
@@ -121,9 +122,9 @@ policy:
   geo_objects_lift: true
   preset: tiny
 batch_size: 16
-max_steps: 13433
+max_steps: 28000
 schedule_steps: 0
-time_budget_min: 15.0
+time_budget_min: 170.0
 lr_mllm: 0.0003
 lr_expert: 0.001
 weight_decay: 0.01
@@ -136,7 +137,7 @@ min_lr_ratio: 0.1
 grad_clip: 1.0
 precision: fp32
 seed: 0
-init_from: runs/v6_gated
+init_from: ''
 val_fraction: 0.05
 val_every: 1000
 val_batches: 8

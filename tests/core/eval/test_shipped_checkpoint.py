@@ -1,5 +1,5 @@
 """The committed 3D-Mix checkpoint: small safetensors with its provenance, and a success per task
-on held-out seeds chosen before its training ended (carrot_on_plate: a strict expected failure;
+on held-out seeds chosen before its training ended (spoon_on_towel: a strict expected failure;
 success rates over 200 seeds: README / benchmarks/bench_eval.py)."""
 from __future__ import annotations
 
@@ -58,12 +58,14 @@ def env():
 def _task_cases():
     from sim_bridge.tasks import TASKS
 
-    # carrot_on_plate: 0 of its 3 chosen seeds succeed with the shipped weights, with the sampling
-    # they were trained with and with the tuned one they ship with (26% over its 50 held-out
-    # seeds, benchmarks/results_eval_sampled_2026-12-17.json). Left in, strict, so the test says
-    # so and flips to a failure the day a checkpoint passes it unmarked.
-    miss = pytest.mark.xfail(strict=True, reason="shipped weights: 0/3 carrot successes on the chosen seeds")
-    return [pytest.param(i, t, marks=miss if t == "carrot_on_plate" else ()) for i, t in enumerate(TASKS)]
+    # spoon_on_towel: 0 of its 3 chosen seeds succeed with the shipped weights (v9) at the sampling
+    # they ship with, though 38% of its 50 held-out seeds do
+    # (benchmarks/results_eval_v9_tuned_gated_episodes_2026-12-22.json). Left in, strict, so the
+    # test says so and flips to a failure the day a checkpoint passes it unmarked. (The weights
+    # shipped before v9 missed carrot's three instead.)
+    missed = {"spoon_on_towel"}
+    miss = pytest.mark.xfail(strict=True, reason="shipped weights: 0/3 successes on the chosen seeds")
+    return [pytest.param(i, t, marks=miss if t in missed else ()) for i, t in enumerate(TASKS)]
 
 
 @pytest.mark.parametrize("task_index,task", _task_cases())
