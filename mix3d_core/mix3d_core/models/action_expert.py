@@ -55,6 +55,15 @@ class ActionExpertConfig(DictConfig):
     # were; a checkpoint's value is tuned on validation seeds after training
     # (`mix3d set-sampling`; the shipped pair's in checkpoints/README.md).
     noise_scale: float = 1.0
+    # Compute the cross-attentions without projecting the context to keys and values: the queries
+    # go through W_k instead, and W_v comes after the attention-weighted sum (`Attention`). The
+    # same function, rounded differently. With 1 + horizon = 17 queries against hundreds of
+    # context tokens (the tiny gated policy: 633) it needs about half the multiply-adds and none
+    # of the [B, L, 2D] key/value tensors, whose strided backward copies were a large share of a
+    # cached training step (`benchmarks/bench_fold_attention.py`). The paper is silent (an
+    # implementation detail). Off by default so checkpoints saved before the field compute
+    # exactly what they did.
+    fold_cross_attention: bool = False
 
     def __post_init__(self) -> None:
         require_at_least(self, ("action_dim", "state_dim", "horizon", "hidden_dim", "num_layers", "num_heads",
@@ -104,16 +113,39 @@ def timestep_embedding(tau: Tensor, dim: int, scale: float = 1000.0) -> Tensor:
 
 
 class Attention(nn.Module):
-    """Multi-head attention with separate query / context widths (self- or cross-attention)."""
+    """Multi-head attention with separate query / context widths (self- or cross-attention).
 
-    def __init__(self, dim: int, ctx_dim: int, heads: int) -> None:
+    ``fold=True`` computes the same function without keys and values for the context: per head,
+    q k_l = (q W_k) c_l + q b_k, and q b_k is the same for every l, so softmax drops it; and
+    sum_l p_l (W_v c_l + b_v) = W_v (sum_l p_l c_l) + b_v because the weights p sum to 1. The cost
+    is then linear in heads x queries instead of in the model width, which pays when the
+    queries are few and the context long.
+    """
+
+    def __init__(self, dim: int, ctx_dim: int, heads: int, fold: bool = False) -> None:
         super().__init__()
-        self.heads = heads
+        self.heads, self.fold = heads, fold
         self.q = nn.Linear(dim, dim)
         self.kv = nn.Linear(ctx_dim, 2 * dim)
         self.o = nn.Linear(dim, dim)
 
+    def _folded(self, x: Tensor, ctx: Tensor, ctx_mask: Tensor | None) -> Tensor:
+        b, n, d = x.shape
+        h, c = self.heads, ctx.shape[-1]
+        w_k, w_v = self.kv.weight.view(2, h, d // h, c).unbind(0)  # [h, d/h, C] each
+        b_v = self.kv.bias.view(2, h, 1, d // h)[1]  # [h, 1, d/h]; b_k cancels in the softmax
+        q = self.q(x).view(b, n, h, d // h).transpose(1, 2)  # [B, h, n, d/h]
+        qk = torch.einsum("bhne,hec->bhnc", q, w_k).reshape(b, h * n, c)  # [B, h*n, C]
+        s = torch.bmm(qk, ctx.transpose(1, 2)) * (d // h) ** -0.5  # [B, h*n, L]
+        if ctx_mask is not None:
+            s = s.masked_fill(~ctx_mask[:, None, :], float("-inf"))
+        pc = torch.bmm(s.softmax(-1), ctx).view(b, h, n, c)  # [B, h, n, C]
+        y = torch.einsum("bhnc,hec->bhne", pc, w_v) + b_v  # [B, h, n, d/h]
+        return self.o(y.transpose(1, 2).reshape(b, n, d))  # [B, n, D]
+
     def forward(self, x: Tensor, ctx: Tensor, ctx_mask: Tensor | None = None) -> Tensor:
+        if self.fold:
+            return self._folded(x, ctx.to(x.dtype), ctx_mask)
         b, n, d = x.shape
         h = self.heads
         q = self.q(x).view(b, n, h, d // h).transpose(1, 2)  # [B, h, n, d/h]
@@ -131,8 +163,9 @@ class DiTBlock(nn.Module):
         self.norm2 = nn.LayerNorm(d, elementwise_affine=False)
         self.norm3 = nn.LayerNorm(d, elementwise_affine=False)
         self.self_attn = Attention(d, d, cfg.num_heads)
-        self.cross_attn = Attention(d, cfg.cond_dim, cfg.num_heads)
-        self.extra_attn = Attention(d, cfg.cond_dim, cfg.num_heads) if cfg.extra_cross_attn else None
+        fold = cfg.fold_cross_attention
+        self.cross_attn = Attention(d, cfg.cond_dim, cfg.num_heads, fold)
+        self.extra_attn = Attention(d, cfg.cond_dim, cfg.num_heads, fold) if cfg.extra_cross_attn else None
         hid = int(d * cfg.mlp_ratio)
         self.mlp = nn.Sequential(nn.Linear(d, hid), nn.GELU(approximate="tanh"), nn.Linear(hid, d))
         # adaLN: shift / scale / gate for the three sub-layers. Weights start at zero and gates at

@@ -142,3 +142,45 @@ def test_tau_sampling_follows_beta_1p5_1():
     assert abs((literal < 0.5 * 0.999).float().mean().item() - 0.5 ** 1.5) < 0.015
     with pytest.raises(ValueError, match="tau_sampling"):
         ActionExpertConfig.tiny(tau_sampling="bogus")
+
+
+def test_folded_cross_attention_is_the_same_function_and_gradient():
+    """`fold=True` computes attention without keys / values for the context (Attention's doc):
+    outputs and every gradient equal the projected form's, padding included; the key bias, which
+    softmax cancels, gets no gradient in either form beyond rounding."""
+    from mix3d_core.models.action_expert import Attention
+
+    torch.manual_seed(0)
+    plain, folded = Attention(32, 24, 4), Attention(32, 24, 4, fold=True)
+    folded.load_state_dict(plain.state_dict())
+    x, ctx = torch.randn(3, 7, 32, requires_grad=True), torch.randn(3, 40, 24, requires_grad=True)
+    mask = torch.rand(3, 40) > 0.4
+    mask[:, 0] = True
+    outs, grads = [], []
+    for m in (plain, folded):
+        y = m(x, ctx, mask)  # [B, n, D]
+        outs.append(y)
+        grads.append(torch.autograd.grad((y * torch.linspace(-1, 1, 32)).square().sum(),
+                                         [x, ctx, *m.parameters()]))
+    torch.testing.assert_close(outs[1], outs[0], atol=1e-5, rtol=1e-5)
+    for g_plain, g_folded in zip(*grads):
+        torch.testing.assert_close(g_folded, g_plain, atol=1e-5, rtol=1e-4)
+    ctx2 = ctx.detach().clone()
+    ctx2[~mask] = 50.0  # padded context tokens do not reach the output
+    torch.testing.assert_close(folded(x, ctx2, mask), outs[1], atol=1e-5, rtol=1e-5)
+
+
+def test_folded_expert_loss_matches_and_old_configs_stay_unfolded():
+    torch.manual_seed(0)
+    plain = ActionExpert(cfg(extra_cross_attn=True))
+    folded = ActionExpert(cfg(extra_cross_attn=True, fold_cross_attention=True))
+    folded.load_state_dict(plain.state_dict())
+    assert all(b.cross_attn.fold and b.extra_attn.fold for b in folded.blocks)
+    assert not any(b.cross_attn.fold for b in plain.blocks)
+    c = Conditioning(cond(1).tokens, cond(1).mask, extra=torch.randn(B, 4, D))
+    a, s, noise, tau = torch.randn(B, T, DA), torch.randn(B, DS), torch.randn(B, T, DA), torch.rand(B)
+    torch.testing.assert_close(folded.loss(a, s, c, noise=noise, tau=tau),
+                               plain.loss(a, s, c, noise=noise, tau=tau), atol=1e-5, rtol=1e-5)
+    # a config.json written before the field existed loads with the projected form
+    old = {k: v for k, v in cfg().to_dict().items() if k != "fold_cross_attention"}
+    assert ActionExpertConfig.from_dict(old).fold_cross_attention is False

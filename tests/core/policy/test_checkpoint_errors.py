@@ -5,6 +5,7 @@ import json
 
 import pytest
 
+from mix3d_core.models.action_expert import ActionExpertConfig
 from mix3d_core.policy import PolicyConfig
 from mix3d_core.policy.checkpoint import CONFIG_FILE, FORMAT, VERSION, load_config
 
@@ -64,8 +65,12 @@ def test_shipped_checkpoint_configs_load_into_the_typed_tree(name):
     # the file reads into the tree and writes back as the same JSON (plus fields added since,
     # at the defaults that keep old checkpoints' behaviour)
     again = json.loads(json.dumps(cfg.to_dict()))
-    assert {k: again[k] for k in saved} == saved
+    assert {k: again[k] for k in saved if k != "expert"} == {k: v for k, v in saved.items() if k != "expert"}
+    assert {k: again["expert"][k] for k in saved["expert"]} == saved["expert"]
     added = set(again) - set(saved)
     assert added <= {"geo_position", "geo_objects", "geo_objects_context", "geo_objects_semantic", "geo_objects_lift"}
     assert all(getattr(cfg, k) == PolicyConfig.__dataclass_fields__[k].default for k in added)
+    added_expert = set(again["expert"]) - set(saved["expert"])
+    assert added_expert <= {"fold_cross_attention"}
+    assert all(getattr(cfg.expert, k) == ActionExpertConfig.__dataclass_fields__[k].default for k in added_expert)
     assert len(training_data_seeds(root)) > 0  # the one training.json reader
