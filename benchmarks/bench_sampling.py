@@ -12,6 +12,13 @@ and this script reads their eval.json files (each records its execution, samplin
     python benchmarks/bench_sampling.py --eval runs/sweep/gated_* --eval runs/sweep/none_* \
         --out benchmarks/results_sampling_<date>.json
 
+Cells measured in an earlier sweep can join a later one without rerunning them: `--previous
+FILE:LABEL` takes policy LABEL's cells from an earlier results file of this script (same seeds;
+each such row keeps its `run` and says which file it came from), e.g. to add cells to a grid:
+
+    python benchmarks/bench_sampling.py --eval runs/sweep_ext/gated_* \
+        --previous benchmarks/results_sampling_v9_2026-12-22.json:v9_gated --out ...
+
 It refuses runs on different seeds, and seeds that overlap the held-out ones the final figures use
 (seed base 1,000,000, 50 per task). Every policy must have the same grid, and the same rule picks
 its cell (the highest mean success; on a tie the baseline cell, then the cheaper one: fewer policy
@@ -55,6 +62,24 @@ def read_cell(directory: Path) -> dict:
     return {"label": ev["label"], "cell": cell, "seeds": seeds, "row": row}
 
 
+def previous_cells(spec: str) -> tuple[dict, list[dict]]:
+    """FILE:LABEL -> (that file's seed summary, policy LABEL's cells in read_cell's form)."""
+    path, sep, label = spec.rpartition(":")
+    if not sep or not path or not label:
+        raise SystemExit(f"bench_sampling: --previous wants FILE:LABEL, got {spec!r}")
+    f = Path(path)
+    if not f.is_file():
+        raise SystemExit(f"bench_sampling: --previous {f} does not exist")
+    data = json.loads(f.read_text())
+    if data.get("benchmark") != "sampling and execution sweep on validation seeds":
+        raise SystemExit(f"bench_sampling: --previous {f} is not a results file of this script")
+    if label not in data["policies"]:
+        raise SystemExit(f"bench_sampling: --previous {f} has no policy {label!r} "
+                         f"(it has {sorted(data['policies'])})")
+    rows = data["policies"][label]["cells"]
+    return data["seeds"], [{"label": label, "cell": c, "row": {**r, "from": str(f)}} for c, r in rows.items()]
+
+
 def sweep_table(cells: list[dict], baseline: str) -> dict:
     """{label: {cells, best, baseline, best_minus_baseline}}; every label must hold the same cells."""
     policies: dict[str, dict] = {}
@@ -86,6 +111,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--eval", nargs="+", action="extend", required=True, type=Path,
                    help="`mix3d eval --out` directories, one per (policy, cell)")
+    p.add_argument("--previous", nargs="+", action="extend", default=[], metavar="FILE:LABEL",
+                   help="add policy LABEL's cells from an earlier results file of this script (same seeds)")
     p.add_argument("--baseline", default="s1_k8_n4", help="the cell the others are compared with")
     p.add_argument("--out", default=None)
     p.add_argument("--note", default="")
@@ -96,6 +123,13 @@ def main(argv: list[str] | None = None) -> int:
     if len(seeds) != 1:
         raise SystemExit("bench_sampling: the runs were not on the same seeds")
     used = set(cells[0]["seeds"])
+    summary = {"count": len(used), "first": min(used), "last": max(used)}
+    for spec in args.previous:
+        seen, rows = previous_cells(spec)
+        if seen != summary:
+            raise SystemExit(f"bench_sampling: --previous {spec} was measured on other seeds ({seen}, "
+                             f"these runs {summary})")
+        cells += rows
     from mix3d_core.eval.evaluate import evaluation_plan
 
     held = {s for _, s in evaluation_plan(range(4), HELD_OUT_EPISODES, HELD_OUT_BASE)}
@@ -103,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"bench_sampling: {len(used & held)} of the runs' seeds are held-out seeds "
                          f"(e.g. {min(used & held)}): tune on validation seeds only")
     emit({"benchmark": "sampling and execution sweep on validation seeds",
-          "seeds": {"count": len(used), "first": min(used), "last": max(used)},
+          "seeds": summary,
           "rule": "highest mean success; on a tie the baseline, then the larger k, then fewer denoising steps",
           "policies": sweep_table(cells, args.baseline), "note": args.note,
           "command": "python benchmarks/bench_sampling.py " + " ".join(sys.argv[1:] if argv is None else argv)}, args.out)

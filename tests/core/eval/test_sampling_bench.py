@@ -56,3 +56,24 @@ def test_refuses_unequal_grids_seeds_and_held_out_seeds(bench, tmp_path):
         bench.main(["--eval", held])
     with pytest.raises(SystemExit, match="no 'sampling' record"):
         bench.main(["--eval", _run(tmp_path, "old", 1.0, 8, 4, (0, 0), sampling=False)])
+
+
+def test_previous_cells_join_the_grid_and_must_share_the_seeds(bench, tmp_path):
+    """Cells of an earlier results file join new runs' cells under one rule; other seeds are refused."""
+    first = tmp_path / "first.json"
+    bench.main(["--eval", _run(tmp_path, "g", 1.0, 8, 4, (1, 1)), _run(tmp_path, "g", 0.0, 8, 4, (2, 2)),
+                "--out", str(first)])
+    (tmp_path / "later").mkdir()
+    new = _run(tmp_path / "later", "g", 0.0, 8, 2, (3, 2))
+    out = tmp_path / "both.json"
+    assert bench.main(["--eval", new, "--previous", f"{first}:g", "--out", str(out)]) == 0
+    g = json.loads(out.read_text())["policies"]["g"]
+    assert sorted(g["cells"]) == ["s0_k8_n2", "s0_k8_n4", "s1_k8_n4"]
+    assert g["best"] == "s0_k8_n2" and g["best_minus_baseline"] == pytest.approx(0.3)
+    assert g["cells"]["s0_k8_n4"]["from"] == str(first) and "from" not in g["cells"]["s0_k8_n2"]
+    with pytest.raises(SystemExit, match="no policy 'x'"):
+        bench.main(["--eval", new, "--previous", f"{first}:x"])
+    (tmp_path / "other").mkdir()
+    elsewhere = _run(tmp_path / "other", "g", 0.0, 8, 2, (3, 2), base=4_000_000)
+    with pytest.raises(SystemExit, match="other seeds"):
+        bench.main(["--eval", elsewhere, "--previous", f"{first}:g"])
