@@ -21,16 +21,14 @@ def _outcomes(mode: str, episodes, robot_xml: str = "") -> list[bool]:
 
 # Real-time episodes on a loaded 2-core machine: a late chunk now and then can cost an episode in
 # either mode (benchmarks/bench_adapter_parity.py measures the rates), so a failed comparison
-# gets a second run before it counts. The bundled-arm comparison gets a third: in the session of
-# 2026-12-22 its first try failed in 3 of 4 runs (see the stack_blocks note below).
+# gets a second run before it counts. The bundled-arm comparison gets a third: on 2026-12-22 its
+# first try failed in 3 of 4 runs (stack_blocks through the adapter, in the two whose failure was
+# shown), and the parity benchmark then lost 1 of 5 stack seeds through the adapter (native 5/5),
+# on a seed that is not this test's (benchmarks/results_adapter_parity_stack_2026-12-22.json; 5/5 on 2026-12-16). So it
+# is not one bad seed; the cause is not found yet.
 @pytest.mark.flaky(reruns=2)
 def test_expert_through_the_adapter_succeeds_where_it_succeeds_natively():
-    # One held-out seed per task. Not stack_blocks on 1,000,001: through the adapter that episode
-    # now fails now and then (both tries of a full run on a quiet machine, and again alone, while
-    # it succeeds natively), although the parity benchmark of 2026-12-16 ran it in 25 steps. Why it
-    # changed is not found yet (it is reported on the tracker); 1,000,000 is the benchmark's first
-    # seed, where stack went through the adapter as it did natively.
-    episodes = [(task, 1_000_000 if task == "stack_blocks" else 1_000_001) for task in TASKS]
+    episodes = [(task, 1_000_001) for task in TASKS]  # one held-out seed per task
     native = _outcomes("native", episodes)
     adapter = _outcomes("adapter", episodes)
     assert all(native), f"the expert should succeed natively on these seeds: {native}"
