@@ -24,8 +24,8 @@ def _outcomes(mode: str, episodes, robot_xml: str = "") -> list[bool]:
 # gets a second run before it counts. The bundled-arm comparison gets a third: on 2026-12-22 its
 # first try failed in 3 of 4 runs (stack_blocks through the adapter, in the two whose failure was
 # shown), and the parity benchmark then lost 1 of 5 stack seeds through the adapter (native 5/5),
-# on a seed that is not this test's (benchmarks/results_adapter_parity_stack_2026-12-22.json; 5/5 on 2026-12-16). So it
-# is not one bad seed; the cause is not found yet.
+# on a seed that is not this test's (benchmarks/results_adapter_parity_stack_2026-12-22.json;
+# 5/5 on 2026-12-16). So it is not one bad seed; the cause is not found yet.
 @pytest.mark.flaky(reruns=2)
 def test_expert_through_the_adapter_succeeds_where_it_succeeds_natively():
     episodes = [(task, 1_000_001) for task in TASKS]  # one held-out seed per task
