@@ -287,6 +287,7 @@ class Trainer:
                     break
         finally:
             bar.close()
+            _stop_workers(loader_iter)
         if window:
             self._log(window, group_lrs(self.optimizer), None)
         if not self.val_history or self.val_history[-1]["step"] != self.step:
@@ -322,6 +323,18 @@ class Trainer:
             if bar is not None:
                 bar.set_postfix(loss=f"{mean.get('total', float('nan')):.4f}",
                                 lr=f"{max(lrs.values()):.1e}", refresh=False)
+
+
+def _stop_workers(loader_iter) -> None:
+    """End the DataLoader's worker processes now. Left to the iterator's finaliser they outlived
+    `fit` until the next full garbage collection, which then stalled whatever thread it ran in while
+    it shut them down: 10.6 s against 0.4 s (benchmarks/results_worker_shutdown_2026-12-22.json,
+    `mix3d train` in-process with two workers). Inside a pytest run such a collection hit a later
+    real-time ROS test, which lost an episode. `_shutdown_workers` is torch's private method that
+    the finaliser itself calls; tests/core/train/test_train_run.py fails if workers outlive `fit`."""
+    shutdown = getattr(loader_iter, "_shutdown_workers", None)  # absent without worker processes
+    if shutdown is not None:
+        shutdown()
 
 
 def _fmt(d: dict[str, float]) -> str:

@@ -116,3 +116,21 @@ def test_several_data_folders_train_as_one_dataset(bags, tmp_path):
     cfg = load_config("tiny", overrides={"data": [str(bags), str(tmp_path / "nope")]})
     with pytest.raises(FileNotFoundError, match="nope"):
         build_datasets(cfg, pcfg)
+
+
+def test_training_stops_its_data_workers_before_it_returns(bags, tmp_path):
+    """No DataLoader worker process outlives `mix3d train` run in-process. Automatic garbage
+    collection is off while it runs, so only what training itself shuts down can end them (left to
+    a later full collection, their shutdown stalled that collection for about 11 s)."""
+    import gc
+    import multiprocessing as mp
+
+    gc.collect()
+    before = set(mp.active_children())
+    gc.disable()
+    try:
+        _train(bags, tmp_path / "w", 3, "--set", "num_workers=2")
+        left = [p for p in mp.active_children() if p not in before]
+    finally:
+        gc.enable()
+    assert not left, f"data workers still running after training returned: {left}"
