@@ -4,7 +4,7 @@ Why: geometry pretraining teaches the tiny VGGT's last-layer tokens where every 
 (its `ObjectHead`, a LayerNorm + Linear per token, reads an object's centre out of a view to
 0.76 cm held out). The action expert, however, reads the tokens through cross-attention, a few
 weighted averages per block, and an attention-pooling probe of that kind gets only 4.0 / 1.9 cm
-out of the same tokens on 1,500 training scenes (docs/training.md): the centre is in the tokens,
+out of the same tokens on 1,500 training scenes (docs/tiny-recipe-log.md): the centre is in the tokens,
 but as an expectation over the patch grid that attention pooling does not compute. So the policy
 computes it: the frozen head's centre heatmap per view and object, its soft-argmax, spread and the
 object's visible area, encoded as one token per (view, object). The head stays frozen (it belongs to the frozen VGGT); the encoding MLP
@@ -20,7 +20,7 @@ their own, the DiT blocks' second cross-attention (as AE-Fusion's geometry conte
 the 512 VGGT patch tokens and the MLLM tokens (`fused`), 16 tokens hold 2.5% of an untrained
 cross-attention's weight, and the expert has to learn to single them out before their content can
 help; a policy trained that way had still not come within 3 cm of an object on its own training
-scenes after 4,500 steps (docs/training.md).
+scenes after 4,500 steps (docs/tiny-recipe-log.md).
 """
 from __future__ import annotations
 

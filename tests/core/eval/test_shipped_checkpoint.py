@@ -19,7 +19,7 @@ pytestmark = pytest.mark.slow
 ROOT = Path(__file__).resolve().parents[3]
 CKPT = ROOT / "checkpoints" / "mix3d_tiny_gated"
 SEED_BASE = 1_000_000       # the evaluation default (mix3d eval --seed-base)
-# Chosen (and written into docs/training.md, "Chosen before these runs finished") before the
+# Chosen (and written into docs/tiny-recipe-log.md, "Chosen before these runs finished") before the
 # shipped pair's training runs ended: the first three held-out seeds of every task, and the bar
 # that at least one of them succeeds per task.
 CHOSEN_PER_TASK = 3

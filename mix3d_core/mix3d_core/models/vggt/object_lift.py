@@ -1,6 +1,6 @@
 """Object lift: each object's soft-argmax in the primary view -> its world position, per object.
 
-Why (docs/training.md, "Where the scene information is lost"): the DiT expert given the object
+Why (docs/tiny-recipe-log.md, "Where the scene information is lost"): the DiT expert given the object
 head's (u, v) plans its first step to 3.1 cm, given the same (u, v) lifted to table x/y to 1.8 cm
 (privileged poses: 0.95 cm). For a fixed camera the image-to-table map of one object (one height
 above the table) is smooth, so a quadratic least-squares map per object, fitted on the geometry
