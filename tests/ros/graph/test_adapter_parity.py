@@ -21,15 +21,15 @@ def _outcomes(mode: str, episodes, robot_xml: str = "") -> list[bool]:
 
 # Real-time episodes on a loaded 2-core machine: a late chunk now and then can cost an episode in
 # either mode (benchmarks/bench_adapter_parity.py measures the rates), so a failed comparison
-# gets a second run before it counts. The bundled-arm comparison gets a third. Its first try used
-# to fail in most full runs: training tests earlier in the same pytest process left DataLoader
-# workers running, and the full garbage collection that finally shut them down took 10.8 s in the
-# try that lost an adapter episode (10 chunks sent in 60 steps; seen 2026-12-22 in a diagnostic
-# full run with a gc callback; the stall itself: benchmarks/results_worker_shutdown_2026-12-22.json).
-# The trainer now stops its workers itself. Apart from that, the parity benchmark lost 1 of 5
-# stack seeds through the adapter on 2026-12-22 (native 5/5, 5/5 on 2026-12-16;
-# benchmarks/results_adapter_parity_stack_2026-12-22.json), a rate that four adapter episodes per
-# try can meet.
+# gets a second run before it counts. The bundled-arm comparison gets a third: its first try fails
+# in most full runs, and alone it passes. One cause was found on 2026-12-22: training tests earlier
+# in the same pytest process left DataLoader workers running, and the full garbage collection that
+# finally shut them down took 10.8 s in a try that lost an adapter episode (10 chunks sent in 60
+# steps; seen in a diagnostic full run with a gc callback; the stall itself:
+# benchmarks/results_worker_shutdown_2026-12-22.json). The trainer now stops its workers, but the
+# next full run still failed the first two tries, so there is another cause, not found yet. The
+# parity benchmark also lost 1 of 5 stack seeds through the adapter on 2026-12-22 (native 5/5;
+# 5/5 on 2026-12-16; benchmarks/results_adapter_parity_stack_2026-12-22.json).
 @pytest.mark.flaky(reruns=2)
 def test_expert_through_the_adapter_succeeds_where_it_succeeds_natively():
     episodes = [(task, 1_000_001) for task in TASKS]  # one held-out seed per task
