@@ -55,9 +55,9 @@ class WakeProbe:
         self._thread.join()
 
     def summary(self) -> dict:
-        late = np.sort(np.asarray(self.late)) if self.late else np.zeros(1)
+        late = np.asarray(self.late) if self.late else np.zeros(1)
         return {"samples": len(self.late), "p50": round(float(np.percentile(late, 50)), 1),
-                "p99": round(float(np.percentile(late, 99)), 1), "max": round(float(late[-1]), 1),
+                "p99": round(float(np.percentile(late, 99)), 1), "max": round(float(late.max()), 1),
                 "over_500": int((late > 500).sum())}
 
 
