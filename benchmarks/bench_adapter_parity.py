@@ -9,9 +9,11 @@ after the other, on the bundled arm and (when present) on a second robot model.
 The sim, the expert and the adapter share one Python process (and its GIL), so each mode also
 reports how late a 10 ms sleeper thread in that process woke (`wake_late_ms`): how far the process
 fell behind while the graph ran. Several `--real-time-factor` values run the comparison at each.
+`--adapter-process` runs the adapter as its own process instead, as it deploys (the sleeper then
+measures the sim and expert's process only); `--adapter-process both` runs each placement.
 
 Usage: python benchmarks/bench_adapter_parity.py --seeds 3 [--robot-xml PATH ...]
-           [--real-time-factor 1 0.5] --out FILE --note TEXT
+           [--real-time-factor 1 0.5] [--adapter-process {no,yes,both}] --out FILE --note TEXT
 """
 from __future__ import annotations
 
@@ -61,13 +63,14 @@ class WakeProbe:
                 "over_500": int((late > 500).sum())}
 
 
-def _compare(episodes, robot: str, rtf: float) -> dict:
+def _compare(episodes, robot: str, rtf: float, adapter_process: bool) -> dict:
     """Both modes on `episodes` at sim speed `rtf`, with the two-proportion test between them."""
-    row = {"real_time_factor": rtf}
+    row = {"real_time_factor": rtf, "adapter_process": adapter_process}
     for mode in ("native", "adapter"):
         t0 = time.monotonic()
         with WakeProbe() as probe:
-            row[mode] = summary(drive_expert(mode, episodes, robot_xml=robot, real_time_factor=rtf))
+            row[mode] = summary(drive_expert(mode, episodes, robot_xml=robot, real_time_factor=rtf,
+                                             adapter_process=adapter_process))
         row[mode]["wall_s"] = round(time.monotonic() - t0, 1)
         row[mode]["wake_late_ms"] = probe.summary()
         row[mode]["ci95"] = wilson_interval(row[mode]["successes"], row[mode]["episodes"])
@@ -89,6 +92,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="another robot model to run besides the bundled arm (repeatable)")
     ap.add_argument("--real-time-factor", type=float, nargs="+", default=[1.0],
                     help="one or more sim speeds (1 = real time); each runs the whole comparison")
+    ap.add_argument("--adapter-process", choices=["no", "yes", "both"], default="no",
+                    help="run the adapter in this process (no, the default), as its own process (yes), or each")
     ap.add_argument("--out", help="also write the JSON here")
     ap.add_argument("--note", default="", help="free text stored in the JSON")
     args = ap.parse_args(argv)
@@ -99,12 +104,16 @@ def main(argv: list[str] | None = None) -> int:
     report = {"benchmark": "adapter_parity", "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]),
               "note": args.note, "policy": "scripted expert (one-point chunks, one per observation)",
               "seeds": [args.seed_base, args.seed_base + args.seeds - 1], "robots": {}}
+    placements = {"no": [False], "yes": [True], "both": [False, True]}[args.adapter_process]
     for robot in ["", *args.robot_xml]:
         for rtf in args.real_time_factor:
-            name = Path(robot).stem if robot else "bundled wx250s_like"
-            if len(args.real_time_factor) > 1:
-                name += f" rtf {rtf:g}"
-            report["robots"][name] = _compare(episodes, robot, rtf)
+            for own in placements:
+                name = Path(robot).stem if robot else "bundled wx250s_like"
+                if len(args.real_time_factor) > 1:
+                    name += f" rtf {rtf:g}"
+                if len(placements) > 1:
+                    name += " adapter process" if own else " adapter in process"
+                report["robots"][name] = _compare(episodes, robot, rtf, own)
     emit(report, args.out)
     return 0
 

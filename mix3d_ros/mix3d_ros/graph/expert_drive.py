@@ -11,9 +11,14 @@ Two ways the same end-effector chunks reach the arm, run episode by episode on l
 The expert is `collect_live.ExpertNode`: an oracle that reads the sim's state and answers each
 /joint_states with a one-point chunk, so the policy side is identical in both modes and what
 differs is only the robot side. `mix3d_ros.graph` may use the sim (the node rooms may not).
+
+The sim and the expert share one Python process. The adapter joins them in it by default, or runs
+as its own process (`adapter_process=True`, the way it deploys: `ros2 run mix3d_ros
+ee_to_joint_node`), so that it does not compete with them for one GIL.
 """
 from __future__ import annotations
 
+import subprocess
 import threading
 from dataclasses import asdict, dataclass
 
@@ -21,7 +26,7 @@ import rclpy
 from rclpy.executors import MultiThreadedExecutor
 
 from mix3d_core import contract
-from mix3d_ros.graph.graph_tools import wait_until
+from mix3d_ros.graph.graph_tools import node_command, stop_processes, wait_until
 
 MODES = ("native", "adapter")
 
@@ -38,11 +43,13 @@ class DrivenEpisode:
 
 def drive_expert(mode: str, episodes: list[tuple[str, int]], *, robot_xml: str = "",
                  real_time_factor: float = 1.0, max_steps: int | None = None, image_size: int = 64,
-                 episode_timeout: float = 180.0) -> list[DrivenEpisode]:
+                 episode_timeout: float = 180.0, adapter_process: bool = False) -> list[DrivenEpisode]:
     """Run the expert for each (task, seed) in `mode`; one sim_node (and adapter) for all episodes.
 
     `robot_xml` is the sim's robot (empty: the bundled arm) and, in adapter mode, the adapter's
     robot description too. Images are small by default: the expert does not look at them.
+    `adapter_process` runs the adapter as a child process (its stderr joins this one's) instead of
+    in this process; the sim's clock reaches it over DDS either way.
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -64,14 +71,17 @@ def drive_expert(mode: str, episodes: list[tuple[str, int]], *, robot_xml: str =
     executor = MultiThreadedExecutor(num_threads=3, context=ctx)
     executor.add_node(sim)
     executor.add_node(expert)
-    adapter, adapter_exec, own_default = None, None, False
-    if mode == "adapter":
+    adapter, adapter_exec, own_default, child = None, None, False, None
+    description = robot_xml or str(SimConfig().robot_xml)
+    if mode == "adapter" and adapter_process:
+        child = subprocess.Popen(node_command("ee_to_joint_node", None, {
+            "robot_description_path": description, "use_sim_time": True}), start_new_session=True)
+    elif mode == "adapter":
         from mix3d_ros.nodes.ee_to_joint_node import EEToJointNode
 
         if not rclpy.ok():  # the Stage node lives on the default context
             rclpy.init()
             own_default = True
-        description = robot_xml or str(SimConfig().robot_xml)
         adapter = EEToJointNode(["--ros-args", "-p", f"robot_description_path:={description}",
                                  "-p", "use_sim_time:=true"])
         adapter_exec = MultiThreadedExecutor(num_threads=2)
@@ -81,9 +91,15 @@ def drive_expert(mode: str, episodes: list[tuple[str, int]], *, robot_xml: str =
         t.start()
     out: list[DrivenEpisode] = []
     try:
-        if adapter is not None:
+        if mode == "adapter":
             topics = (contract.ARM_CONTROLLER_TOPIC, contract.GRIPPER_CONTROLLER_TOPIC)
-            wait_until(lambda: all(sim.count_publishers(t) > 0 for t in topics), 30.0, "the adapter's publishers")
+
+            def adapter_up() -> bool:
+                if child is not None and child.poll() is not None:
+                    raise RuntimeError(f"ee_to_joint_node exited with code {child.returncode} before it published")
+                return all(sim.count_publishers(t) > 0 for t in topics)
+
+            wait_until(adapter_up, 60.0 if child is not None else 30.0, "the adapter's publishers")
         for task, seed in episodes:
             sim.stop()
             expert.disarm()
@@ -97,6 +113,8 @@ def drive_expert(mode: str, episodes: list[tuple[str, int]], *, robot_xml: str =
                                      int(sim.env.step_count), expert.sent - sent))
     finally:
         sim.stop()
+        if child is not None:
+            stop_processes([child])
         for ex in (executor, adapter_exec):
             if ex is not None:
                 ex.shutdown(timeout_sec=5.0)
