@@ -63,3 +63,14 @@ def test_expert_through_the_adapter_on_the_menagerie_wx250s():
     adapter = _outcomes("adapter", episodes, str(MENAGERIE))
     assert all(native), f"the expert should succeed natively on these seeds: {native}"
     assert adapter == native, f"adapter {adapter} != native {native} on {episodes}"
+
+
+@pytest.mark.flaky(reruns=2)
+def test_the_adapter_as_its_own_process_executes_the_experts_episodes():
+    # The placement it deploys in (its own process, `ros2 run mix3d_ros ee_to_joint_node`): the
+    # sim's clock and the chunks reach it over DDS, and the seeds the comparison above passes
+    # natively succeed through it as well.
+    episodes = [("carrot_on_plate", 1_000_001), ("stack_blocks", 1_000_001)]
+    runs = drive_expert("adapter", episodes, real_time_factor=REAL_TIME_FACTOR, adapter_process=True)
+    assert [e.success for e in runs] == [True, True], runs
+    assert all(e.chunks_sent > 0 for e in runs)
