@@ -72,20 +72,21 @@ def drive_expert(mode: str, episodes: list[tuple[str, int]], *, robot_xml: str =
     executor.add_node(sim)
     executor.add_node(expert)
     adapter, adapter_exec, own_default, child = None, None, False, None
-    description = robot_xml or str(SimConfig().robot_xml)
-    if mode == "adapter" and adapter_process:
-        child = subprocess.Popen(node_command("ee_to_joint_node", None, {
-            "robot_description_path": description, "use_sim_time": True}), start_new_session=True)
-    elif mode == "adapter":
-        from mix3d_ros.nodes.ee_to_joint_node import EEToJointNode
+    if mode == "adapter":
+        description = robot_xml or str(SimConfig().robot_xml)
+        if adapter_process:
+            child = subprocess.Popen(node_command("ee_to_joint_node", None, {
+                "robot_description_path": description, "use_sim_time": True}), start_new_session=True)
+        else:
+            from mix3d_ros.nodes.ee_to_joint_node import EEToJointNode
 
-        if not rclpy.ok():  # the Stage node lives on the default context
-            rclpy.init()
-            own_default = True
-        adapter = EEToJointNode(["--ros-args", "-p", f"robot_description_path:={description}",
-                                 "-p", "use_sim_time:=true"])
-        adapter_exec = MultiThreadedExecutor(num_threads=2)
-        adapter_exec.add_node(adapter.node)
+            if not rclpy.ok():  # the Stage node lives on the default context
+                rclpy.init()
+                own_default = True
+            adapter = EEToJointNode(["--ros-args", "-p", f"robot_description_path:={description}",
+                                     "-p", "use_sim_time:=true"])
+            adapter_exec = MultiThreadedExecutor(num_threads=2)
+            adapter_exec.add_node(adapter.node)
     spins = [threading.Thread(target=ex.spin, daemon=True) for ex in (executor, adapter_exec) if ex]
     for t in spins:
         t.start()
