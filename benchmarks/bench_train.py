@@ -20,25 +20,7 @@ from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-
-def _rss_mb(pid: int) -> float:
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024.0
-    except OSError:
-        pass
-    return 0.0
-
-
-def _children(pid: int) -> list[int]:
-    out: list[int] = []
-    for task in Path(f"/proc/{pid}/task").glob("*"):
-        try:
-            out += [int(c) for c in (task / "children").read_text().split()]
-        except OSError:
-            continue
-    return out
+from mix3d_core.procfs import child_pids, rss_mb  # noqa: E402  (after the thread default)
 
 
 class TreeRss:
@@ -52,7 +34,7 @@ class TreeRss:
     def _loop(self) -> None:
         me = os.getpid()
         while not self._stop.wait(0.05):
-            self.peak = max(self.peak, _rss_mb(me) + sum(_rss_mb(c) for c in _children(me)))
+            self.peak = max(self.peak, rss_mb(me) + sum(rss_mb(c) for c in child_pids(me)))
 
     def __enter__(self) -> "TreeRss":
         self._t.start()

@@ -20,6 +20,7 @@ from typing import Any
 
 import yaml
 
+from mix3d_core.procfs import child_pids  # noqa: F401  (re-exported: tests and tools import it from here)
 from mix3d_ros import transport as tr
 
 
@@ -31,22 +32,6 @@ def wait_until(pred: Callable[[], bool], timeout: float = 60.0, what: str = "con
             return
         time.sleep(0.02)
     raise TimeoutError(f"timed out after {timeout} s waiting for {what}")
-
-
-def child_pids(pid: int) -> list[int]:
-    """Direct children of process `pid`, from /proc/<pid>/task/*/children.
-
-    A thread can exit between the task listing and the read of its `children` file (the launcher's
-    threads come and go), so a vanished task is skipped rather than raised."""
-    from pathlib import Path
-
-    out: list[int] = []
-    for task in Path(f"/proc/{pid}/task").glob("*"):
-        try:
-            out += [int(c) for c in (task / "children").read_text().split()]
-        except (FileNotFoundError, ProcessLookupError):
-            continue
-    return out
 
 
 def launcher_children(pid: int) -> dict[str, int]:
