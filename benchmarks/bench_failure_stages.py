@@ -19,7 +19,8 @@ expert on the same seeds.
 `--track-lift` adds, for a policy with the object lift (PolicyConfig.geo_objects_lift), where the
 policy itself believed the source was: at every plan, the lift's world x/y of the source against
 the sim's, as `lift_err_cm` per plan (and split into plans made while the gripper was more or
-less than --near-m from the source: the arm occludes the object in the primary view as it nears).
+less than --near-m from the source: the arm occludes the object in the primary view as it nears),
+and success binned by the lift's error at each episode's first plan (`by_first_lift_error`).
 
 Not a product feature: the sim is read for object poses, which a real robot does not have.
 """
@@ -58,6 +59,27 @@ def lift_summary(plans: list[tuple[float, float]], near_m: float) -> dict:
     med = (lambda x: round(float(np.median(x)), 2) if len(x) else None)
     return {"lift_err_cm": med(e), "lift_err_cm_near": med(e[d < near_m]), "lift_err_cm_far": med(e[d >= near_m]),
             "n_plans": len(e), "n_plans_near": int((d < near_m).sum())}
+
+
+def by_first_lift_error(rows: list[dict], edges_cm: tuple[float, ...] = (0.5, 1.0, 2.0)) -> dict:
+    """Success against how far the lift put the source at the episode's first plan (before the arm
+    moves in front of it): episodes and successes per error bin, and the median first-plan error of
+    the successes and of the failures. If failures localised as well as successes did, the misses
+    are the action side's; if success falls with the error, localisation limits it."""
+    first = [(r["plans"][0][1], bool(r["success"])) for r in rows if r.get("plans")]
+    if not first:
+        return {}
+    bounds = [0.0, *edges_cm, float("inf")]
+    bins = {}
+    for lo, hi in zip(bounds[:-1], bounds[1:]):
+        hits = [ok for e, ok in first if lo <= e < hi]
+        name = f"{lo:g}-{hi:g}cm" if hi != float("inf") else f">={lo:g}cm"
+        bins[name] = {"episodes": len(hits), "successes": sum(hits),
+                      "success": round(sum(hits) / len(hits), 3) if hits else None}
+    med = (lambda x: round(float(np.median(x)), 2) if x else None)
+    return {"bins": bins,
+            "median_first_err_cm_success": med([e for e, ok in first if ok]),
+            "median_first_err_cm_failure": med([e for e, ok in first if not ok])}
 
 
 def run_episode(env, policy, task: str, seed: int, source: str, tap: LiftTap | None = None,
@@ -107,6 +129,7 @@ def summarize(rows: list[dict], reach_m: float, near_m: float = 0.08) -> dict:
            "median_final_source_target_xy_m": float(np.median(col["final_source_target_xy_m"]))}
     if all("plans" in r for r in rows):  # --track-lift: pooled over every plan of every episode
         out.update(lift_summary([tuple(x) for r in rows for x in r["plans"]], near_m))
+        out["by_first_lift_error"] = by_first_lift_error(rows)
     return out
 
 

@@ -33,3 +33,17 @@ def test_the_tap_sees_the_lifts_output_and_refuses_a_policy_without_one(bench):
     assert tap.last.shape == (3, 3) and tap.last[1].tolist() == [1.0, 2.0, 3.0]
     with pytest.raises(SystemExit, match="no object lift"):
         bench.LiftTap(torch.nn.Module())
+
+
+def test_success_is_binned_by_the_lifts_error_at_the_first_plan(bench):
+    def row(first_err, ok):  # later plans must not count: they come after the arm moved
+        return {"success": ok, "plans": [(0.2, first_err), (0.01, 50.0)]}
+
+    rows = [row(0.2, True), row(0.4, False), row(0.7, True), row(1.5, False), row(1.9, False), row(3.0, True)]
+    s = bench.by_first_lift_error(rows)
+    assert s["bins"] == {"0-0.5cm": {"episodes": 2, "successes": 1, "success": 0.5},
+                         "0.5-1cm": {"episodes": 1, "successes": 1, "success": 1.0},
+                         "1-2cm": {"episodes": 2, "successes": 0, "success": 0.0},
+                         ">=2cm": {"episodes": 1, "successes": 1, "success": 1.0}}
+    assert s["median_first_err_cm_success"] == 0.7 and s["median_first_err_cm_failure"] == 1.5
+    assert bench.by_first_lift_error([{"success": True, "plans": []}]) == {}
