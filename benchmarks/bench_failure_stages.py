@@ -51,6 +51,24 @@ class LiftTap:
         obj.lift.register_forward_hook(lambda mod, inp, out: setattr(self, "last", out[0].detach().numpy().copy()))
 
 
+class LiftHold:
+    """--hold-first-lift: the policy reads the lift's output of the episode's first plan at every
+    later plan (a diagnostic: does the lift's error near the object, where the arm occludes it,
+    cost grasps?). Registered after LiftTap, so the tap still records the live estimate."""
+
+    def __init__(self, vla) -> None:
+        self.first = None
+        vla.geo_objects.lift.register_forward_hook(self._hook)
+
+    def reset(self) -> None:
+        self.first = None
+
+    def _hook(self, mod, inp, out):
+        if self.first is None:
+            self.first = out.detach().clone()
+        return self.first
+
+
 def lift_summary(plans: list[tuple[float, float]], near_m: float) -> dict:
     """plans: (gripper-source distance m, lift x/y error cm) at each plan -> medians."""
     if not plans:
@@ -83,12 +101,14 @@ def by_first_lift_error(rows: list[dict], edges_cm: tuple[float, ...] = (0.5, 1.
 
 
 def run_episode(env, policy, task: str, seed: int, source: str, tap: LiftTap | None = None,
-                near_m: float = 0.08) -> dict:
+                near_m: float = 0.08, hold: LiftHold | None = None) -> dict:
     from mix3d_core.eval.chunking import ChunkExecutor, ExecutionConfig
     from sim_bridge.objects import OBJECTS
 
     obs = env.reset(task, seed)
     policy.reset(task, env.instruction, seed)
+    if hold is not None:
+        hold.reset()
     executor = ChunkExecutor(ExecutionConfig(), policy.horizon)
     start = env.object_position(source).copy()  # [3] world
     closest, lift, success, step, done = np.inf, 0.0, False, 0, False
@@ -148,6 +168,8 @@ def main() -> int:
     p.add_argument("--reach-m", type=float, default=0.03)
     p.add_argument("--track-lift", action="store_true",
                    help="also report the policies' own lifted source positions against the sim's (module doc)")
+    p.add_argument("--hold-first-lift", action="store_true",
+                   help="with --track-lift: the policy reads each episode's first-plan lift estimate at every plan")
     p.add_argument("--near-m", type=float, default=0.08, help="--track-lift: 'near' = gripper within this of the source")
     p.add_argument("--out", default=None, help="also write the JSON here")
     p.add_argument("--note", default="", help="free text stored in the results file")
@@ -176,11 +198,15 @@ def main() -> int:
         policies[Path(ck).name] = VLAPolicyAdapter(VLAPolicy.from_pretrained(ck))
     taps = {label: LiftTap(pol.policy) for label, pol in policies.items()
             if args.track_lift and isinstance(pol, VLAPolicyAdapter)}
+    if args.hold_first_lift and not args.track_lift:
+        raise SystemExit("--hold-first-lift needs --track-lift")
+    holds = {label: LiftHold(policies[label].policy) for label in taps} if args.hold_first_lift else {}
     results, t0 = {}, time.perf_counter()
     for label, policy in policies.items():
         results[label] = {}
         for split, pairs in plan.items():
-            rows = [run_episode(env, policy, t, s, TASKS[t].source, taps.get(label), args.near_m) for t, s in pairs]
+            rows = [run_episode(env, policy, t, s, TASKS[t].source, taps.get(label), args.near_m, holds.get(label))
+                    for t, s in pairs]
             results[label][split] = {"summary": summarize(rows, args.reach_m, args.near_m),
                                      "per_task": {t: summarize([r for r in rows if r["task"] == t], args.reach_m,
                                                                args.near_m) for t in tasks},
@@ -193,7 +219,7 @@ def main() -> int:
     env.close()
     emit({"benchmark": "failure_stages", "date": datetime.date.today().isoformat(),
           "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]), "note": args.note,
-          "reach_m": args.reach_m, "lift_m": LIFT_M, "episodes_per_task": args.episodes,
+          "reach_m": args.reach_m, "lift_m": LIFT_M, "hold_first_lift": args.hold_first_lift, "episodes_per_task": args.episodes,
           "baseline": "scripted expert", "wall_s": round(time.perf_counter() - t0, 1),
           "results": results}, args.out)
     return 0

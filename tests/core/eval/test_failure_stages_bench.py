@@ -47,3 +47,20 @@ def test_success_is_binned_by_the_lifts_error_at_the_first_plan(bench):
                          ">=2cm": {"episodes": 1, "successes": 1, "success": 1.0}}
     assert s["median_first_err_cm_success"] == 0.7 and s["median_first_err_cm_failure"] == 1.5
     assert bench.by_first_lift_error([{"success": True, "plans": []}]) == {}
+
+
+def test_the_hold_returns_the_first_plans_lift_until_reset_while_the_tap_sees_the_live_one(bench):
+    lift = ObjectLift.unfitted(2)
+    with torch.no_grad():
+        lift.fitted[:] = True
+        lift.weights[:, 1] = 1.0  # x = y = z = u: the output follows the input
+    holder = torch.nn.Module()
+    holder.geo_objects = torch.nn.Module()
+    holder.geo_objects.lift = lift
+    tap, hold = bench.LiftTap(holder), bench.LiftHold(holder)
+    first = lift(torch.full((1, 2, 2), 0.1))
+    later = lift(torch.full((1, 2, 2), 0.7))
+    assert torch.equal(later, first) and first[0, 0, 0].item() == pytest.approx(0.1)
+    assert tap.last[0, 0] == pytest.approx(0.7)  # the tap records the live estimate
+    hold.reset()
+    assert lift(torch.full((1, 2, 2), 0.7))[0, 0, 0].item() == pytest.approx(0.7)
