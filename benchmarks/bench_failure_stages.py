@@ -69,13 +69,18 @@ class LiftHold:
         return self.first
 
 
+def _median_cm(x) -> float | None:
+    """Median to 0.01, or None for no values (a split with no plans or no episodes)."""
+    return round(float(np.median(x)), 2) if len(x) else None
+
+
 def lift_summary(plans: list[tuple[float, float]], near_m: float) -> dict:
     """plans: (gripper-source distance m, lift x/y error cm) at each plan -> medians."""
     if not plans:
         return {}
     d, e = np.array(plans).T
-    med = (lambda x: round(float(np.median(x)), 2) if len(x) else None)
-    return {"lift_err_cm": med(e), "lift_err_cm_near": med(e[d < near_m]), "lift_err_cm_far": med(e[d >= near_m]),
+    return {"lift_err_cm": _median_cm(e), "lift_err_cm_near": _median_cm(e[d < near_m]),
+            "lift_err_cm_far": _median_cm(e[d >= near_m]),
             "n_plans": len(e), "n_plans_near": int((d < near_m).sum())}
 
 
@@ -94,10 +99,9 @@ def by_first_lift_error(rows: list[dict], edges_cm: tuple[float, ...] = (0.5, 1.
         name = f"{lo:g}-{hi:g}cm" if hi != float("inf") else f">={lo:g}cm"
         bins[name] = {"episodes": len(hits), "successes": sum(hits),
                       "success": round(sum(hits) / len(hits), 3) if hits else None}
-    med = (lambda x: round(float(np.median(x)), 2) if x else None)
     return {"bins": bins,
-            "median_first_err_cm_success": med([e for e, ok in first if ok]),
-            "median_first_err_cm_failure": med([e for e, ok in first if not ok])}
+            "median_first_err_cm_success": _median_cm([e for e, ok in first if ok]),
+            "median_first_err_cm_failure": _median_cm([e for e, ok in first if not ok])}
 
 
 def run_episode(env, policy, task: str, seed: int, source: str, tap: LiftTap | None = None,
@@ -174,6 +178,8 @@ def main() -> int:
     p.add_argument("--out", default=None, help="also write the JSON here")
     p.add_argument("--note", default="", help="free text stored in the results file")
     args = p.parse_args()
+    if args.hold_first_lift and not args.track_lift:
+        raise SystemExit("--hold-first-lift needs --track-lift")
 
     import torch
 
@@ -198,8 +204,6 @@ def main() -> int:
         policies[Path(ck).name] = VLAPolicyAdapter(VLAPolicy.from_pretrained(ck))
     taps = {label: LiftTap(pol.policy) for label, pol in policies.items()
             if args.track_lift and isinstance(pol, VLAPolicyAdapter)}
-    if args.hold_first_lift and not args.track_lift:
-        raise SystemExit("--hold-first-lift needs --track-lift")
     holds = {label: LiftHold(policies[label].policy) for label in taps} if args.hold_first_lift else {}
     results, t0 = {}, time.perf_counter()
     for label, policy in policies.items():

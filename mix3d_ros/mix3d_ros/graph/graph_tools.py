@@ -20,7 +20,7 @@ from typing import Any
 
 import yaml
 
-from mix3d_core.procfs import child_pids  # noqa: F401  (re-exported: tests and tools import it from here)
+from mix3d_core.procfs import child_pids  # also imported from here by the launcher tests
 from mix3d_ros import transport as tr
 
 
