@@ -15,6 +15,12 @@ _CARRY_Z = 0.14  # site height while moving between objects: above every object'
 _TIP_BELOW_SITE = 0.011  # fingertips reach this far below the gripper site when pointing down
 _MIN_GRASP_Z = 0.016
 _POS_TOL, _YAW_TOL = 0.006, 0.05
+# Where a collector may perturb the executed action (`perturbable`): the free-space moves, and the
+# descents only while the site is this far above their goal, so the last steps before the fingers
+# close or open are always the expert's own and its grasp and place stay as precise as unperturbed.
+_FREE_PHASES = ("approach", "carry")
+_DESCENT_PHASES = ("descend", "lower")
+_PERTURB_CLEARANCE = 0.03
 
 
 @dataclass
@@ -39,6 +45,7 @@ class ScriptedExpert:
         self._i = 0
         self._count = 0
         self._held = 0
+        self._pos: np.ndarray | None = None  # the site position at the last act()
 
     def reset(self) -> None:
         """Plan from the current scene (call right after env.reset)."""
@@ -80,11 +87,24 @@ class ScriptedExpert:
             _Phase("retreat", np.array([*p_tgt[:2], place_z + 0.08]), place_yaw, 1.0, 4),
             _Phase("idle", np.array([*p_tgt[:2], place_z + 0.08]), place_yaw, 1.0, 10 ** 6),
         ]
-        self._i, self._count, self._held = 0, 0, 0
+        self._i, self._count, self._held, self._pos = 0, 0, 0, None
 
     @property
     def phase(self) -> str:
         return self._phases[self._i].name if self._phases else "unplanned"
+
+    @property
+    def perturbable(self) -> bool:
+        """Whether the action of the last `act()` may be perturbed before it is executed without
+        costing the episode: its phase is a free-space move, or a descent still well above its goal.
+        The expert replans nothing; its next `act()` steers back from wherever the arm ended up,
+        which is what makes perturbed rollouts recovery demonstrations (DART-style)."""
+        if self._pos is None or not self._phases:
+            return False
+        ph = self._phases[self._i]
+        if ph.name in _FREE_PHASES:
+            return True
+        return ph.name in _DESCENT_PHASES and self._pos[2] > ph.pos[2] + _PERTURB_CLEARANCE
 
     def _site_rot(self) -> np.ndarray:
         return self.env.data.site_xmat[self.env.index.site].reshape(3, 3)
@@ -94,6 +114,7 @@ class ScriptedExpert:
             raise RuntimeError("ScriptedExpert.act called before reset()")
         ph = self._phases[self._i]
         pos, rot = obs.ee_pose[:3], quat_to_mat(obs.ee_pose[3:])
+        self._pos = np.asarray(pos, dtype=float).copy()
         err_p = ph.pos - pos
         err_r = mat_to_rotvec(top_down(ph.yaw) @ rot.T)
         reached = np.linalg.norm(err_p) < _POS_TOL and np.linalg.norm(err_r) < _YAW_TOL

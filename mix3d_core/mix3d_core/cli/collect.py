@@ -16,6 +16,12 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="first seed (episode i of a task uses seed + i)")
     p.add_argument("--image-size", type=int, default=224, help="camera width = height (pixels)")
     p.add_argument("--max-steps", type=int, default=None, help="episode step limit (default: the sim's)")
+    p.add_argument("--perturb-prob", type=float, default=0.0, metavar="P",
+                   help="recovery demos: kick the executed action on this fraction of the steps where the "
+                        "expert allows it (free moves, descents well above the object), recording the "
+                        "expert's own action as the label; 0 (default) records plain demos")
+    p.add_argument("--perturb-radius", type=float, default=0.03, metavar="M",
+                   help="largest horizontal kick in metres (vertical: a third of it); default 0.03")
     p.add_argument("--live", action="store_true",
                    help="run sim_node + expert + recorder on a real ROS graph (needs mix3d_ros)")
     p.set_defaults(func=run)
@@ -23,11 +29,17 @@ def register(sub) -> None:
 
 def run(args) -> int:
     from mix3d_core.train.collect import collect, parse_tasks
+    from mix3d_core.train.perturb import PerturbConfig
 
     try:
         tasks = parse_tasks(args.tasks, args.env)
+        perturb = PerturbConfig(args.perturb_prob, args.perturb_radius)
     except ValueError as exc:
         print(f"mix3d collect: {exc}", file=sys.stderr)
+        return 2
+    if args.live and perturb.enabled:
+        print("mix3d collect: --perturb-prob is in-process only (the live expert node executes its "
+              "own actions)", file=sys.stderr)
         return 2
     if args.live:
         if args.env != DEFAULT_ENV:
@@ -44,7 +56,8 @@ def run(args) -> int:
         return subprocess.call(cmd)
     try:
         records = collect(tasks, args.episodes, args.out, seed=args.seed,
-                          image_size=args.image_size, max_steps=args.max_steps, environment=args.env)
+                          image_size=args.image_size, max_steps=args.max_steps, environment=args.env,
+                          perturb=perturb)
     except (ValueError, FileExistsError) as exc:
         print(f"mix3d collect: {exc}", file=sys.stderr)
         return 2

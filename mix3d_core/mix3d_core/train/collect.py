@@ -22,6 +22,8 @@ from tqdm import tqdm
 
 from mix3d_core.envs import DEFAULT_ENVIRONMENT, load_environment
 
+from .perturb import PerturbConfig, episode_rng, executed_action
+
 logger = logging.getLogger(__name__)
 EPISODE_T0_NS = 1_000_000_000  # bag time of an episode's first observation (sim time 0)
 SUMMARY = "collect_summary.json"
@@ -76,16 +78,26 @@ def make_env(image_size: int, max_steps: int | None = None, environment: str = D
     return load_environment(environment).make(image_size=image_size, render_depth=False, max_steps=max_steps or None)
 
 
-def record_episode(env, plan: EpisodePlan, out_dir: Path, writer_cfg=None) -> EpisodeRecord:
-    """One expert rollout (`env.scripted_expert()`) written as the bag ``out_dir/<episode_id>``."""
+def record_episode(env, plan: EpisodePlan, out_dir: Path, writer_cfg=None,
+                   perturb: PerturbConfig | None = None) -> EpisodeRecord:
+    """One expert rollout (`env.scripted_expert()`) written as the bag ``out_dir/<episode_id>``.
+    With `perturb` enabled the env executes the expert's action plus sparse kicks while the bag
+    keeps the expert's own action as the label (`perturb.py`); metadata.yaml records the settings
+    and how many steps were kicked."""
     from mix3d_core.data import EpisodeBagWriter
 
+    perturb = perturb or PerturbConfig()
+    rng = episode_rng(plan.seed)
+    # only a perturbed rollout needs the per-step limits (an env or fake without them records plain)
+    limits = env.motion_limits if perturb.enabled else None
     obs = env.reset(plan.task, plan.seed)
     expert = env.scripted_expert()
     expert.reset()
-    success, done = False, False
+    success, done, kicked = False, False, 0
     with EpisodeBagWriter(out_dir, plan.episode_id, writer_cfg) as w:
         w.meta.update(source="scripted_expert")
+        if perturb.enabled:
+            w.meta.update(perturb.as_meta())
         w.start_episode(EPISODE_T0_NS - 1, task=plan.task, instruction=env.instruction, seed=plan.seed)
         while True:
             # what the robot side publishes per control step: /clock, cameras, joint states
@@ -94,9 +106,13 @@ def record_episode(env, plan: EpisodePlan, out_dir: Path, writer_cfg=None) -> Ep
             w.write_observation(obs, t)
             if done:  # the final observation (the outcome) has no action
                 break
-            action = expert.act(obs)  # [7]
+            action = expert.act(obs)  # [7] the label
             w.write_action_chunk(action, t)
-            obs, success, done = env.step(action)
+            execute, was_kicked = executed_action(action, expert, perturb, rng, limits)
+            kicked += was_kicked
+            obs, success, done = env.step(execute)
+        if perturb.enabled:
+            w.meta.update(perturb_kicked_steps=str(kicked))
         w.end_episode(t + 1, success=bool(success), steps=env.step_count)
     return EpisodeRecord(plan.episode_id, plan.task, plan.seed, bool(success), env.step_count, str(w.path))
 
@@ -123,15 +139,17 @@ def prepare_output(tasks: list[str], episodes: int, out_dir: str | Path, seed: i
 
 def collect(tasks: list[str], episodes: int, out_dir: str | Path, *, seed: int = 0,
             image_size: int = 224, max_steps: int | None = None,
-            environment: str = DEFAULT_ENVIRONMENT) -> list[EpisodeRecord]:
-    """In-process collection: one env reused across episodes (reset re-seeds everything)."""
+            environment: str = DEFAULT_ENVIRONMENT,
+            perturb: PerturbConfig | None = None) -> list[EpisodeRecord]:
+    """In-process collection: one env reused across episodes (reset re-seeds everything);
+    `perturb` makes them recovery demonstrations (`record_episode`)."""
     out, plans = prepare_output(tasks, episodes, out_dir, seed)
     env = make_env(image_size, max_steps, environment)
     records: list[EpisodeRecord] = []
     try:
         bar = tqdm(plans, desc="collect", unit="episode")
         for plan in bar:
-            rec = record_episode(env, plan, out)
+            rec = record_episode(env, plan, out, perturb=perturb)
             records.append(rec)
             if not rec.success:
                 logger.warning("expert failed %s (seed %d) after %d steps; kept, marked success=false",
