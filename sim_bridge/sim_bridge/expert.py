@@ -45,7 +45,6 @@ class ScriptedExpert:
         self._i = 0
         self._count = 0
         self._held = 0
-        self._pos: np.ndarray | None = None  # the site position at the last act()
 
     def reset(self) -> None:
         """Plan from the current scene (call right after env.reset)."""
@@ -87,7 +86,7 @@ class ScriptedExpert:
             _Phase("retreat", np.array([*p_tgt[:2], place_z + 0.08]), place_yaw, 1.0, 4),
             _Phase("idle", np.array([*p_tgt[:2], place_z + 0.08]), place_yaw, 1.0, 10 ** 6),
         ]
-        self._i, self._count, self._held, self._pos = 0, 0, 0, None
+        self._i, self._count, self._held = 0, 0, 0
 
     @property
     def phase(self) -> str:
@@ -99,12 +98,14 @@ class ScriptedExpert:
         costing the episode: its phase is a free-space move, or a descent still well above its goal.
         The expert replans nothing; its next `act()` steers back from wherever the arm ended up,
         which is what makes perturbed rollouts recovery demonstrations (DART-style)."""
-        if self._pos is None or not self._phases:
+        if not self._phases:
             return False
         ph = self._phases[self._i]
         if ph.name in _FREE_PHASES:
             return True
-        return ph.name in _DESCENT_PHASES and self._pos[2] > ph.pos[2] + _PERTURB_CLEARANCE
+        # the site where act() saw it: the env has not stepped since (its observation's ee_pose)
+        site_z = self.env.data.site_xpos[self.env.index.site][2]
+        return ph.name in _DESCENT_PHASES and site_z > ph.pos[2] + _PERTURB_CLEARANCE
 
     def _site_rot(self) -> np.ndarray:
         return self.env.data.site_xmat[self.env.index.site].reshape(3, 3)
@@ -114,7 +115,6 @@ class ScriptedExpert:
             raise RuntimeError("ScriptedExpert.act called before reset()")
         ph = self._phases[self._i]
         pos, rot = obs.ee_pose[:3], quat_to_mat(obs.ee_pose[3:])
-        self._pos = np.asarray(pos, dtype=float).copy()
         err_p = ph.pos - pos
         err_r = mat_to_rotvec(top_down(ph.yaw) @ rot.T)
         reached = np.linalg.norm(err_p) < _POS_TOL and np.linalg.norm(err_r) < _YAW_TOL
