@@ -54,6 +54,22 @@ def compare(ros: list[dict], inproc: list[dict]) -> dict:
     }
 
 
+def same_settings(inproc: dict) -> list[str]:
+    """`mix3d eval` flags that make the graph run with the in-process run's executed steps and
+    flow sampling, whatever the checkpoint's defaults say (a report from before a field was
+    recorded adds nothing for it)."""
+    flags = []
+    k = (inproc.get("execution") or {}).get("execute_steps")
+    if k is not None:
+        flags += ["--execute-steps", str(k)]
+    sampling = inproc.get("sampling") or {}
+    if sampling.get("num_steps") is not None:
+        flags += ["--num-steps", str(sampling["num_steps"])]
+    if sampling.get("noise_scale") is not None:
+        flags += ["--noise-scale", repr(float(sampling["noise_scale"]))]
+    return flags
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--ckpt", required=True, help="policy checkpoint directory")
@@ -73,6 +89,7 @@ def main() -> int:
     cmd = [sys.executable, "-m", "mix3d_core.cli.main", "eval", "--ckpt", args.ckpt, "--mode", "ros",
            "--graph", args.graph, "--tasks", args.tasks, "--episodes", str(args.episodes),
            "--seed-base", str(args.seed_base), "--out", str(args.work), "--label", "ros"]
+    cmd += same_settings(inproc)
     args.work.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     with open(args.work / "log.txt", "w") as log:
@@ -84,6 +101,7 @@ def main() -> int:
     result = {"benchmark": "ROS graph vs in-process success, same checkpoint and seeds", "ckpt": args.ckpt,
               "graph": args.graph, "episodes_per_task": args.episodes, "seed_base": args.seed_base,
               "inprocess_eval": str(args.inprocess), "wall_s": time.perf_counter() - t0,
+              "settings_from_inprocess": same_settings(inproc),
               **compare(ros["per_episode"], inproc["per_episode"]),
               "command": "python benchmarks/bench_eval_ros.py " + " ".join(sys.argv[1:]), "note": args.note}
     emit(result, args.out)

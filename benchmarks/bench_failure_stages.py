@@ -104,16 +104,23 @@ def by_first_lift_error(rows: list[dict], edges_cm: tuple[float, ...] = (0.5, 1.
             "median_first_err_cm_failure": _median_cm([e for e, ok in first if not ok])}
 
 
+def _executor(policy):
+    """Open-loop chunk execution with the checkpoint's own k (the executor's T // 2 when it has
+    none), as `mix3d eval` runs it."""
+    from mix3d_core.eval.chunking import ChunkExecutor, ExecutionConfig
+
+    return ChunkExecutor(ExecutionConfig().with_default_steps(getattr(policy, "execute_steps", None)), policy.horizon)
+
+
 def run_episode(env, policy, task: str, seed: int, source: str, tap: LiftTap | None = None,
                 near_m: float = 0.08, hold: LiftHold | None = None) -> dict:
-    from mix3d_core.eval.chunking import ChunkExecutor, ExecutionConfig
     from sim_bridge.objects import OBJECTS
 
     obs = env.reset(task, seed)
     policy.reset(task, env.instruction, seed)
     if hold is not None:
         hold.reset()
-    executor = ChunkExecutor(ExecutionConfig(), policy.horizon)
+    executor = _executor(policy)
     start = env.object_position(source).copy()  # [3] world
     closest, lift, success, step, done = np.inf, 0.0, False, 0, False
     src_index, plans = list(OBJECTS).index(source), []
@@ -207,7 +214,7 @@ def main() -> int:
     holds = {label: LiftHold(policies[label].policy) for label in taps} if args.hold_first_lift else {}
     results, t0 = {}, time.perf_counter()
     for label, policy in policies.items():
-        results[label] = {}
+        results[label] = {"execute_steps": _executor(policy).k}
         for split, pairs in plan.items():
             rows = [run_episode(env, policy, t, s, TASKS[t].source, taps.get(label), args.near_m, holds.get(label))
                     for t, s in pairs]

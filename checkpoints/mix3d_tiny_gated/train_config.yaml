@@ -1,7 +1,8 @@
 preset: tiny
 data:
-- runs/demos_v2
-out: runs/v9_gated
+- runs/demos_v11
+- runs/demos_v12p
+out: runs/v12_gated
 policy:
   expert:
     action_dim: 7
@@ -18,6 +19,7 @@ policy:
     tau_beta: 1.0
     tau_sampling: groot
     noise_scale: 1.0
+    fold_cross_attention: true
   fusion: gated
   style: groot
   sparse_k: 0
@@ -122,11 +124,11 @@ policy:
   geo_objects_lift: true
   preset: tiny
 batch_size: 16
-max_steps: 28000
+max_steps: 15000
 schedule_steps: 0
-time_budget_min: 170.0
+time_budget_min: 70.0
 lr_mllm: 0.0003
-lr_expert: 0.001
+lr_expert: 0.0003
 weight_decay: 0.01
 betas:
 - 0.9
@@ -137,7 +139,7 @@ min_lr_ratio: 0.1
 grad_clip: 1.0
 precision: fp32
 seed: 0
-init_from: ''
+init_from: checkpoints/mix3d_tiny_gated
 val_fraction: 0.05
 val_every: 1000
 val_batches: 8

@@ -1,7 +1,8 @@
 preset: tiny
 data:
-- runs/demos_v2
-out: runs/v5_none
+- runs/demos_v11
+- runs/demos_v12p
+out: runs/v12_none
 policy:
   expert:
     action_dim: 7
@@ -17,6 +18,8 @@ policy:
     tau_alpha: 1.5
     tau_beta: 1.0
     tau_sampling: groot
+    noise_scale: 1.0
+    fold_cross_attention: true
   fusion: none
   style: groot
   sparse_k: 0
@@ -57,11 +60,11 @@ policy:
     - 1
     - 1
     dpt_head_features_2: 16
-  vggt_path: runs/vggt_v4
+  vggt_path: checkpoints/mix3d_tiny_gated
   vggt_trainable: false
   mllm:
     arch: qwen3_vl
-    model_dir: runs/mllm_v2
+    model_dir: checkpoints/mix3d_tiny_gated/mllm
     hidden_size: 128
     num_hidden_layers: 2
     num_attention_heads: 4
@@ -116,13 +119,16 @@ policy:
   norm_mode: mean_std
   geo_position: sincos
   geo_objects: 8
+  geo_objects_context: extra
+  geo_objects_semantic: false
+  geo_objects_lift: false
   preset: tiny
 batch_size: 16
-max_steps: 28000
+max_steps: 15000
 schedule_steps: 0
-time_budget_min: 112.0
+time_budget_min: 42.0
 lr_mllm: 0.0003
-lr_expert: 0.001
+lr_expert: 0.0003
 weight_decay: 0.01
 betas:
 - 0.9
@@ -133,6 +139,7 @@ min_lr_ratio: 0.1
 grad_clip: 1.0
 precision: fp32
 seed: 0
+init_from: checkpoints/mix3d_tiny_none
 val_fraction: 0.05
 val_every: 1000
 val_batches: 8

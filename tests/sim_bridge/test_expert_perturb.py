@@ -5,13 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import yaml
-from rosbags.highlevel import AnyReader
 
-from mix3d_core import contract
-from mix3d_core.contract import mix3d_typestore
 from mix3d_core.train.collect import EpisodePlan, record_episode
 from mix3d_core.train.perturb import PerturbConfig, episode_rng, executed_action
 from sim_bridge.tasks import TASKS
+from recording_kit import RecordingEnv, bag_labels  # tests/sim_bridge helper
 
 
 def _rollout(env, task, seed, cfg):
@@ -50,33 +48,12 @@ def test_kicks_land_only_in_free_moves_and_high_descents(physics_env):
     assert any(name in ("grasp", "lift", "release") and not k for name, _, _, k in log)
 
 
-def _labels(bag) -> np.ndarray:
-    """[T, 7] the bag's action chunks (one step each), read with rosbags, not mix3d's reader."""
-    with AnyReader([bag], default_typestore=mix3d_typestore()) as r:
-        return np.array([contract.action_chunk_to_array(r.deserialize(d, c.msgtype))[0]
-                         for c, _, d in r.messages() if c.topic == contract.ACTION_TOPIC])
-
-
-class _Recording:
-    """The real env, logging what it is asked to execute."""
-
-    def __init__(self, env) -> None:
-        self.env, self.executed = env, []
-
-    def __getattr__(self, name):
-        return getattr(self.env, name)
-
-    def step(self, action):
-        self.executed.append(np.array(action, copy=True))
-        return self.env.step(action)
-
-
 def test_bag_keeps_the_experts_labels_while_the_env_runs_the_kicked_actions(tmp_path):
     from mix3d_core.train.collect import make_env
 
     env = make_env(image_size=32)
     try:
-        rec_env = _Recording(env)
+        rec_env = RecordingEnv(env)
         rec = record_episode(rec_env, EpisodePlan("ep", "stack_blocks", 21), tmp_path,
                              perturb=PerturbConfig(prob=0.3, radius=0.03))
         # the same seed, unperturbed: the labels a plain expert would have recorded on its own path
@@ -85,7 +62,7 @@ def test_bag_keeps_the_experts_labels_while_the_env_runs_the_kicked_actions(tmp_
         env.close()
     assert rec.success and plain.success
 
-    got = _labels(tmp_path / "ep")
+    got = bag_labels(tmp_path / "ep")
     ran = np.array(rec_env.executed)
     assert got.shape == ran.shape
     differs = np.any(np.abs(got - ran) > 1e-9, axis=1)
@@ -96,6 +73,6 @@ def test_bag_keeps_the_experts_labels_while_the_env_runs_the_kicked_actions(tmp_
     np.testing.assert_array_equal(got[:, 3:], ran[:, 3:])  # only positions were kicked
     # before the first kick both rollouts are identical; after it the path (and its labels) differ
     first = int(np.argmax(differs))
-    plain_labels = _labels(tmp_path / "plain")
+    plain_labels = bag_labels(tmp_path / "plain")
     np.testing.assert_allclose(got[:first + 1], plain_labels[:first + 1], atol=1e-9)
     assert not np.allclose(got[first + 1:first + 2], plain_labels[first + 1:first + 2])

@@ -22,6 +22,15 @@ def register(sub) -> None:
                         "expert's own action as the label; 0 (default) records plain demos")
     p.add_argument("--perturb-radius", type=float, default=0.03, metavar="M",
                    help="largest horizontal kick in metres (vertical: a third of it); default 0.03")
+    p.add_argument("--driver-policy", default=None, metavar="CKPT",
+                   help="policy-in-the-loop demos (DAgger-style): this policy checkpoint executes a "
+                        "fraction of the steps where the expert allows it, the bag records the expert's "
+                        "action as the label at every step. Exclusive with --perturb-prob")
+    p.add_argument("--driver-prob", type=float, default=0.5, metavar="P",
+                   help="with --driver-policy: chance that such a step is the policy's (default 0.5)")
+    p.add_argument("--driver-execute-steps", type=int, default=None, metavar="K",
+                   help="with --driver-policy: actions of each chunk executed before the policy re-plans "
+                        "(default: the checkpoint's, else T // 2)")
     p.add_argument("--live", action="store_true",
                    help="run sim_node + expert + recorder on a real ROS graph (needs mix3d_ros)")
     p.set_defaults(func=run)
@@ -37,9 +46,9 @@ def run(args) -> int:
     except ValueError as exc:
         print(f"mix3d collect: {exc}", file=sys.stderr)
         return 2
-    if args.live and perturb.enabled:
-        print("mix3d collect: --perturb-prob is in-process only (the live expert node executes its "
-              "own actions)", file=sys.stderr)
+    if args.live and (perturb.enabled or args.driver_policy):
+        print("mix3d collect: --perturb-prob and --driver-policy are in-process only (the live expert "
+              "node executes its own actions)", file=sys.stderr)
         return 2
     if args.live:
         if args.env != DEFAULT_ENV:
@@ -55,12 +64,26 @@ def run(args) -> int:
             cmd += ["--max-steps", str(args.max_steps)]
         return subprocess.call(cmd)
     try:
+        driver = _driver(args) if args.driver_policy else None
         records = collect(tasks, args.episodes, args.out, seed=args.seed,
                           image_size=args.image_size, max_steps=args.max_steps, environment=args.env,
-                          perturb=perturb)
-    except (ValueError, FileExistsError) as exc:
+                          perturb=perturb, driver=driver)
+    except (ValueError, FileExistsError, FileNotFoundError) as exc:
         print(f"mix3d collect: {exc}", file=sys.stderr)
         return 2
     ok = sum(r.success for r in records)
     print(f"collected {len(records)} episodes ({ok} successful) into {args.out}")
     return 0
+
+
+def _driver(args):
+    """The --driver-policy checkpoint as a `PolicyDriver` (its own sampling settings)."""
+    from pathlib import Path
+
+    from mix3d_core.eval.adapters import VLAPolicyAdapter
+    from mix3d_core.policy import VLAPolicy
+    from mix3d_core.train.policy_driver import DriverConfig, PolicyDriver
+
+    cfg = DriverConfig(args.driver_prob, args.driver_execute_steps)  # checked before the weights load
+    return PolicyDriver(VLAPolicyAdapter(VLAPolicy.from_pretrained(args.driver_policy)), cfg,
+                        name=Path(args.driver_policy).name)

@@ -26,7 +26,7 @@ def register(sub) -> None:
     p.add_argument("--out", required=True, help="output directory for eval.json / eval.md / videos")
     p.add_argument("--execution", choices=["open_loop", "ensemble"], default="open_loop",
                    help="chunk execution: open-loop k of T actions, or temporal ensembling")
-    p.add_argument("--execute-steps", type=int, default=None, help="k for open_loop (default T//2)")
+    p.add_argument("--execute-steps", type=int, default=None, help="k for open_loop (default: the checkpoint's expert.execute_steps, else T//2)")
     p.add_argument("--ensemble-decay", type=float, default=0.1)
     p.add_argument("--num-steps", type=int, default=None, help="denoising steps (default: config)")
     p.add_argument("--noise-scale", type=float, default=None,
@@ -110,6 +110,7 @@ def run(args) -> int:
 
         ckpt = Path(args.ckpt)
         vla = VLAPolicy.from_pretrained(ckpt)
+        execution = execution.with_default_steps(vla.config.expert.execute_steps)
         env = backend.make(render_depth=False)  # the policy reads RGB only
         policy, label = VLAPolicyAdapter(vla, num_steps=args.num_steps, noise_scale=args.noise_scale,
                                          device=args.device), \

@@ -43,6 +43,7 @@ class VLAPolicyAdapter:
         self.num_steps, self.noise_scale = num_steps, noise_scale  # None: the checkpoint's
         cfg = policy.config
         self.horizon = int(cfg.expert.horizon)
+        self.execute_steps = cfg.expert.execute_steps  # the checkpoint's tuned k (None: the executor's T // 2)
         self.camera_names = tuple(cfg.camera_names)
         self.image_size = cfg.image_size
         self.action_dim = int(cfg.expert.action_dim)

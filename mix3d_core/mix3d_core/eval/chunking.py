@@ -11,11 +11,13 @@ Two execution modes (the paper is silent on this; both are standard for chunked 
 Default: ``open_loop`` with k = T // 2. It halves the number of policy calls relative to
 re-planning every step (latency is the binding cost on CPU and on the robot), still closes the
 loop at least twice per chunk, and avoids ensembling's averaging of the binary gripper command,
-which delays grasps by a few steps.
+which delays grasps by a few steps. A checkpoint may carry its own tuned k
+(`ActionExpertConfig.execute_steps`, set by `mix3d set-sampling`); the evaluation and demo entry
+points apply it through `ExecutionConfig.with_default_steps`, and an explicit k wins over it.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -35,6 +37,14 @@ class ExecutionConfig:
             raise ValueError(f"execute_steps must be >= 1, got {self.execute_steps}")
         if self.ensemble_decay < 0:
             raise ValueError(f"ensemble_decay must be >= 0, got {self.ensemble_decay}")
+
+    def with_default_steps(self, default: int | None) -> "ExecutionConfig":
+        """This config with k taken from `default` (a checkpoint's `expert.execute_steps`) when
+        none was given; an explicit k, a default of None, or ensemble mode (which re-plans every
+        step) leaves it as it is."""
+        if self.execute_steps is not None or default is None or self.mode != "open_loop":
+            return self
+        return replace(self, execute_steps=int(default))
 
 
 class ChunkExecutor:

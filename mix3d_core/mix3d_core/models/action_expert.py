@@ -55,6 +55,13 @@ class ActionExpertConfig(DictConfig):
     # were; a checkpoint's value is tuned on validation seeds after training
     # (`mix3d set-sampling`; the shipped pair's in checkpoints/README.md).
     noise_scale: float = 1.0
+    # Execution only: how many actions of each chunk an open-loop rollout executes before it
+    # re-plans (k of T; `mix3d_core.eval.chunking`). It is tuned on validation seeds with the two
+    # settings above and saved with them (`mix3d set-sampling --execute-steps`), so the checkpoint
+    # replans the way it was measured on every path that loads it; an explicit --execute-steps
+    # still wins. The paper is silent. None (the default, and every checkpoint saved before the
+    # field) keeps the executor's own default, k = T // 2.
+    execute_steps: int | None = None
     # Compute the cross-attentions without projecting the context to keys and values: the queries
     # go through W_k instead, and W_v comes after the attention-weighted sum (`Attention`). The
     # same function, rounded differently. With 1 + horizon = 17 queries against hundreds of
@@ -78,6 +85,9 @@ class ActionExpertConfig(DictConfig):
         if not (0.0 <= self.noise_scale <= 10.0):
             raise ValueError(f"ActionExpertConfig.noise_scale must be in [0, 10] (1 = the training prior), "
                              f"got {self.noise_scale}")
+        if self.execute_steps is not None and not (1 <= self.execute_steps <= self.horizon):
+            raise ValueError(f"ActionExpertConfig.execute_steps must be in [1, horizon={self.horizon}] or None "
+                             f"(= horizon // 2), got {self.execute_steps}")
         if self.tau_sampling not in TAU_SAMPLINGS:
             raise ValueError(f"ActionExpertConfig.tau_sampling must be one of {TAU_SAMPLINGS}, "
                              f"got {self.tau_sampling!r}")

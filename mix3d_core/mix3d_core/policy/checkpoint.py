@@ -95,10 +95,11 @@ def load_config(path: str | Path) -> PolicyConfig:
         raise ValueError(f"invalid policy config in '{root / CONFIG_FILE}': {exc}") from exc
 
 
-def set_sampling(path: str | Path, *, num_steps: int | None = None,
-                 noise_scale: float | None = None) -> dict[str, tuple[Any, Any]]:
+def set_sampling(path: str | Path, *, num_steps: int | None = None, noise_scale: float | None = None,
+                 execute_steps: int | None = None) -> dict[str, tuple[Any, Any]]:
     """Set a checkpoint's default flow-sampling settings (`expert.num_inference_steps`,
-    `expert.noise_scale`) in its config.json; the weights are not touched. The new config is
+    `expert.noise_scale`) and open-loop execution (`expert.execute_steps`, the k of T actions run
+    before re-planning) in its config.json; the weights are not touched. The new config is
     validated before the file is replaced (atomically), so a bad value changes nothing. Returns
     {field: (old, new)}."""
     import dataclasses
@@ -109,8 +110,10 @@ def set_sampling(path: str | Path, *, num_steps: int | None = None,
         changes["num_inference_steps"] = int(num_steps)
     if noise_scale is not None:
         changes["noise_scale"] = float(noise_scale)
+    if execute_steps is not None:
+        changes["execute_steps"] = int(execute_steps)
     if not changes:
-        raise ValueError("nothing to set: give num_steps and/or noise_scale")
+        raise ValueError("nothing to set: give num_steps, noise_scale and/or execute_steps")
     cfg = load_config(root)
     new = dataclasses.replace(cfg, expert=dataclasses.replace(cfg.expert, **changes))  # validates
     tmp = root / (CONFIG_FILE + ".tmp")

@@ -79,25 +79,32 @@ def make_env(image_size: int, max_steps: int | None = None, environment: str = D
 
 
 def record_episode(env, plan: EpisodePlan, out_dir: Path, writer_cfg=None,
-                   perturb: PerturbConfig | None = None) -> EpisodeRecord:
+                   perturb: PerturbConfig | None = None, driver=None) -> EpisodeRecord:
     """One expert rollout (`env.scripted_expert()`) written as the bag ``out_dir/<episode_id>``.
     With `perturb` enabled the env executes the expert's action plus sparse kicks while the bag
-    keeps the expert's own action as the label (`perturb.py`); metadata.yaml records the settings
-    and how many steps were kicked."""
+    keeps the expert's own action as the label (`perturb.py`); with a `driver`
+    (`policy_driver.PolicyDriver`) a policy executes some of the steps instead, the label again the
+    expert's. metadata.yaml records the settings and how many steps were kicked or driven."""
     from mix3d_core.data import EpisodeBagWriter
 
     perturb = perturb or PerturbConfig()
+    if perturb.enabled and driver is not None:
+        raise ValueError("kicks and a driver policy are exclusive: give --perturb-prob or --driver-policy")
     rng = episode_rng(plan.seed)
     # only a perturbed rollout needs the per-step limits (an env or fake without them records plain)
     limits = env.motion_limits if perturb.enabled else None
     obs = env.reset(plan.task, plan.seed)
     expert = env.scripted_expert()
     expert.reset()
-    success, done, kicked = False, False, 0
+    if driver is not None:
+        driver.reset(plan.task, env.instruction, plan.seed)
+    success, done, kicked, step = False, False, 0, 0
     with EpisodeBagWriter(out_dir, plan.episode_id, writer_cfg) as w:
         w.meta.update(source="scripted_expert")
         if perturb.enabled:
             w.meta.update(perturb.as_meta())
+        if driver is not None:
+            w.meta.update(driver.cfg.as_meta(driver.name))
         w.start_episode(EPISODE_T0_NS - 1, task=plan.task, instruction=env.instruction, seed=plan.seed)
         while True:
             # what the robot side publishes per control step: /clock, cameras, joint states
@@ -108,11 +115,17 @@ def record_episode(env, plan: EpisodePlan, out_dir: Path, writer_cfg=None,
                 break
             action = expert.act(obs)  # [7] the label
             w.write_action_chunk(action, t)
-            execute, was_kicked = executed_action(action, expert, perturb, rng, limits)
+            if driver is not None:
+                execute, was_kicked = driver.action(step, obs, action, expert)
+            else:
+                execute, was_kicked = executed_action(action, expert, perturb, rng, limits)
             kicked += was_kicked
             obs, success, done = env.step(execute)
+            step += 1
         if perturb.enabled:
             w.meta.update(perturb_kicked_steps=str(kicked))
+        if driver is not None:
+            w.meta.update(driver_steps=str(kicked))
         w.end_episode(t + 1, success=bool(success), steps=env.step_count)
     return EpisodeRecord(plan.episode_id, plan.task, plan.seed, bool(success), env.step_count, str(w.path))
 
@@ -140,16 +153,17 @@ def prepare_output(tasks: list[str], episodes: int, out_dir: str | Path, seed: i
 def collect(tasks: list[str], episodes: int, out_dir: str | Path, *, seed: int = 0,
             image_size: int = 224, max_steps: int | None = None,
             environment: str = DEFAULT_ENVIRONMENT,
-            perturb: PerturbConfig | None = None) -> list[EpisodeRecord]:
+            perturb: PerturbConfig | None = None, driver=None) -> list[EpisodeRecord]:
     """In-process collection: one env reused across episodes (reset re-seeds everything);
-    `perturb` makes them recovery demonstrations (`record_episode`)."""
+    `perturb` (kicks) or `driver` (a policy in the loop) makes them recovery demonstrations
+    (`record_episode`)."""
     out, plans = prepare_output(tasks, episodes, out_dir, seed)
     env = make_env(image_size, max_steps, environment)
     records: list[EpisodeRecord] = []
     try:
         bar = tqdm(plans, desc="collect", unit="episode")
         for plan in bar:
-            rec = record_episode(env, plan, out, perturb=perturb)
+            rec = record_episode(env, plan, out, perturb=perturb, driver=driver)
             records.append(rec)
             if not rec.success:
                 logger.warning("expert failed %s (seed %d) after %d steps; kept, marked success=false",

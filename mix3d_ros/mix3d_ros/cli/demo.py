@@ -52,7 +52,8 @@ def register(sub) -> None:
     p.add_argument("--seed-base", type=int, default=1_000_000, help="first held-out seed")
     p.add_argument("--max-steps", type=int, default=None, help="episode step limit (default: the sim's, 60)")
     p.add_argument("--execute-steps", type=int, default=None,
-                   help="control steps executed per chunk before re-planning (default T//2)")
+                   help="control steps executed per chunk before re-planning (default: the checkpoint's "
+                        "expert.execute_steps, else T//2)")
     p.add_argument("--threads", type=int, default=1, help="torch threads per policy process")
     p.add_argument("--real-time-factor", type=float, default=0.0,
                    help="sim speed while executing a chunk (1 = the robot's 5 Hz pacing in the bags); "

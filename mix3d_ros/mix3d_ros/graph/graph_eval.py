@@ -109,7 +109,8 @@ class GraphEvaluation:
         self.cfg = cfg
         self.horizon, self.image_size, self.dt, expert = _policy_shape(cfg.checkpoint)
         self.sampling = sampling_record(expert, cfg.num_steps, cfg.noise_scale)
-        self.k = ChunkExecutor(cfg.execution, self.horizon).k  # the in-process rule for k
+        self.execution = cfg.execution.with_default_steps(expert.execute_steps)  # the checkpoint's k, if any
+        self.k = ChunkExecutor(self.execution, self.horizon).k  # the in-process rule for k
         self.stages = list(GRAPHS[cfg.graph][1])
         self._own_logs = cfg.log_dir is None
         self.log_dir = Path(cfg.log_dir or tempfile.mkdtemp(prefix="mix3d_graph_eval_"))
@@ -300,8 +301,10 @@ def run_plan(cfg: GraphEvalConfig, plan: Sequence[tuple[str, int]], *,
 def ros_summary(results: list[EpisodeResult], cfg: GraphEvalConfig, *, label: str, seed_base: int,
                 bags: Sequence[Path] = ()) -> dict:
     """The in-process report's keys (`mix3d_core.eval.evaluate`), plus `ros` describing the graph."""
-    summary = core_eval.evaluation_summary(results, label=label, execution=cfg.execution, seed_base=seed_base)
-    summary["ros"] = ros_section(cfg, ChunkExecutor(cfg.execution, _policy_shape(cfg.checkpoint)[0]).k, bags)
+    horizon, _, _, expert = _policy_shape(cfg.checkpoint)
+    execution = cfg.execution.with_default_steps(expert.execute_steps)
+    summary = core_eval.evaluation_summary(results, label=label, execution=execution, seed_base=seed_base)
+    summary["ros"] = ros_section(cfg, ChunkExecutor(execution, horizon).k, bags)
     return summary
 
 
@@ -319,7 +322,7 @@ def evaluate_graph(cfg: GraphEvalConfig, tasks: Sequence[str], episodes: int, se
     if not tasks or episodes < 1:
         raise ValueError("the evaluation plan is empty")
     with GraphEvaluation(cfg) as ev:
-        return core_eval.evaluate_episodes(ev, tasks, episodes, seed_base, execution=cfg.execution, label=label,
+        return core_eval.evaluate_episodes(ev, tasks, episodes, seed_base, execution=ev.execution, label=label,
                                            out_dir=out_dir, training_seeds=training_seeds, progress=progress,
                                            desc=f"eval {label} (ros {cfg.graph})", extras=ev.extras)
 

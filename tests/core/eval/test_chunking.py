@@ -25,6 +25,15 @@ def test_default_k_is_half_horizon():
     assert ChunkExecutor(ExecutionConfig(), horizon=1).k == 1
 
 
+def test_a_checkpoints_k_fills_in_only_when_none_was_given():
+    assert ExecutionConfig().with_default_steps(3).execute_steps == 3
+    assert ChunkExecutor(ExecutionConfig().with_default_steps(3), horizon=8).k == 3
+    assert ExecutionConfig(execute_steps=5).with_default_steps(3).execute_steps == 5  # explicit wins
+    assert ExecutionConfig().with_default_steps(None).execute_steps is None              # T // 2 stays
+    assert ChunkExecutor(ExecutionConfig().with_default_steps(None), horizon=8).k == 4
+    assert ExecutionConfig(mode="ensemble").with_default_steps(3).execute_steps is None  # re-plans every step
+
+
 def test_ensemble_weights_oldest_most():
     ex = ChunkExecutor(ExecutionConfig(mode="ensemble", ensemble_decay=0.5), horizon=4)
     ex.add(0, np.zeros((4, 1)))

@@ -1,6 +1,6 @@
 """The committed 3D-Mix checkpoint: small safetensors with its provenance, and a success per task
-on held-out seeds chosen before its training ended (spoon_on_towel: a strict expected failure;
-success rates over 200 seeds: README / benchmarks/bench_eval.py)."""
+on held-out seeds chosen before its training ended (success rates over 200 seeds: README /
+benchmarks/bench_eval.py)."""
 from __future__ import annotations
 
 import json
@@ -58,12 +58,10 @@ def env():
 def _task_cases():
     from sim_bridge.tasks import TASKS
 
-    # spoon_on_towel: 0 of its 3 chosen seeds succeed with the shipped weights (v9) at the sampling
-    # they ship with, though 38% of its 50 held-out seeds do
-    # (benchmarks/results_eval_v9_tuned_gated_episodes_2026-12-22.json). Left in, strict, so the
-    # test says so and flips to a failure the day a checkpoint passes it unmarked. (The weights
-    # shipped before v9 missed carrot's three instead.)
-    missed = {"spoon_on_towel"}
+    # Every task is expected to pass. The weights shipped before (v9) missed spoon_on_towel's three
+    # seeds, and those before them carrot's; a task that a future checkpoint misses is marked here
+    # with a strict xfail naming the checkpoint, so the test says so and flips the day it passes.
+    missed: set[str] = set()
     miss = pytest.mark.xfail(strict=True, reason="shipped weights: 0/3 successes on the chosen seeds")
     return [pytest.param(i, t, marks=miss if t in missed else ()) for i, t in enumerate(TASKS)]
 
@@ -71,7 +69,8 @@ def _task_cases():
 @pytest.mark.parametrize("task_index,task", _task_cases())
 def test_succeeds_on_held_out_seeds_chosen_before_training_ended(adapter, env, task_index, task):
     """At least one of the task's first three held-out seeds ends in success (the sim's own
-    success check), closed loop with `mix3d eval`'s default chunk execution. Each episode's first
+    success check), closed loop with `mix3d eval`'s default chunk execution (the checkpoint's own
+    executed steps per chunk, `expert.execute_steps`). Each episode's first
     plan is checked on the way: the configured chunk shape, finite actions, a valid gripper command."""
     import numpy as np
 
@@ -82,5 +81,6 @@ def test_succeeds_on_held_out_seeds_chosen_before_training_ended(adapter, env, t
         chunk = adapter.plan(obs)
         assert chunk.shape == (adapter.horizon, 7) and np.isfinite(chunk).all()
         assert (-0.1 <= chunk[:, 6]).all() and (chunk[:, 6] <= 1.1).all()  # gripper 1 open / 0 closed
-        outcomes.append(bool(run_episode(env, adapter, task, seed, ExecutionConfig()).success))
+        execution = ExecutionConfig().with_default_steps(adapter.execute_steps)
+        outcomes.append(bool(run_episode(env, adapter, task, seed, execution).success))
     assert any(outcomes), f"{task}: no success on seeds {episode_seeds(task_index, CHOSEN_PER_TASK, SEED_BASE)}"

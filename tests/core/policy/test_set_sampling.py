@@ -1,9 +1,11 @@
-"""`mix3d set-sampling`: a checkpoint's default flow-noise scale and denoising steps are rewritten
-in its config.json (weights untouched), the loaded policy samples with them, and a bad value
-changes nothing."""
+"""`mix3d set-sampling`: a checkpoint's default flow-noise scale, denoising steps and executed
+steps per chunk are rewritten in its config.json (weights untouched), the loaded policy samples
+with them, `mix3d eval` re-plans with the stored k unless told otherwise, and a bad value changes
+nothing."""
 from __future__ import annotations
 
 import hashlib
+import json
 
 import pytest
 import torch
@@ -58,3 +60,48 @@ def test_bad_sampling_values_change_nothing(saved, capsys):
         set_sampling(saved)
     with pytest.raises(FileNotFoundError, match="does not exist"):
         set_sampling(saved.parent / "missing", noise_scale=0.5)
+
+
+@pytest.fixture
+def fresh(tmp_path):
+    path = tmp_path / "tiny"
+    make_policy("gated", seed=2).save_pretrained(str(path))
+    return path
+
+
+def test_executed_steps_are_stored_and_out_of_range_values_change_nothing(fresh, capsys):
+    assert load_config(fresh).expert.execute_steps is None  # T // 2 until tuned
+    assert main(["set-sampling", str(fresh), "--execute-steps", "3"]) == 0
+    assert "expert.execute_steps None -> 3" in capsys.readouterr().out
+    assert load_config(fresh).expert.execute_steps == 3
+    text = (fresh / CONFIG_FILE).read_text()
+    for bad in ("0", str(H + 1)):  # k runs from 1 to the chunk's T
+        assert main(["set-sampling", str(fresh), "--execute-steps", bad]) == EXIT_BAD_INPUT
+        assert "execute_steps" in capsys.readouterr().err
+    assert (fresh / CONFIG_FILE).read_text() == text
+    # a config saved before the field existed loads with the executor's default
+    raw = json.loads(text)
+    del raw["expert"]["execute_steps"]
+    (fresh / CONFIG_FILE).write_text(json.dumps(raw))
+    assert load_config(fresh).expert.execute_steps is None
+
+
+def test_eval_runs_the_checkpoints_executed_steps_unless_told_otherwise(fresh, tmp_path, monkeypatch):
+    pytest.importorskip("sim_bridge.env")
+    import mix3d_core.eval.evaluate as evaluate_module
+
+    seen = []
+
+    def fake_evaluate(env, policy, tasks, episodes, seed_base, *, execution, out_dir, **kw):
+        seen.append(execution.execute_steps)
+        (tmp_path / "out").mkdir(exist_ok=True)
+        (tmp_path / "out" / "eval.md").write_text("| report |")
+        return {"mean_success_rate": 0.0, "episodes": episodes}
+
+    monkeypatch.setattr(evaluate_module, "evaluate", fake_evaluate)
+    argv = ["eval", "--ckpt", str(fresh), "--tasks", "stack_blocks", "--episodes", "1", "--out", str(tmp_path / "out")]
+    assert main(argv) == 0                                   # no k anywhere: the executor's T // 2
+    assert main(["set-sampling", str(fresh), "--execute-steps", "3"]) == 0
+    assert main(argv) == 0                                   # the checkpoint's k
+    assert main(argv + ["--execute-steps", "2"]) == 0        # an explicit k wins
+    assert seen == [None, 3, 2]

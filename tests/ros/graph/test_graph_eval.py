@@ -133,3 +133,24 @@ def test_cli_eval_mode_ros_calls_the_graph_evaluator_in_process(ckpt, tmp_path, 
     cfg = seen["cfg"]
     assert (cfg.graph, cfg.execution.execute_steps, cfg.num_steps, cfg.noise_scale) == ("policy_node", 3, 2, 0.25)
     assert (seen["tasks"], seen["episodes"], seen["seed_base"], seen["label"]) == (["stack_blocks"], 2, 5000, "x")
+
+
+def test_the_graph_executes_the_checkpoints_k_unless_told_otherwise(ckpt, tmp_path):
+    # what the sim_node is told to execute per chunk (`sim_node.execute_steps`), no processes started
+    import shutil
+
+    from mix3d_core.policy.checkpoint import set_sampling
+    from mix3d_ros.graph.graph_eval import GraphEvaluation
+
+    tuned = tmp_path / "tuned"
+    shutil.copytree(ckpt, tuned)
+    set_sampling(tuned, execute_steps=3)
+
+    def k(path, execution=ExecutionConfig()):
+        ev = GraphEvaluation(GraphEvalConfig(str(path), execution=execution, log_dir=str(tmp_path / "logs")))
+        sim = next(p for p in ev.profile("stack_blocks", 0).processes if p.name == "sim_node")
+        return sim.params["execute_steps"], ev.execution.execute_steps  # told to the sim, reported
+
+    assert k(ckpt)[0] != 3
+    assert k(tuned) == (3, 3)
+    assert k(tuned, ExecutionConfig(execute_steps=2)) == (2, 2)  # an explicit k wins
