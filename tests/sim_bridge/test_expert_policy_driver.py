@@ -76,5 +76,6 @@ def test_cli_collects_with_a_saved_policy_and_refuses_bad_settings(tmp_path, cap
     assert "missing" in capsys.readouterr().err
     assert main(base + ["--out", str(tmp_path / "k"), "--perturb-prob", "0.3"]) == EXIT_BAD_INPUT
     assert "exclusive" in capsys.readouterr().err
+    assert not (tmp_path / "k").exists()  # refused before the output folder was made
     assert main(base + ["--out", str(tmp_path / "l"), "--live"]) == EXIT_BAD_INPUT
     assert "in-process only" in capsys.readouterr().err

@@ -78,6 +78,12 @@ def make_env(image_size: int, max_steps: int | None = None, environment: str = D
     return load_environment(environment).make(image_size=image_size, render_depth=False, max_steps=max_steps or None)
 
 
+def _check_one_source(perturb: PerturbConfig | None, driver) -> None:
+    """Kicks and a driver policy both replace the executed action; one collection uses one."""
+    if perturb is not None and perturb.enabled and driver is not None:
+        raise ValueError("kicks and a driver policy are exclusive: give --perturb-prob or --driver-policy")
+
+
 def record_episode(env, plan: EpisodePlan, out_dir: Path, writer_cfg=None,
                    perturb: PerturbConfig | None = None, driver=None) -> EpisodeRecord:
     """One expert rollout (`env.scripted_expert()`) written as the bag ``out_dir/<episode_id>``.
@@ -88,8 +94,7 @@ def record_episode(env, plan: EpisodePlan, out_dir: Path, writer_cfg=None,
     from mix3d_core.data import EpisodeBagWriter
 
     perturb = perturb or PerturbConfig()
-    if perturb.enabled and driver is not None:
-        raise ValueError("kicks and a driver policy are exclusive: give --perturb-prob or --driver-policy")
+    _check_one_source(perturb, driver)
     rng = episode_rng(plan.seed)
     # only a perturbed rollout needs the per-step limits (an env or fake without them records plain)
     limits = env.motion_limits if perturb.enabled else None
@@ -98,7 +103,7 @@ def record_episode(env, plan: EpisodePlan, out_dir: Path, writer_cfg=None,
     expert.reset()
     if driver is not None:
         driver.reset(plan.task, env.instruction, plan.seed)
-    success, done, kicked, step = False, False, 0, 0
+    success, done, altered, step = False, False, 0, 0  # altered: steps kicked or driven
     with EpisodeBagWriter(out_dir, plan.episode_id, writer_cfg) as w:
         w.meta.update(source="scripted_expert")
         if perturb.enabled:
@@ -116,16 +121,16 @@ def record_episode(env, plan: EpisodePlan, out_dir: Path, writer_cfg=None,
             action = expert.act(obs)  # [7] the label
             w.write_action_chunk(action, t)
             if driver is not None:
-                execute, was_kicked = driver.action(step, obs, action, expert)
+                execute, changed = driver.action(step, obs, action, expert)
             else:
-                execute, was_kicked = executed_action(action, expert, perturb, rng, limits)
-            kicked += was_kicked
+                execute, changed = executed_action(action, expert, perturb, rng, limits)
+            altered += changed
             obs, success, done = env.step(execute)
             step += 1
         if perturb.enabled:
-            w.meta.update(perturb_kicked_steps=str(kicked))
+            w.meta.update(perturb_kicked_steps=str(altered))
         if driver is not None:
-            w.meta.update(driver_steps=str(kicked))
+            w.meta.update(driver_steps=str(altered))
         w.end_episode(t + 1, success=bool(success), steps=env.step_count)
     return EpisodeRecord(plan.episode_id, plan.task, plan.seed, bool(success), env.step_count, str(w.path))
 
@@ -157,6 +162,7 @@ def collect(tasks: list[str], episodes: int, out_dir: str | Path, *, seed: int =
     """In-process collection: one env reused across episodes (reset re-seeds everything);
     `perturb` (kicks) or `driver` (a policy in the loop) makes them recovery demonstrations
     (`record_episode`)."""
+    _check_one_source(perturb, driver)  # before anything is written
     out, plans = prepare_output(tasks, episodes, out_dir, seed)
     env = make_env(image_size, max_steps, environment)
     records: list[EpisodeRecord] = []
