@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 import yaml
 
+from mix3d_core import contract
+from mix3d_core.data.episode_index import build_index
 from mix3d_core.train.collect import EpisodePlan, record_episode
 from mix3d_core.train.perturb import PerturbConfig, episode_rng, executed_action
 from sim_bridge.tasks import TASKS
@@ -69,6 +71,10 @@ def test_bag_keeps_the_experts_labels_while_the_env_runs_the_kicked_actions(tmp_
     custom = yaml.safe_load((tmp_path / "ep" / "metadata.yaml").read_text())[
         "rosbag2_bagfile_information"]["custom_data"]
     assert int(custom["mix3d.perturb_kicked_steps"]) == int(differs.sum()) > 0
+    # the kicked steps themselves are listed, and the index flags them (chunks stop after them)
+    assert custom["mix3d.altered_steps"] == ",".join(map(str, np.flatnonzero(differs)))
+    idx = build_index(tmp_path / "ep", contract.DEFAULT_CAMERAS, 0, cache=False)
+    np.testing.assert_array_equal(idx.altered, differs)
     assert custom["mix3d.perturb_prob"] == "0.3" and custom["mix3d.perturb_radius"] == "0.03"
     np.testing.assert_array_equal(got[:, 3:], ran[:, 3:])  # only positions were kicked
     # before the first kick both rollouts are identical; after it the path (and its labels) differ

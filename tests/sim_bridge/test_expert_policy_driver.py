@@ -48,6 +48,7 @@ def test_bag_keeps_the_experts_labels_while_the_env_runs_the_policys_steps(tmp_p
     custom = _custom(tmp_path / "ep")
     assert int(custom["mix3d.driver_steps"]) == int(drove.sum()) == int(differs.sum()) > 0
     assert (custom["mix3d.driver_policy"], custom["mix3d.driver_prob"]) == ("sideways", "0.5")
+    assert custom["mix3d.altered_steps"] == ",".join(map(str, np.flatnonzero(drove)))
     # the expert steers back: the steps right after the policy drove are labelled with a move
     # against its +y drift more often than with one along it
     after = got[1:][drove[:-1]]

@@ -44,6 +44,15 @@ class EpisodeInfo:
     steps: int = 0
 
 
+def read_custom_data(bag_dir: Path) -> dict[str, str]:
+    """The `custom_data` of a bag's metadata.yaml ({} when the bag has none or no metadata.yaml)."""
+    meta = Path(bag_dir) / "metadata.yaml"
+    if not meta.is_file():
+        return {}
+    info = (yaml.safe_load(meta.read_text()) or {}).get("rosbag2_bagfile_information") or {}
+    return {str(k): str(v) for k, v in (info.get("custom_data") or {}).items()}
+
+
 def bag_files(path: str | Path) -> tuple[Path, list[Path]]:
     """(bag directory, its .mcap files in order); BagError naming the path if it is not a bag."""
     path = Path(path)
@@ -88,8 +97,7 @@ class BagReader:
                 self._any.open()
             except Exception as exc:
                 raise BagError(f"{self.path}: unreadable bag ({exc})") from exc
-            info = yaml.safe_load((self.path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-            self.custom_data = dict(info.get("custom_data") or {})
+            self.custom_data = read_custom_data(self.path)
         else:
             self._recover()
 

@@ -3,7 +3,8 @@
 Sample at control step t of an episode (alignment rule: see ``episode_index``):
 ``images`` [V, 3, H, W] float32 in [0, 1] (views in ``camera_names`` order, resized),
 ``state`` [d_s], ``actions`` [T, d_a] = a[t : t+T], ``action_mask`` [T] (False past the episode
-end, where the padding repeats the last action), ``instruction`` str.
+end, where the padding repeats the last action, and past the window's first altered step of a
+recovery demo), ``instruction`` str.
 
 Reading is lazy: per bag only the index (stamps, state, actions, image locations) is held in
 memory; each view is read from its MCAP chunk and decoded on access.  A bag that fails to index
@@ -147,11 +148,18 @@ class BagDataset(torch.utils.data.Dataset):
         return e, i - int(self._starts[e])
 
     def action_window(self, e: int, t: int) -> tuple[np.ndarray, np.ndarray]:
-        """a[t : t+T] [T, d_a] and its mask [T] (padding repeats the last action)."""
-        acts = self.episodes[e].actions
+        """a[t : t+T] [T, d_a] and its mask [T] (padding repeats the last action). The mask also
+        ends after the first altered step of the window (`episode_index`): the labels past it
+        answer a state the expert's own actions did not lead to, so they are not its plan from t."""
+        ep = self.episodes[e]
+        acts = ep.actions
         T, n = self.cfg.chunk_len, len(acts)
         idx = np.minimum(np.arange(t, t + T), n - 1)
-        return acts[idx], np.arange(t, t + T) < n
+        mask = np.arange(t, t + T) < n
+        hit = np.flatnonzero(ep.altered[t:t + T])
+        if hit.size:
+            mask[hit[0] + 1:] = False
+        return acts[idx], mask
 
     def frame(self, e: int, v: int, t: int, resize: bool = True) -> np.ndarray:
         """uint8 [H, W, 3] RGB of view v at step t of episode e (resized to ``image_size``)."""

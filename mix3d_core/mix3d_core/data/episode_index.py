@@ -18,6 +18,11 @@ Alignment rule (what a training sample at control step t is):
   else the latest image stamped at most ``tolerance_ns`` before it; the joint state is chosen the
   same way from ``/joint_states``.  A step with a missing view or state is dropped (and logged).
 * The instruction is the last ``/mix3d/instruction`` message, else the EpisodeEvent instruction.
+* ``altered[t]`` marks a step whose executed action was not its label: a recovery demo's kick or
+  a driver policy's step (``mix3d collect`` lists them as ``mix3d.altered_steps`` in
+  metadata.yaml, one index per action chunk in stamp order). From the next step on the expert's
+  labels answer a state it did not lead to, so a training chunk stops there
+  (``BagDataset.action_window``). Bags without the key have no altered step.
 
 Only small messages are kept in memory; for images the index stores where the message lies in
 the MCAP file (file, chunk offset, channel, log time) so a view is read and decoded on access.
@@ -34,13 +39,13 @@ from pathlib import Path
 import numpy as np
 
 from mix3d_core import contract
-from mix3d_core.data.bag_reader import BagError, bag_files
+from mix3d_core.data.bag_reader import BagError, bag_files, read_custom_data
 from mix3d_core.data.mcap_scan import McapFileError, ScanResult, scan_chunks
 from mix3d_core.contract import mix3d_typestore
 
 logger = logging.getLogger(__name__)
 
-INDEX_VERSION = 2
+INDEX_VERSION = 3  # 3: the altered-step flags
 CACHE_NAME = "mix3d_index.npz"
 
 
@@ -55,6 +60,7 @@ class EpisodeIndex:
     img_offset: np.ndarray    # [V, N] int64 chunk record offset
     img_channel: np.ndarray   # [V, N] int32 MCAP channel id
     img_time: np.ndarray      # [V, N] int64 log time
+    altered: np.ndarray       # [N] bool: the executed action was not the label (module doc)
     instruction: str
     task: str
     episode_id: str
@@ -143,6 +149,7 @@ def _scan(bag_dir: Path, files: list[Path], cameras, tolerance_ns: int) -> Episo
             logger.warning("%s: incomplete bag (writer killed?); indexed up to the last complete "
                            "chunk (%s)", file, scan.reason)
     steps = _steps(bag_dir, chunks, executed, longest_chunk, holds)
+    altered = set() if executed else _altered_stamps(bag_dir, sorted(chunks))
     missing = [c for c, v in zip(cameras, imgs) if not v]
     if missing:
         # the usual cause is a dataset with other camera names: say which it has and how to train on it
@@ -182,7 +189,8 @@ def _scan(bag_dir: Path, files: list[Path], cameras, tolerance_ns: int) -> Episo
         state=np.stack([joints[r[1]][1] for r in rows]).astype(np.float32),
         actions=np.stack([steps[r[0]] for r in rows]).astype(np.float32),
         img_file=loc[0].astype(np.int32), img_offset=loc[1], img_channel=loc[2].astype(np.int32),
-        img_time=loc[3], instruction=instruction or (event.task if event else ""),
+        img_time=loc[3], altered=np.array([r[0] in altered for r in rows], dtype=bool),
+        instruction=instruction or (event.task if event else ""),
         task=event.task if event else "", episode_id=event.episode_id if event else bag_dir.name,
         success=bool(event.success) if event is not None and event.event == contract.EVENT_END else None,
         truncated=truncated, state_names=state_names,
@@ -206,7 +214,23 @@ def _steps(bag_dir: Path, chunks: dict, executed: dict, longest_chunk: int, hold
     return chunks
 
 
-_ARRAYS = ("stamps", "state", "actions", "img_file", "img_offset", "img_channel", "img_time")
+def _altered_stamps(bag_dir: Path, chunk_stamps: list[int]) -> set[int]:
+    """Stamps of the steps metadata.yaml lists as altered (``mix3d.altered_steps``: indices into
+    the action chunks in stamp order); an index beyond the chunks is an error naming the bag."""
+    raw = read_custom_data(bag_dir).get("mix3d.altered_steps", "").strip()
+    if not raw:
+        return set()
+    try:
+        steps = [int(x) for x in raw.split(",")]
+    except ValueError as exc:
+        raise BagError(f"{bag_dir}: metadata.yaml mix3d.altered_steps is not a list of step indices: {raw[:60]!r}") from exc
+    bad = [i for i in steps if not 0 <= i < len(chunk_stamps)]
+    if bad:
+        raise BagError(f"{bag_dir}: mix3d.altered_steps names steps {bad[:3]} of {len(chunk_stamps)}")
+    return {chunk_stamps[i] for i in steps}
+
+
+_ARRAYS = ("stamps", "state", "actions", "img_file", "img_offset", "img_channel", "img_time", "altered")
 
 
 def _save_cache(path: Path, key: str, idx: EpisodeIndex) -> None:

@@ -27,6 +27,7 @@ from .perturb import PerturbConfig, episode_rng, executed_action
 logger = logging.getLogger(__name__)
 EPISODE_T0_NS = 1_000_000_000  # bag time of an episode's first observation (sim time 0)
 SUMMARY = "collect_summary.json"
+ALTERED_STEPS = "altered_steps"  # metadata.yaml custom_data key (with the writer's "mix3d." prefix)
 
 
 @dataclass(frozen=True)
@@ -103,7 +104,7 @@ def record_episode(env, plan: EpisodePlan, out_dir: Path, writer_cfg=None,
     expert.reset()
     if driver is not None:
         driver.reset(plan.task, env.instruction, plan.seed)
-    success, done, altered, step = False, False, 0, 0  # altered: steps kicked or driven
+    success, done, altered, step = False, False, [], 0  # altered: the steps kicked or driven
     with EpisodeBagWriter(out_dir, plan.episode_id, writer_cfg) as w:
         w.meta.update(source="scripted_expert")
         if perturb.enabled:
@@ -124,13 +125,18 @@ def record_episode(env, plan: EpisodePlan, out_dir: Path, writer_cfg=None,
                 execute, changed = driver.action(step, obs, action, expert)
             else:
                 execute, changed = executed_action(action, expert, perturb, rng, limits)
-            altered += changed
+            if changed:
+                altered.append(step)
             obs, success, done = env.step(execute)
             step += 1
         if perturb.enabled:
-            w.meta.update(perturb_kicked_steps=str(altered))
+            w.meta.update(perturb_kicked_steps=str(len(altered)))
         if driver is not None:
-            w.meta.update(driver_steps=str(altered))
+            w.meta.update(driver_steps=str(len(altered)))
+        if perturb.enabled or driver is not None:
+            # which control steps executed something other than their label: a training chunk
+            # stops there (`episode_index`, `BagDataset.action_window`)
+            w.meta.update({ALTERED_STEPS: ",".join(map(str, altered))})
         w.end_episode(t + 1, success=bool(success), steps=env.step_count)
     return EpisodeRecord(plan.episode_id, plan.task, plan.seed, bool(success), env.step_count, str(w.path))
 
