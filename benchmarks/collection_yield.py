@@ -14,7 +14,7 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
-import yaml
+from mix3d_core.data.bag_reader import read_custom_data
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from report_json import emit  # noqa: E402
@@ -22,9 +22,7 @@ from report_json import emit  # noqa: E402
 
 def bag_meta(bag: Path) -> dict[str, str]:
     """The `mix3d.` entries of a bag's custom_data, without the prefix."""
-    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-    return {k.removeprefix("mix3d."): str(v) for k, v in (info.get("custom_data") or {}).items()
-            if k.startswith("mix3d.")}
+    return {k.removeprefix("mix3d."): v for k, v in read_custom_data(bag).items() if k.startswith("mix3d.")}
 
 
 def summarize(folders: list[Path]) -> dict:
