@@ -9,6 +9,13 @@ chunks as `mix3d eval`) and reads the sim's privileged state each step:
 - `final_source_target_xy_m`: the source's horizontal distance to the target at the end.
 
 Stages: `reached` = min_ee_source_m < --reach-m (default 3 cm), `lifted` = source_lift_m > 2 cm.
+
+At the first step whose action closes the gripper (the grasp attempt), `grasp` records the site's
+x/y distance to the source's centre (`xy_err_cm`), its height above it (`height_cm`) and its yaw
+error against the nearest yaw the scripted expert grasps that source at (`yaw_err_deg`: modulo 180
+degrees for the elongated spoon, carrot and eggplant, modulo 90 for the block;
+`sim_bridge.expert.grasp_yaw_error`). `by_grasp_yaw_error` bins success by its size: fingers
+closing across an elongated object need its yaw, which the object lift does not give.
 Training seeds (seeds the demos were collected on) against held-out seeds tells a policy that has
 not fitted its data from one that does not generalise. Baseline in the same run: the scripted
 expert on the same seeds.
@@ -70,7 +77,7 @@ class LiftHold:
 
 
 def _median_cm(x) -> float | None:
-    """Median to 0.01, or None for no values (a split with no plans or no episodes)."""
+    """Median to 0.01 (of cm or degrees), or None for no values (a split with no plans or no episodes)."""
     return round(float(np.median(x)), 2) if len(x) else None
 
 
@@ -84,6 +91,18 @@ def lift_summary(plans: list[tuple[float, float]], near_m: float) -> dict:
             "n_plans": len(e), "n_plans_near": int((d < near_m).sum())}
 
 
+def _success_bins(pairs: list[tuple[float, bool]], edges: tuple[float, ...], unit: str) -> dict:
+    """(value, success) pairs -> episodes, successes and the success rate per [lo, hi) bin of value."""
+    bounds = [0.0, *edges, float("inf")]
+    bins = {}
+    for lo, hi in zip(bounds[:-1], bounds[1:]):
+        hits = [ok for e, ok in pairs if lo <= e < hi]
+        name = f"{lo:g}-{hi:g}{unit}" if hi != float("inf") else f">={lo:g}{unit}"
+        bins[name] = {"episodes": len(hits), "successes": sum(hits),
+                      "success": round(sum(hits) / len(hits), 3) if hits else None}
+    return bins
+
+
 def by_first_lift_error(rows: list[dict], edges_cm: tuple[float, ...] = (0.5, 1.0, 2.0)) -> dict:
     """Success against how far the lift put the source at the episode's first plan (before the arm
     moves in front of it): episodes and successes per error bin, and the median first-plan error of
@@ -92,16 +111,33 @@ def by_first_lift_error(rows: list[dict], edges_cm: tuple[float, ...] = (0.5, 1.
     first = [(r["plans"][0][1], bool(r["success"])) for r in rows if r.get("plans")]
     if not first:
         return {}
-    bounds = [0.0, *edges_cm, float("inf")]
-    bins = {}
-    for lo, hi in zip(bounds[:-1], bounds[1:]):
-        hits = [ok for e, ok in first if lo <= e < hi]
-        name = f"{lo:g}-{hi:g}cm" if hi != float("inf") else f">={lo:g}cm"
-        bins[name] = {"episodes": len(hits), "successes": sum(hits),
-                      "success": round(sum(hits) / len(hits), 3) if hits else None}
-    return {"bins": bins,
+    return {"bins": _success_bins(first, edges_cm, "cm"),
             "median_first_err_cm_success": _median_cm([e for e, ok in first if ok]),
             "median_first_err_cm_failure": _median_cm([e for e, ok in first if not ok])}
+
+
+def by_grasp_yaw_error(rows: list[dict], edges_deg: tuple[float, ...] = (15.0, 30.0, 45.0)) -> dict:
+    """Success against the gripper's |yaw error| at the grasp attempt, and the median |error| of the
+    successes and of the failures (episodes that never closed the gripper are left out)."""
+    pairs = [(abs(r["grasp"]["yaw_err_deg"]), bool(r["success"])) for r in rows if r.get("grasp")]
+    if not pairs:
+        return {}
+    return {"bins": _success_bins(pairs, edges_deg, "deg"), "attempts": len(pairs),
+            "median_abs_yaw_err_deg": _median_cm([e for e, _ in pairs]),
+            "median_abs_yaw_err_deg_success": _median_cm([e for e, ok in pairs if ok]),
+            "median_abs_yaw_err_deg_failure": _median_cm([e for e, ok in pairs if not ok])}
+
+
+def grasp_state(env, obs, source: str) -> dict:
+    """Where the gripper is, against the source, as its action first closes it."""
+    from sim_bridge.expert import grasp_yaw_error
+    from sim_bridge.rotations import quat_to_mat
+
+    p = env.object_position(source)  # [3] world
+    ee = np.asarray(obs.ee_pose, dtype=float)  # [7] xyz + quaternion wxyz
+    return {"xy_err_cm": round(100 * float(np.linalg.norm(ee[:2] - p[:2])), 2),
+            "height_cm": round(100 * float(ee[2] - p[2]), 2),
+            "yaw_err_deg": round(float(np.degrees(grasp_yaw_error(env, quat_to_mat(ee[3:])))), 1)}
 
 
 def _executor(policy):
@@ -122,7 +158,7 @@ def run_episode(env, policy, task: str, seed: int, source: str, tap: LiftTap | N
         hold.reset()
     executor = _executor(policy)
     start = env.object_position(source).copy()  # [3] world
-    closest, lift, success, step, done = np.inf, 0.0, False, 0, False
+    closest, lift, success, step, done, grasp = np.inf, 0.0, False, 0, False, None
     src_index, plans = list(OBJECTS).index(source), []
     while not done and step < env.cfg.max_steps:
         p = env.object_position(source)  # [3]
@@ -133,13 +169,16 @@ def run_episode(env, policy, task: str, seed: int, source: str, tap: LiftTap | N
                 plans.append((dist, 100 * float(np.linalg.norm(tap.last[src_index, :2] - p[:2]))))
         closest = min(closest, dist)
         lift = max(lift, float(p[2] - start[2]))
-        obs, ok, done = env.step(executor.action(step))
+        action = executor.action(step)
+        if grasp is None and action[-1] < 0.5:  # the gripper command: 1 open, 0 closed
+            grasp = grasp_state(env, obs, source)
+        obs, ok, done = env.step(action)
         step += 1
         success = success or bool(ok)
     src, tgt = env.task_objects()  # world [3] each
     row = {"task": task, "seed": seed, "success": success, "steps": step,
            "min_ee_source_m": round(closest, 4), "source_lift_m": round(lift, 4),
-           "final_source_target_xy_m": round(float(np.linalg.norm((src - tgt)[:2])), 4)}
+           "final_source_target_xy_m": round(float(np.linalg.norm((src - tgt)[:2])), 4), "grasp": grasp}
     if tap is not None:
         row["plans"] = [(round(d, 4), round(e, 2)) for d, e in plans]
         row.update(lift_summary(plans, near_m))
@@ -158,6 +197,7 @@ def summarize(rows: list[dict], reach_m: float, near_m: float = 0.08) -> dict:
             "lifted": float(np.mean(col["source_lift_m"] > LIFT_M)),
             "median_min_ee_source_m": float(np.median(col["min_ee_source_m"])),
            "median_final_source_target_xy_m": float(np.median(col["final_source_target_xy_m"]))}
+    out["by_grasp_yaw_error"] = by_grasp_yaw_error(rows)
     if all("plans" in r for r in rows):  # --track-lift: pooled over every plan of every episode
         out.update(lift_summary([tuple(x) for r in rows for x in r["plans"]], near_m))
         out["by_first_lift_error"] = by_first_lift_error(rows)
@@ -182,6 +222,8 @@ def main() -> int:
     p.add_argument("--hold-first-lift", action="store_true",
                    help="with --track-lift: the policy reads each episode's first-plan lift estimate at every plan")
     p.add_argument("--near-m", type=float, default=0.08, help="--track-lift: 'near' = gripper within this of the source")
+    p.add_argument("--splits", nargs="+", choices=("train", "held_out"), default=("train", "held_out"),
+                   help="the seed sets to run (default both)")
     p.add_argument("--out", default=None, help="also write the JSON here")
     p.add_argument("--note", default="", help="free text stored in the results file")
     args = p.parse_args()
@@ -199,12 +241,12 @@ def main() -> int:
 
     torch.set_num_threads(1)
     tasks = list(TASKS)
-    plan = seed_plan(tasks, args.episodes, args.seed_base)
+    plan = {k: v for k, v in seed_plan(tasks, args.episodes, args.seed_base).items() if k in args.splits}
     env = SimEnv(SimConfig(render_depth=False))
     policies = {"scripted expert": ExpertChunkPolicy(env)}
     for ck in args.ckpt:
         seeds = set(training_data_seeds(ck) or [])
-        missing = sorted({s for _, s in plan["train"]} - seeds)
+        missing = sorted({s for _, s in plan.get("train", [])} - seeds)
         if seeds and missing:
             print(f"warning: {ck} was not trained on seeds {missing[:5]}: its 'train' rows are not "
                   "training scenes", file=sys.stderr)
@@ -224,7 +266,8 @@ def main() -> int:
                                      "episodes": rows}
             s = results[label][split]["summary"]
             print(f"{label:>16} {split:>8}: success {s['success']:.0%}, reached {s['reached']:.0%}, "
-                  f"lifted {s['lifted']:.0%}, median closest {100 * s['median_min_ee_source_m']:.1f} cm"
+                  f"lifted {s['lifted']:.0%}, median closest {100 * s['median_min_ee_source_m']:.1f} cm, "
+                  f"median |grasp yaw error| {s['by_grasp_yaw_error'].get('median_abs_yaw_err_deg')} deg"
                   + (f"; lift error {s['lift_err_cm']} cm (near {s['lift_err_cm_near']}, far {s['lift_err_cm_far']})"
                      if "lift_err_cm" in s else ""), file=sys.stderr)
     env.close()

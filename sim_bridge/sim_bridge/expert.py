@@ -53,8 +53,7 @@ class ScriptedExpert:
         p_src, p_tgt = env.object_position(task.source), env.object_position(task.target)
         R_src = env.data.xmat[env.index.object_bodies[task.source]].reshape(3, 3)
         grasp_xy = p_src[:2] + R_src[:2, 0] * src.grasp_x
-        finger_axis = self._site_rot()[:, 1]  # top_down(yaw) has site y = (-sin yaw, cos yaw, 0)
-        yaw_now = float(np.arctan2(-finger_axis[0], finger_axis[1]))
+        yaw_now = finger_yaw(self._site_rot())
         # fingers close across elongated objects; the gripper is symmetric, so pick the yaw mod pi
         # that is nearest to the current one (yaw 0 at home)
         src_yaw = object_yaw(env.data, env.index, task.source)
@@ -131,6 +130,22 @@ class ScriptedExpert:
         # the env applies R_delta = rpy_to_mat(drpy) on the left, in the base frame (= world here)
         drpy = mat_to_rpy(rotvec_to_mat(rv))
         return np.concatenate([dpos, drpy, [ph.gripper]])
+
+
+def finger_yaw(site_rot: np.ndarray) -> float:
+    """The yaw of a top-down gripper from its site rotation [3, 3]: top_down(yaw) has site y =
+    (-sin yaw, cos yaw, 0), the axis the fingers close along."""
+    return float(np.arctan2(-site_rot[0, 1], site_rot[1, 1]))
+
+
+def grasp_yaw_error(env, site_rot: np.ndarray) -> float:
+    """Signed yaw (rad) from the gripper's present yaw to the nearest yaw the expert would grasp the
+    task's source at: modulo pi for elongated objects (the gripper is symmetric), modulo pi / 2 for
+    cubes (either pair of faces). In [-pi / 2, pi / 2) or [-pi / 4, pi / 4)."""
+    task = env.task
+    period = 2.0 if OBJECTS[task.source].elongated else 4.0  # symmetries per turn
+    diff = finger_yaw(site_rot) - object_yaw(env.data, env.index, task.source)
+    return float(wrap_angle(period * diff) / period)
 
 
 def _face_yaw(yaw: float) -> float:

@@ -1,11 +1,13 @@
-"""The scripted expert solves every task on at least 90% of 20 seeds (render off for speed)."""
+"""The scripted expert solves every task on at least 90% of 20 seeds (render off for speed), and the
+grasp-yaw measure the failure-stage benchmark reads agrees with its grasps."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from sim_bridge.expert import ScriptedExpert, run_expert_episode
-from sim_bridge.tasks import TASKS
+from sim_bridge.expert import ScriptedExpert, finger_yaw, grasp_yaw_error, run_expert_episode
+from sim_bridge.rotations import top_down
+from sim_bridge.tasks import TASKS, object_yaw
 
 
 @pytest.mark.slow
@@ -37,3 +39,30 @@ def test_success_needs_the_object_placed(physics_env):
     while not done:
         _, success, done = physics_env.step(np.array([0, 0, 0, 0, 0, 0, 1.0]))
     assert not success and physics_env.step_count == physics_env.cfg.max_steps
+
+
+@pytest.mark.parametrize("task, period", [("eggplant_in_basket", np.pi), ("stack_blocks", np.pi / 2)])
+def test_grasp_yaw_error_is_the_offset_from_the_sources_yaw_modulo_its_symmetry(physics_env, task, period):
+    """Elongated sources repeat every 180 degrees, the block every 90: an offset of one period reads
+    as no error, and a small offset reads as itself whichever side it is on."""
+    physics_env.reset(task, 3)
+    src_yaw = object_yaw(physics_env.data, physics_env.index, TASKS[task].source)
+    for offset in (0.0, 0.2, -0.3, period, period + 0.2, -period - 0.3):
+        want = (offset + period / 2) % period - period / 2
+        got = grasp_yaw_error(physics_env, top_down(src_yaw + offset))
+        assert got == pytest.approx(want, abs=1e-6), (offset, got)
+    assert finger_yaw(top_down(0.7)) == pytest.approx(0.7)
+
+
+def test_the_experts_grasp_attempt_is_aligned_with_the_source(physics_env):
+    """The expert closes its fingers at the yaw grasp_yaw_error measures from (under 3 degrees)."""
+    obs = physics_env.reset("carrot_on_plate", 2)
+    expert = ScriptedExpert(physics_env)
+    expert.reset()
+    for _ in range(physics_env.cfg.max_steps):
+        a = expert.act(obs)
+        if a[6] < 0.5:
+            break
+        obs, _, _ = physics_env.step(a)
+    err = grasp_yaw_error(physics_env, physics_env.data.site_xmat[physics_env.index.site].reshape(3, 3))
+    assert a[6] < 0.5 and abs(np.degrees(err)) < 3.0

@@ -1,5 +1,6 @@
-"""benchmarks/bench_failure_stages.py --track-lift: the tap reads what the policy's object lift
-computed, and the summary splits plans by the gripper's distance to the source."""
+"""benchmarks/bench_failure_stages.py: with --track-lift the tap reads what the policy's object lift
+computed and the summary splits plans by the gripper's distance to the source; success is binned by
+the lift's first-plan error and by the grasp attempt's yaw error."""
 from __future__ import annotations
 
 import pytest
@@ -64,3 +65,19 @@ def test_the_hold_returns_the_first_plans_lift_until_reset_while_the_tap_sees_th
     assert tap.last[0, 0] == pytest.approx(0.7)  # the tap records the live estimate
     hold.reset()
     assert lift(torch.full((1, 2, 2), 0.7))[0, 0, 0].item() == pytest.approx(0.7)
+
+
+def test_success_is_binned_by_the_grasps_yaw_error_and_open_gripper_episodes_are_left_out(bench):
+    def row(yaw, ok):
+        return {"success": ok, "grasp": {"xy_err_cm": 1.0, "height_cm": 0.5, "yaw_err_deg": yaw}}
+
+    rows = [row(5.0, True), row(-20.0, True), row(-50.0, False), row(60.0, False), row(35.0, False),
+            {"success": False, "grasp": None}]
+    s = bench.by_grasp_yaw_error(rows)
+    assert s["bins"] == {"0-15deg": {"episodes": 1, "successes": 1, "success": 1.0},
+                         "15-30deg": {"episodes": 1, "successes": 1, "success": 1.0},
+                         "30-45deg": {"episodes": 1, "successes": 0, "success": 0.0},
+                         ">=45deg": {"episodes": 2, "successes": 0, "success": 0.0}}
+    assert s["attempts"] == 5 and s["median_abs_yaw_err_deg"] == 35.0
+    assert s["median_abs_yaw_err_deg_success"] == 12.5 and s["median_abs_yaw_err_deg_failure"] == 50.0
+    assert bench.by_grasp_yaw_error([{"success": True, "grasp": None}]) == {}
