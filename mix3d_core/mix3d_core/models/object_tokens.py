@@ -39,6 +39,13 @@ logger = logging.getLogger(__name__)
 
 LIFT_SPAN = 0.25  # normalised lifted x/y -> Fourier input (see forward)
 FOURIER_BANDS = 6  # sin / cos of pi * 2^k * uv, k < 6: the finest period is 1/32 of the view, ~half a patch at 16 x 16
+# mask_shape weighs patches by sigmoid(mask logit) ** SHAPE_POWER. With the plain probabilities the
+# many background patches at a few percent each pull the moments towards the whole view: on the
+# shipped VGGT's head the primary view's axis, lifted to the table, missed the source's yaw by a
+# median 37 / 42 / 22 degrees (eggplant / carrot / spoon, 24 held-out scenes each; 45 is chance),
+# at power 4 by 18 / 14 / 11 (power 16: 24 / 13 / 12; a 0.5 threshold: 23 / 33 / 45).
+SHAPE_POWER = 4.0
+SHAPE_FEATURES = 6  # mask_shape's 4 per view + lifted_axis's 2 (zeros without a lift)
 
 
 def heatmap_summary(centre_logits: Tensor, mask_logits: Tensor, grid: int) -> Tensor:
@@ -57,6 +64,40 @@ def heatmap_summary(centre_logits: Tensor, mask_logits: Tensor, grid: int) -> Te
     return torch.cat([uv, spread[..., None], peak[..., None], (area + 1e-4).log()[..., None]], -1)
 
 
+def mask_shape(mask_logits: Tensor, grid: int, power: float = SHAPE_POWER) -> Tensor:
+    """Per-view mask logits [B, V, P, O] -> [B, V, O, 4]: the object's image orientation from the
+    second moments of its mask, (a cos 2t, a sin 2t, a, log of the mask's RMS size), with t the
+    angle of the major axis from the image's u axis (v down) and a = (l1 - l2) / (l1 + l2) in
+    [0, 1] its anisotropy (0 for a round blob, whose t means nothing). Doubled angles: an axis has
+    no sign, so t and t + pi are the same orientation."""
+    w = mask_logits.float().sigmoid() ** power  # [B, V, P, O]
+    w = w / w.sum(2, keepdim=True).clamp_min(1e-12)
+    idx = torch.arange(grid, dtype=w.dtype, device=w.device)
+    rows, cols = torch.meshgrid(idx, idx, indexing="ij")
+    cells = (torch.stack([cols.reshape(-1), rows.reshape(-1)], -1) + 0.5) / grid  # [P, 2] (u, v)
+    mu = torch.einsum("bvpo,pc->bvoc", w, cells)  # [B, V, O, 2]
+    d = cells[None, None, :, None] - mu[:, :, None]  # [B, V, P, O, 2]
+    suu, svv = (w[..., None] * d * d).sum(2).unbind(-1)  # [B, V, O] each
+    suv = (w * d[..., 0] * d[..., 1]).sum(2)  # [B, V, O]
+    # eigenvalues of [[suu, suv], [suv, svv]]: trace / 2 +- r; major axis at t = atan2(2 suv, suu - svv) / 2
+    r = (0.25 * (suu - svv) ** 2 + suv ** 2).clamp_min(1e-12).sqrt()  # [B, V, O]
+    trace = (suu + svv).clamp_min(1e-12)
+    a = 2 * r / trace
+    c2, s2 = (suu - svv) / (2 * r), suv / r  # cos 2t, sin 2t
+    return torch.stack([a * c2, a * s2, a, 0.5 * trace.log()], -1)
+
+
+def lifted_axis(lift: ObjectLift, uv: Tensor, shape: Tensor) -> Tensor:
+    """The primary view's image axis carried onto the table: uv [B, O, 2] (where the object is in
+    the view), shape [B, O, 4] (`mask_shape`) -> [B, O, 2], (a cos 2y, a sin 2y) with y the world
+    yaw of the axis: the lift's derivative along the image axis is the direction that axis has on
+    the table, perspective included."""
+    t = 0.5 * torch.atan2(shape[..., 1], shape[..., 0])  # [B, O]
+    dw = lift.derivative(uv, torch.stack([t.cos(), t.sin()], -1))[..., :2]  # [B, O, 2] world x/y
+    y2 = 2 * torch.atan2(dw[..., 1], dw[..., 0])
+    return shape[..., 2:3] * torch.stack([y2.cos(), y2.sin()], -1)
+
+
 def fourier(uv: Tensor, bands: int = FOURIER_BANDS) -> Tensor:
     """[..., 2] in [0, 1] -> [..., 4 * bands]: sin and cos of pi 2^k uv."""
     freq = math.pi * 2.0 ** torch.arange(bands, dtype=uv.dtype, device=uv.device)  # [F]
@@ -70,7 +111,8 @@ class GeoObjectTokens(nn.Module):
     the policy is about to load a checkpoint, or was built without geometry pretraining)."""
 
     def __init__(self, num_views: int, grid: int, dim: int, num_objects: int, head: ObjectHead | None = None,
-                 out_dim: int | None = None, sem_dim: int | None = None, lift: ObjectLift | None = None) -> None:
+                 out_dim: int | None = None, sem_dim: int | None = None, lift: ObjectLift | None = None,
+                 shape: bool = False) -> None:
         super().__init__()
         if num_objects <= 0:
             raise ValueError(f"GeoObjectTokens needs num_objects > 0, got {num_objects}")
@@ -97,6 +139,17 @@ class GeoObjectTokens(nn.Module):
             self.lift = lift.requires_grad_(False)
             self.lift_encode = nn.Sequential(nn.Linear(n_in, out), nn.GELU(), nn.Linear(out, out))
             nn.init.zeros_(self.lift_encode[2].weight), nn.init.zeros_(self.lift_encode[2].bias)
+        # the shape (PolicyConfig.geo_objects_shape): each view's mask orientation (`mask_shape`) and,
+        # with the lift, the primary view's axis as a world yaw (`lifted_axis`). Why: the soft-argmax
+        # and the lift say where an object is, not which way it lies, and fingers must close across
+        # an elongated one; the shipped policy's grasp attempts missed the needed yaw by about 50
+        # degrees where it failed (benchmarks/bench_failure_stages.py, `by_grasp_yaw_error`). The
+        # wrist view turns with the gripper, so its axis is the yaw still to turn. Zero last layer, as
+        # the lift's: a warm start from a checkpoint without it computes what it computed.
+        self.shape_encode = None
+        if shape:
+            self.shape_encode = nn.Sequential(nn.Linear(SHAPE_FEATURES, out), nn.GELU(), nn.Linear(out, out))
+            nn.init.zeros_(self.shape_encode[2].weight), nn.init.zeros_(self.shape_encode[2].bias)
         self.object_embed = nn.Parameter(torch.randn(num_objects, out) * 0.02)  # [O, out]
         self.view_embed = nn.Parameter(torch.zeros(num_views, out))  # [V, out]
         # semantic roles (`sem_dim`: the MLLM width; PolicyConfig.geo_objects_semantic). Which of
@@ -132,6 +185,7 @@ class GeoObjectTokens(nn.Module):
         with torch.no_grad():
             mask_logits, centre_logits = self.head(geo.float().reshape(b, self.num_views, p, c))  # [B, V, P, O] each
             s = heatmap_summary(centre_logits, mask_logits, self.grid)  # [B, V, O, 5]
+            shape = mask_shape(mask_logits, self.grid) if self.shape_encode is not None else None  # [B, V, O, 4]
         feats = torch.cat([fourier(s[..., :2]), s[..., 2:]], -1)  # [B, V, O, 4F + 3]
         content = self.encode(feats)  # [B, V, O, out]
         if self.lift is not None:
@@ -139,6 +193,11 @@ class GeoObjectTokens(nn.Module):
             # normalised x/y span about +-2 (std units): * LIFT_SPAN + 0.5 puts them in [0, 1]
             lf = torch.cat([fourier(xyz[..., :2] * LIFT_SPAN + 0.5), xyz], -1)  # [B, O, 4F + 3]
             content = content + self.lift_encode(lf)[:, None]  # [B, V, O, out]
+        if shape is not None:
+            axis = (lifted_axis(self.lift, s[:, 0, :, :2], shape[:, 0]) if self.lift is not None
+                    else shape.new_zeros(b, self.num_objects, 2))  # [B, O, 2] from the primary view
+            sf = torch.cat([shape, axis[:, None].expand(-1, self.num_views, -1, -1)], -1)  # [B, V, O, 6]
+            content = content + self.shape_encode(sf)  # [B, V, O, out]
         tok = content + self.object_embed + self.view_embed[:, None]  # [B, V, O, out]
         if self.sem_proj is not None:
             if semantics is None:

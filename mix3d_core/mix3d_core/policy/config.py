@@ -66,6 +66,10 @@ class PolicyConfig(DictConfig):
     geo_objects_lift: add each object's world position, lifted from the primary view's soft-argmax
         by the per-object map saved beside the object head (`models/vggt/object_lift.py`), to its
         tokens (tiny preset). Default False for configs saved before the field existed.
+    geo_objects_shape: add each object's mask orientation per view, and with the lift its axis's
+        world yaw, to its tokens (`mask_shape` and `lifted_axis` in `models/object_tokens.py`):
+        which way an elongated object lies, for the grasp's yaw. Default False (configs saved
+        before the field existed, and the tiny preset until a policy trained with it is measured).
     """
 
     expert: ActionExpertConfig = field(default_factory=ActionExpertConfig.tiny)
@@ -90,6 +94,7 @@ class PolicyConfig(DictConfig):
     geo_objects_context: str = "fused"
     geo_objects_semantic: bool = False
     geo_objects_lift: bool = False
+    geo_objects_shape: bool = False
     preset: str = "custom"
 
     def __post_init__(self) -> None:

@@ -98,7 +98,8 @@ class VLAPolicy(nn.Module):
                     if lift is None:  # a checkpoint load (its saved buffers replace these) or no VGGT
                         lift = ObjectLift.unfitted(config.geo_objects)
                 self.geo_objects = GeoObjectTokens(config.num_views, grid, vcfg.feature_dim, config.geo_objects,
-                                                   head, out_dim=width, sem_dim=sem_dim, lift=lift)
+                                                   head, out_dim=width, sem_dim=sem_dim, lift=lift,
+                                                   shape=config.geo_objects_shape)
         self.expert = ActionExpert(config.expert) if "expert" in self.parts else None
         self.action_norm = Normalizer(config.expert.action_dim, config.norm_mode)
         self.state_norm = Normalizer(config.expert.state_dim, config.norm_mode)

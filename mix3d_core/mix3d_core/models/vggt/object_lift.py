@@ -70,6 +70,15 @@ class ObjectLift(nn.Module):
         xyz = torch.einsum("bof,ofc->boc", quadratic(uv.float()), self.weights)  # [B, O, 3]
         return torch.where(self.fitted[None, :, None], xyz, self.mean.expand_as(xyz))
 
+    def derivative(self, uv: Tensor, duv: Tensor) -> Tensor:
+        """The world-space rate of change [B, O, 3] of the lift at uv [B, O, 2] along duv [B, O, 2]
+        (the derivative of `quadratic`'s features, exact). Not through forward: its hooks (the
+        failure-stage benchmark's tap and hold) see positions only."""
+        u, v, du, dv = uv[..., 0].float(), uv[..., 1].float(), duv[..., 0].float(), duv[..., 1].float()
+        feats = torch.stack([torch.zeros_like(u), du, dv, 2 * u * du, 2 * v * dv, u * dv + v * du], -1)  # [B, O, 6]
+        out = torch.einsum("bof,ofc->boc", feats, self.weights)  # [B, O, 3]
+        return torch.where(self.fitted[None, :, None], out, torch.zeros_like(out))
+
     def normalised(self, uv: Tensor) -> Tensor:
         return (self(uv) - self.mean) / self.std  # [B, O, 3] (through __call__: forward hooks see it)
 
