@@ -40,10 +40,11 @@ logger = logging.getLogger(__name__)
 LIFT_SPAN = 0.25  # normalised lifted x/y -> Fourier input (see forward)
 FOURIER_BANDS = 6  # sin / cos of pi * 2^k * uv, k < 6: the finest period is 1/32 of the view, ~half a patch at 16 x 16
 # mask_shape weighs patches by sigmoid(mask logit) ** SHAPE_POWER. With the plain probabilities the
-# many background patches at a few percent each pull the moments towards the whole view: on the
-# shipped VGGT's head the primary view's axis, lifted to the table, missed the source's yaw by a
-# median 37 / 42 / 22 degrees (eggplant / carrot / spoon, 24 held-out scenes each; 45 is chance),
-# at power 4 by 18 / 14 / 11 (power 16: 24 / 13 / 12; a 0.5 threshold: 23 / 33 / 45).
+# many background patches at a few percent each pull the moments towards the whole view: on v12's
+# frozen head the primary view's axis, lifted to the table, missed the source's yaw by a median
+# 37 / 43 / 22 degrees (eggplant / carrot / spoon, 24 held-out scenes each; chance is 45, always
+# yaw 0 gives 53 / 49 / 33), at power 4 by 18 / 14 / 10, at power 16 by 25 / 13 / 12
+# (benchmarks/bench_object_shape.py, benchmarks/results_object_shape_v12_2026-12-24.json).
 SHAPE_POWER = 4.0
 SHAPE_FEATURES = 6  # mask_shape's 4 per view + lifted_axis's 2 (zeros without a lift)
 
@@ -142,8 +143,8 @@ class GeoObjectTokens(nn.Module):
         # the shape (PolicyConfig.geo_objects_shape): each view's mask orientation (`mask_shape`) and,
         # with the lift, the primary view's axis as a world yaw (`lifted_axis`). Why: the soft-argmax
         # and the lift say where an object is, not which way it lies, and fingers must close across
-        # an elongated one; the shipped policy's grasp attempts missed the needed yaw by about 50
-        # degrees where it failed (benchmarks/bench_failure_stages.py, `by_grasp_yaw_error`). The
+        # an elongated one: v12's held-out grasp attempts that missed the needed yaw by 45 degrees or
+        # more (36 of 100) all failed (benchmarks/bench_failure_stages.py, `by_grasp_yaw_error`). The
         # wrist view turns with the gripper, so its axis is the yaw still to turn. Zero last layer, as
         # the lift's: a warm start from a checkpoint without it computes what it computed.
         self.shape_encode = None
