@@ -70,9 +70,11 @@ def mask_shape(mask_logits: Tensor, grid: int, power: float = SHAPE_POWER) -> Te
     second moments of its mask, (a cos 2t, a sin 2t, a, log of the mask's RMS size), with t the
     angle of the major axis from the image's u axis (v down) and a = (l1 - l2) / (l1 + l2) in
     [0, 1] its anisotropy (0 for a round blob, whose t means nothing). Doubled angles: an axis has
-    no sign, so t and t + pi are the same orientation."""
-    w = mask_logits.float().sigmoid() ** power  # [B, V, P, O]
-    w = w / w.sum(2, keepdim=True).clamp_min(1e-12)
+    no sign, so t and t + pi are the same orientation. Every term is bounded: the weights are
+    normalised in log space (a mask that is nowhere in the view, e.g. a parked object, underflows
+    sigmoid ** power to zero everywhere), and each patch counts as a uniform square of side
+    1 / grid, so even a one-patch mask has a size."""
+    w = (power * nn.functional.logsigmoid(mask_logits.float())).softmax(dim=2)  # [B, V, P, O]
     idx = torch.arange(grid, dtype=w.dtype, device=w.device)
     rows, cols = torch.meshgrid(idx, idx, indexing="ij")
     cells = (torch.stack([cols.reshape(-1), rows.reshape(-1)], -1) + 0.5) / grid  # [P, 2] (u, v)
@@ -80,12 +82,11 @@ def mask_shape(mask_logits: Tensor, grid: int, power: float = SHAPE_POWER) -> Te
     d = cells[None, None, :, None] - mu[:, :, None]  # [B, V, P, O, 2]
     suu, svv = (w[..., None] * d * d).sum(2).unbind(-1)  # [B, V, O] each
     suv = (w * d[..., 0] * d[..., 1]).sum(2)  # [B, V, O]
-    # eigenvalues of [[suu, suv], [suv, svv]]: trace / 2 +- r; major axis at t = atan2(2 suv, suu - svv) / 2
-    r = (0.25 * (suu - svv) ** 2 + suv ** 2).clamp_min(1e-12).sqrt()  # [B, V, O]
-    trace = (suu + svv).clamp_min(1e-12)
-    a = 2 * r / trace
-    c2, s2 = (suu - svv) / (2 * r), suv / r  # cos 2t, sin 2t
-    return torch.stack([a * c2, a * s2, a, 0.5 * trace.log()], -1)
+    square = 1.0 / (12 * grid * grid)  # a patch's own variance along u and along v
+    trace = suu + svv + 2 * square  # [B, V, O], >= 2 * square
+    # eigenvalues of the covariance: trace / 2 +- r, r = sqrt(((suu - svv) / 2)^2 + suv^2)
+    r = (0.25 * (suu - svv) ** 2 + suv ** 2).sqrt()
+    return torch.stack([(suu - svv) / trace, 2 * suv / trace, 2 * r / trace, 0.5 * trace.log()], -1)
 
 
 def lifted_axis(lift: ObjectLift, uv: Tensor, shape: Tensor) -> Tensor:

@@ -29,7 +29,8 @@ def _read(shape: torch.Tensor) -> list[float]:
 
 def test_a_bar_along_u_a_diagonal_bar_and_a_square_read_as_their_orientations():
     along_u = _read(mask_shape(_mask([(3, c) for c in range(1, 7)]), G))  # [4]
-    assert along_u[2] > 0.99 and along_u[0] == pytest.approx(along_u[2], abs=1e-4)
+    assert along_u[2] == pytest.approx(35 / 37, abs=1e-4)  # variances 35 + 1 and 0 + 1, in patch-squares / 12
+    assert along_u[0] == pytest.approx(along_u[2], abs=1e-4)
     assert along_u[1] == pytest.approx(0.0, abs=1e-4)
     along_v = _read(mask_shape(_mask([(r, 2) for r in range(1, 7)]), G))
     assert along_v[0] == pytest.approx(-along_v[2], abs=1e-4)  # t = 90 degrees: cos 2t = -1
@@ -40,6 +41,19 @@ def test_a_bar_along_u_a_diagonal_bar_and_a_square_read_as_their_orientations():
     # the size term grows with the blob: log of the RMS extent
     small = _read(mask_shape(_mask([(3, c) for c in range(2, 5)]), G))
     assert small[3] < along_u[3]
+
+
+def test_a_mask_nowhere_in_view_or_on_one_patch_gives_bounded_features():
+    """Parked objects have no mask anywhere; sigmoid(-30) ** 4 underflows to zero on every patch.
+    The features stay finite and in range (unbounded ones gave the shape encoder gradient norms in
+    the hundreds), and a one-patch mask has a patch's size and no orientation."""
+    nowhere = mask_shape(torch.full((2, 2, G * G, 3), -30.0), G)
+    assert torch.isfinite(nowhere).all() and nowhere[..., :3].abs().max() < 1e-5
+    one = _read(mask_shape(_mask([(4, 4)]), G))
+    assert one[:3] == pytest.approx([0.0, 0.0, 0.0], abs=1e-5)
+    assert one[3] == pytest.approx(0.5 * math.log(2 / (12 * G * G)), abs=1e-4)
+    wild = mask_shape(torch.randn(4, 2, G * G, 3) * 50, G)
+    assert wild[..., :3].abs().max() <= 1.0 + 1e-5
 
 
 def test_the_power_keeps_faint_background_from_rounding_the_moments():
