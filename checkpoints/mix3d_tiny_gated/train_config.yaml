@@ -2,7 +2,8 @@ preset: tiny
 data:
 - runs/demos_v11
 - runs/demos_v12p
-out: runs/v12_gated
+- runs/demos_v13d
+out: runs/v14_gated
 policy:
   expert:
     action_dim: 7
@@ -19,6 +20,7 @@ policy:
     tau_beta: 1.0
     tau_sampling: groot
     noise_scale: 1.0
+    execute_steps: null
     fold_cross_attention: true
   fusion: gated
   style: groot
@@ -60,11 +62,11 @@ policy:
     - 1
     - 1
     dpt_head_features_2: 16
-  vggt_path: checkpoints/mix3d_tiny_gated
+  vggt_path: runs/v9_ship/checkpoints/mix3d_tiny_gated
   vggt_trainable: false
   mllm:
     arch: qwen3_vl
-    model_dir: checkpoints/mix3d_tiny_gated/mllm
+    model_dir: runs/v9_ship/checkpoints/mix3d_tiny_gated/mllm
     hidden_size: 128
     num_hidden_layers: 2
     num_attention_heads: 4
@@ -122,9 +124,10 @@ policy:
   geo_objects_context: extra
   geo_objects_semantic: true
   geo_objects_lift: true
+  geo_objects_shape: true
   preset: tiny
 batch_size: 16
-max_steps: 15000
+max_steps: 10000
 schedule_steps: 0
 time_budget_min: 70.0
 lr_mllm: 0.0003
@@ -139,7 +142,7 @@ min_lr_ratio: 0.1
 grad_clip: 1.0
 precision: fp32
 seed: 0
-init_from: checkpoints/mix3d_tiny_gated
+init_from: runs/v13_gated
 val_fraction: 0.05
 val_every: 1000
 val_batches: 8

@@ -69,7 +69,8 @@ class PolicyConfig(DictConfig):
     geo_objects_shape: add each object's mask orientation per view, and with the lift its axis's
         world yaw, to its tokens (`mask_shape` and `lifted_axis` in `models/object_tokens.py`):
         which way an elongated object lies, for the grasp's yaw. Default False (configs saved
-        before the field existed, and the tiny preset until a policy trained with it is measured).
+        before the field existed, and the tiny preset: the shipped gated policy turned it on in a
+        warm-started continuation; no policy has been trained with it from step 0).
     """
 
     expert: ActionExpertConfig = field(default_factory=ActionExpertConfig.tiny)
