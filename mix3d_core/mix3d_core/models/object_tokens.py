@@ -49,14 +49,20 @@ SHAPE_POWER = 4.0
 SHAPE_FEATURES = 6  # mask_shape's 4 per view + lifted_axis's 2 (zeros without a lift)
 
 
+def patch_cells(grid: int, like: Tensor) -> Tensor:
+    """[P, 2] (u, v) in [0, 1] of each patch centre of a grid x grid view, row-major like the
+    aggregator's patch tokens, with `like`'s dtype and device."""
+    idx = torch.arange(grid, dtype=like.dtype, device=like.device)
+    rows, cols = torch.meshgrid(idx, idx, indexing="ij")
+    return (torch.stack([cols.reshape(-1), rows.reshape(-1)], -1) + 0.5) / grid
+
+
 def heatmap_summary(centre_logits: Tensor, mask_logits: Tensor, grid: int) -> Tensor:
     """Per-view head outputs [B, V, P, O] (P = grid*grid, row-major) -> [B, V, O, 5]: soft-argmax
     (u, v) in [0, 1] of the view, the heatmap's spread (RMS distance from it, same unit), its
     peak probability and log of the object's expected covered fraction of the view."""
     prob = centre_logits.float().softmax(dim=2)  # [B, V, P, O]
-    idx = torch.arange(grid, dtype=prob.dtype, device=prob.device)
-    rows, cols = torch.meshgrid(idx, idx, indexing="ij")
-    cells = (torch.stack([cols.reshape(-1), rows.reshape(-1)], -1) + 0.5) / grid  # [P, 2] (u, v)
+    cells = patch_cells(grid, prob)  # [P, 2] (u, v)
     uv = torch.einsum("bvpo,pc->bvoc", prob, cells)  # [B, V, O, 2]
     d2 = ((cells[None, None, :, None] - uv[:, :, None]) ** 2).sum(-1)  # [B, V, P, O]
     spread = (prob * d2).sum(2).clamp(min=1e-12).sqrt()  # [B, V, O]
@@ -75,9 +81,7 @@ def mask_shape(mask_logits: Tensor, grid: int, power: float = SHAPE_POWER) -> Te
     sigmoid ** power to zero everywhere), and each patch counts as a uniform square of side
     1 / grid, so even a one-patch mask has a size."""
     w = (power * nn.functional.logsigmoid(mask_logits.float())).softmax(dim=2)  # [B, V, P, O]
-    idx = torch.arange(grid, dtype=w.dtype, device=w.device)
-    rows, cols = torch.meshgrid(idx, idx, indexing="ij")
-    cells = (torch.stack([cols.reshape(-1), rows.reshape(-1)], -1) + 0.5) / grid  # [P, 2] (u, v)
+    cells = patch_cells(grid, w)  # [P, 2] (u, v)
     mu = torch.einsum("bvpo,pc->bvoc", w, cells)  # [B, V, O, 2]
     d = cells[None, None, :, None] - mu[:, :, None]  # [B, V, P, O, 2]
     suu, svv = (w[..., None] * d * d).sum(2).unbind(-1)  # [B, V, O] each
