@@ -104,9 +104,10 @@ def test_shape_tokens_start_as_the_plain_ones_then_follow_the_masks_orientation(
         torch.nn.init.normal_(shaped.shape_encode[2].weight)  # as training would move it
         a = shaped(geo)
         assert not torch.allclose(a, plain(geo))
-        # the same tokens with the patches of each view transposed (a turned mask) read differently
+        # what the shape encoder adds depends on how the mask lies: transposing each view's patches
+        # (a turned mask) changes the added part, not only the plain tokens
         turned = geo.reshape(2, 2, 4, 4, 16).transpose(2, 3).reshape(2, 32, 16)
-        assert not torch.allclose(shaped(turned), plain(turned))
+        assert not torch.allclose(shaped(turned) - plain(turned), a - plain(geo))
 
 
 def test_the_field_defaults_off_for_old_configs_and_the_tiny_preset():
