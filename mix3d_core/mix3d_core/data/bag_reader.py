@@ -44,12 +44,23 @@ class EpisodeInfo:
     steps: int = 0
 
 
+# libyaml's parser where PyYAML was built with it: the same safe constructor, about 10x faster than
+# the pure-Python scanner, which took 96% of indexing a bag with a warm index cache (a recorded
+# episode's metadata.yaml lists every topic's QoS and runs to hundreds of lines).
+_YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+def load_metadata(meta: Path) -> Any:
+    """A rosbag2 metadata.yaml, parsed (safe loader; yaml.YAMLError when malformed)."""
+    return yaml.load(Path(meta).read_text(), Loader=_YAML_LOADER)  # noqa: S506 - a safe loader
+
+
 def read_custom_data(bag_dir: Path) -> dict[str, str]:
     """The `custom_data` of a bag's metadata.yaml ({} when the bag has none or no metadata.yaml)."""
     meta = Path(bag_dir) / "metadata.yaml"
     if not meta.is_file():
         return {}
-    info = (yaml.safe_load(meta.read_text()) or {}).get("rosbag2_bagfile_information") or {}
+    info = (load_metadata(meta) or {}).get("rosbag2_bagfile_information") or {}
     return {str(k): str(v) for k, v in (info.get("custom_data") or {}).items()}
 
 
@@ -65,7 +76,7 @@ def bag_files(path: str | Path) -> tuple[Path, list[Path]]:
     meta = path / "metadata.yaml"
     if meta.is_file():
         try:
-            info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
+            info = load_metadata(meta)["rosbag2_bagfile_information"]
             files = [path / p for p in info["relative_file_paths"]]
         except Exception as exc:  # malformed yaml or missing keys
             raise BagError(f"{meta}: malformed rosbag2 metadata ({exc})") from exc

@@ -59,6 +59,7 @@ def data_provenance(data_dirs: str | Sequence[str]) -> dict[str, Any]:
     them (`find_bags`), so a folder of symlinked bags is covered (`Path.rglob` skips symlinks)."""
     import yaml
 
+    from mix3d_core.data.bag_reader import load_metadata
     from mix3d_core.data.dataset import find_bags
 
     episodes = []
@@ -66,7 +67,7 @@ def data_provenance(data_dirs: str | Sequence[str]) -> dict[str, Any]:
     for bag in find_bags(data_dirs):
         meta = bag / "metadata.yaml"
         try:
-            info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
+            info = load_metadata(meta)["rosbag2_bagfile_information"]
             cd = info.get("custom_data") or {}
             episodes.append({"bag": meta.parent.name, "task": cd.get("mix3d.task", ""),
                              "seed": int(cd["mix3d.seed"])})

@@ -124,3 +124,22 @@ def test_bad_paths_name_the_file(tmp_path):
     (junk / "junk_0.mcap").write_bytes(b"this is not an mcap file at all" * 10)
     with pytest.raises(BagError, match="junk_0.mcap"):
         BagReader(junk)
+
+
+def test_metadata_parses_the_same_under_libyaml_and_pure_python(tmp_path):
+    """bag_files and read_custom_data parse metadata.yaml with libyaml where PyYAML has it; a
+    recorded bag's metadata (QoS profiles, custom_data, file list) comes out as the pure-Python
+    safe loader reads it, and a malformed one is still a BagError naming the file."""
+    import yaml
+
+    from mix3d_core.data.bag_reader import bag_files, load_metadata, read_custom_data
+
+    bag = synthetic.write_episode(tmp_path, "ep0", steps=3, seed=11)
+    meta = bag / "metadata.yaml"
+    assert load_metadata(meta) == yaml.safe_load(meta.read_text())
+    assert read_custom_data(bag)["mix3d.seed"] == "11"
+    assert bag_files(bag) == (bag, [bag / p for p in yaml.safe_load(meta.read_text())
+                                    ["rosbag2_bagfile_information"]["relative_file_paths"]])
+    meta.write_text("rosbag2_bagfile_information: {relative_file_paths: [unclosed\n")
+    with pytest.raises(BagError, match="metadata.yaml: malformed"):
+        bag_files(bag)
