@@ -16,6 +16,9 @@ error against the nearest yaw the scripted expert grasps that source at (`yaw_er
 degrees for the elongated spoon, carrot and eggplant, modulo 90 for the block;
 `sim_bridge.expert.grasp_yaw_error`). `by_grasp_yaw_error` bins success by its size: fingers
 closing across an elongated object need its yaw, which the object lift does not give.
+`need_turn_deg` is the turn from the reset pose to that yaw (what the expert turns), `turned_deg`
+the policy's turn by the attempt; `by_turn` sorts attempts that needed 20 degrees or more into
+turned toward the grasp yaw, stayed within 10 degrees of the start, or turned away.
 Training seeds (seeds the demos were collected on) against held-out seeds tells a policy that has
 not fitted its data from one that does not generalise. Baseline in the same run: the scripted
 expert on the same seeds.
@@ -128,16 +131,44 @@ def by_grasp_yaw_error(rows: list[dict], edges_deg: tuple[float, ...] = (15.0, 3
             "median_abs_yaw_err_deg_failure": _median_cm([e for e, ok in pairs if not ok])}
 
 
-def grasp_state(env, obs, source: str) -> dict:
-    """Where the gripper is, against the source, as its action first closes it."""
-    from sim_bridge.expert import grasp_yaw_error
+def finger_yaw_of(obs) -> float:
+    """The top-down gripper's yaw (rad) in an observation."""
+    from sim_bridge.expert import finger_yaw
     from sim_bridge.rotations import quat_to_mat
+
+    return finger_yaw(quat_to_mat(np.asarray(obs.ee_pose, dtype=float)[3:]))
+
+
+def grasp_state(env, obs, source: str, start: tuple[float, float]) -> dict:
+    """Where the gripper is, against the source, as its action first closes it. `start` is (the
+    finger yaw at reset, the yaw error there) in rad: `need_turn_deg` is the turn the expert makes
+    to its grasp yaw, `turned_deg` the policy's turn from the same start."""
+    from sim_bridge.expert import grasp_yaw_error
+    from sim_bridge.rotations import quat_to_mat, wrap_angle
 
     p = env.object_position(source)  # [3] world
     ee = np.asarray(obs.ee_pose, dtype=float)  # [7] xyz + quaternion wxyz
     return {"xy_err_cm": round(100 * float(np.linalg.norm(ee[:2] - p[:2])), 2),
             "height_cm": round(100 * float(ee[2] - p[2]), 2),
-            "yaw_err_deg": round(float(np.degrees(grasp_yaw_error(env, quat_to_mat(ee[3:])))), 1)}
+            "yaw_err_deg": round(float(np.degrees(grasp_yaw_error(env, quat_to_mat(ee[3:])))), 1),
+            "need_turn_deg": round(float(np.degrees(-start[1])), 1),
+            "turned_deg": round(float(np.degrees(wrap_angle(finger_yaw_of(obs) - start[0]))), 1)}
+
+
+def by_turn(rows: list[dict], min_need_deg: float = 20.0, still_deg: float = 10.0) -> dict:
+    """Grasp attempts whose expert turn is at least `min_need_deg`, by what the policy's wrist did
+    on the way: turned `toward` the expert's grasp yaw, stayed within `still_deg` of its start
+    (`still`), or turned `away` from it; episodes and successes of each."""
+    out = {k: {"episodes": 0, "successes": 0} for k in ("toward", "still", "away")}
+    for r in rows:
+        g = r.get("grasp")
+        if not g or abs(g["need_turn_deg"]) < min_need_deg:
+            continue
+        kind = ("still" if abs(g["turned_deg"]) < still_deg
+                else "toward" if g["turned_deg"] * g["need_turn_deg"] > 0 else "away")
+        out[kind]["episodes"] += 1
+        out[kind]["successes"] += int(bool(r["success"]))
+    return {"min_need_deg": min_need_deg, "still_deg": still_deg, **out}
 
 
 def _executor(policy):
@@ -150,7 +181,9 @@ def _executor(policy):
 
 def run_episode(env, policy, task: str, seed: int, source: str, tap: LiftTap | None = None,
                 near_m: float = 0.08, hold: LiftHold | None = None) -> dict:
+    from sim_bridge.expert import grasp_yaw_error
     from sim_bridge.objects import OBJECTS
+    from sim_bridge.rotations import quat_to_mat
 
     obs = env.reset(task, seed)
     policy.reset(task, env.instruction, seed)
@@ -158,6 +191,7 @@ def run_episode(env, policy, task: str, seed: int, source: str, tap: LiftTap | N
         hold.reset()
     executor = _executor(policy)
     start = env.object_position(source).copy()  # [3] world
+    yaw0 = (finger_yaw_of(obs), grasp_yaw_error(env, quat_to_mat(np.asarray(obs.ee_pose, dtype=float)[3:])))
     closest, lift, success, step, done, grasp = np.inf, 0.0, False, 0, False, None
     src_index, plans = list(OBJECTS).index(source), []
     while not done and step < env.cfg.max_steps:
@@ -171,7 +205,7 @@ def run_episode(env, policy, task: str, seed: int, source: str, tap: LiftTap | N
         lift = max(lift, float(p[2] - start[2]))
         action = executor.action(step)
         if grasp is None and action[-1] < 0.5:  # the gripper command: 1 open, 0 closed
-            grasp = grasp_state(env, obs, source)
+            grasp = grasp_state(env, obs, source, yaw0)
         obs, ok, done = env.step(action)
         step += 1
         success = success or bool(ok)
@@ -198,6 +232,7 @@ def summarize(rows: list[dict], reach_m: float, near_m: float = 0.08) -> dict:
             "median_min_ee_source_m": float(np.median(col["min_ee_source_m"])),
            "median_final_source_target_xy_m": float(np.median(col["final_source_target_xy_m"]))}
     out["by_grasp_yaw_error"] = by_grasp_yaw_error(rows)
+    out["by_turn"] = by_turn(rows)
     if all("plans" in r for r in rows):  # --track-lift: pooled over every plan of every episode
         out.update(lift_summary([tuple(x) for r in rows for x in r["plans"]], near_m))
         out["by_first_lift_error"] = by_first_lift_error(rows)

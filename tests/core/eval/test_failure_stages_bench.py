@@ -1,6 +1,7 @@
 """benchmarks/bench_failure_stages.py: with --track-lift the tap reads what the policy's object lift
 computed and the summary splits plans by the gripper's distance to the source; success is binned by
-the lift's first-plan error and by the grasp attempt's yaw error."""
+the lift's first-plan error and by the grasp attempt's yaw error; attempts are sorted by which way
+the wrist turned, and the scripted expert's recorded turn is the one it needed."""
 from __future__ import annotations
 
 import pytest
@@ -81,3 +82,39 @@ def test_success_is_binned_by_the_grasps_yaw_error_and_open_gripper_episodes_are
     assert s["attempts"] == 5 and s["median_abs_yaw_err_deg"] == 35.0
     assert s["median_abs_yaw_err_deg_success"] == 12.5 and s["median_abs_yaw_err_deg_failure"] == 50.0
     assert bench.by_grasp_yaw_error([{"success": True, "grasp": None}]) == {}
+
+
+def test_attempts_are_sorted_by_which_way_the_wrist_turned(bench):
+    def row(need, turned, ok):
+        return {"success": ok, "grasp": {"yaw_err_deg": turned - need, "need_turn_deg": need, "turned_deg": turned}}
+
+    rows = [row(60.0, 55.0, True), row(-40.0, -35.0, False), row(60.0, 4.0, False), row(-45.0, -9.9, False),
+            row(60.0, -33.0, False), row(-50.0, 30.0, False),
+            row(12.0, -40.0, False),  # needed under 20 degrees: left out
+            {"success": False, "grasp": None}]
+    assert bench.by_turn(rows) == {"min_need_deg": 20.0, "still_deg": 10.0,
+                                   "toward": {"episodes": 2, "successes": 1},
+                                   "still": {"episodes": 2, "successes": 0},
+                                   "away": {"episodes": 2, "successes": 0}}
+
+
+def test_the_experts_recorded_turn_is_the_turn_it_needed(bench):
+    """Run through the benchmark's own episode loop, the scripted expert turns its wrist by
+    need_turn_deg (within 3 degrees) before it closes, on seeds that need either direction."""
+    from mix3d_core.eval.adapters import ExpertChunkPolicy
+    from sim_bridge.config import SimConfig
+    from sim_bridge.env import SimEnv
+    from sim_bridge.tasks import TASKS
+
+    env = SimEnv(SimConfig(render=False))
+    try:
+        needs = []
+        for seed in (1_030_000, 1_030_002):  # eggplant scenes: -79 and +60 degrees from the home yaw
+            r = bench.run_episode(env, ExpertChunkPolicy(env), "eggplant_in_basket", seed,
+                                 TASKS["eggplant_in_basket"].source)
+            g = r["grasp"]
+            assert r["success"] and abs(g["turned_deg"] - g["need_turn_deg"]) < 3.0, g
+            needs.append(g["need_turn_deg"])
+        assert needs[0] < -45 and needs[1] > 45
+    finally:
+        env.close()
