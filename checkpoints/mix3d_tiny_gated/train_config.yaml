@@ -3,7 +3,7 @@ data:
 - runs/demos_v11
 - runs/demos_v12p
 - runs/demos_v13d
-out: runs/v14_gated
+out: runs/v15_gated
 policy:
   expert:
     action_dim: 7
@@ -129,7 +129,7 @@ policy:
 batch_size: 16
 max_steps: 10000
 schedule_steps: 0
-time_budget_min: 70.0
+time_budget_min: 60.0
 lr_mllm: 0.0003
 lr_expert: 0.0003
 weight_decay: 0.01
@@ -142,7 +142,7 @@ min_lr_ratio: 0.1
 grad_clip: 1.0
 precision: fp32
 seed: 0
-init_from: runs/v13_gated
+init_from: runs/v14_gated
 val_fraction: 0.05
 val_every: 1000
 val_batches: 8

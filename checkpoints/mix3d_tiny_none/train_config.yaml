@@ -3,7 +3,7 @@ data:
 - runs/demos_v11
 - runs/demos_v12p
 - runs/demos_v13d
-out: runs/v14_none
+out: runs/v15_none
 policy:
   expert:
     action_dim: 7
@@ -142,7 +142,7 @@ min_lr_ratio: 0.1
 grad_clip: 1.0
 precision: fp32
 seed: 0
-init_from: runs/v13_none
+init_from: runs/v14_none
 val_fraction: 0.05
 val_every: 1000
 val_batches: 8
