@@ -191,7 +191,8 @@ def run_episode(env, policy, task: str, seed: int, source: str, tap: LiftTap | N
         hold.reset()
     executor = _executor(policy)
     start = env.object_position(source).copy()  # [3] world
-    yaw0 = (finger_yaw_of(obs), grasp_yaw_error(env, quat_to_mat(np.asarray(obs.ee_pose, dtype=float)[3:])))
+    yaw0 = (finger_yaw_of(obs),  # the reset pose's finger yaw and its error to the expert's grasp yaw
+            grasp_yaw_error(env, quat_to_mat(np.asarray(obs.ee_pose, dtype=float)[3:])))
     closest, lift, success, step, done, grasp = np.inf, 0.0, False, 0, False, None
     src_index, plans = list(OBJECTS).index(source), []
     while not done and step < env.cfg.max_steps:

@@ -44,9 +44,10 @@ class EpisodeInfo:
     steps: int = 0
 
 
-# libyaml's parser where PyYAML was built with it: the same safe constructor, about 10x faster than
-# the pure-Python scanner, which took 96% of indexing a bag with a warm index cache (a recorded
-# episode's metadata.yaml lists every topic's QoS and runs to hundreds of lines).
+# libyaml's parser where PyYAML was built with it: the same safe constructor. The pure-Python
+# scanner took 96% of indexing a bag with a warm index cache (a recorded episode's metadata.yaml lists
+# every topic's QoS and runs to hundreds of lines); with libyaml that indexing is 5.5x faster
+# (benchmarks/bench_bag_index.py).
 _YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
 
