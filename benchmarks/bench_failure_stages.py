@@ -131,28 +131,30 @@ def by_grasp_yaw_error(rows: list[dict], edges_deg: tuple[float, ...] = (15.0, 3
             "median_abs_yaw_err_deg_failure": _median_cm([e for e, ok in pairs if not ok])}
 
 
-def finger_yaw_of(obs) -> float:
-    """The top-down gripper's yaw (rad) in an observation."""
-    from sim_bridge.expert import finger_yaw
+def site_yaw(env, obs) -> tuple[float, float]:
+    """(the top-down gripper's finger yaw, its signed error to the expert's grasp yaw) in rad, from
+    one observation's end-effector pose."""
+    from sim_bridge.expert import finger_yaw, grasp_yaw_error
     from sim_bridge.rotations import quat_to_mat
 
-    return finger_yaw(quat_to_mat(np.asarray(obs.ee_pose, dtype=float)[3:]))
+    rot = quat_to_mat(np.asarray(obs.ee_pose, dtype=float)[3:])  # [3, 3]
+    return finger_yaw(rot), grasp_yaw_error(env, rot)
 
 
 def grasp_state(env, obs, source: str, start: tuple[float, float]) -> dict:
-    """Where the gripper is, against the source, as its action first closes it. `start` is (the
-    finger yaw at reset, the yaw error there) in rad: `need_turn_deg` is the turn the expert makes
-    to its grasp yaw, `turned_deg` the policy's turn from the same start."""
-    from sim_bridge.expert import grasp_yaw_error
-    from sim_bridge.rotations import quat_to_mat, wrap_angle
+    """Where the gripper is, against the source, as its action first closes it. `start` is
+    `site_yaw` at reset: `need_turn_deg` is the turn the expert makes to its grasp yaw,
+    `turned_deg` the policy's turn from the same start."""
+    from sim_bridge.rotations import wrap_angle
 
     p = env.object_position(source)  # [3] world
     ee = np.asarray(obs.ee_pose, dtype=float)  # [7] xyz + quaternion wxyz
+    yaw, err = site_yaw(env, obs)
     return {"xy_err_cm": round(100 * float(np.linalg.norm(ee[:2] - p[:2])), 2),
             "height_cm": round(100 * float(ee[2] - p[2]), 2),
-            "yaw_err_deg": round(float(np.degrees(grasp_yaw_error(env, quat_to_mat(ee[3:])))), 1),
+            "yaw_err_deg": round(float(np.degrees(err)), 1),
             "need_turn_deg": round(float(np.degrees(-start[1])), 1),
-            "turned_deg": round(float(np.degrees(wrap_angle(finger_yaw_of(obs) - start[0]))), 1)}
+            "turned_deg": round(float(np.degrees(wrap_angle(yaw - start[0]))), 1)}
 
 
 def by_turn(rows: list[dict], min_need_deg: float = 20.0, still_deg: float = 10.0) -> dict:
@@ -181,9 +183,7 @@ def _executor(policy):
 
 def run_episode(env, policy, task: str, seed: int, source: str, tap: LiftTap | None = None,
                 near_m: float = 0.08, hold: LiftHold | None = None) -> dict:
-    from sim_bridge.expert import grasp_yaw_error
     from sim_bridge.objects import OBJECTS
-    from sim_bridge.rotations import quat_to_mat
 
     obs = env.reset(task, seed)
     policy.reset(task, env.instruction, seed)
@@ -191,8 +191,7 @@ def run_episode(env, policy, task: str, seed: int, source: str, tap: LiftTap | N
         hold.reset()
     executor = _executor(policy)
     start = env.object_position(source).copy()  # [3] world
-    yaw0 = (finger_yaw_of(obs),  # the reset pose's finger yaw and its error to the expert's grasp yaw
-            grasp_yaw_error(env, quat_to_mat(np.asarray(obs.ee_pose, dtype=float)[3:])))
+    yaw0 = site_yaw(env, obs)  # the reset pose's: where the turns are measured from
     closest, lift, success, step, done, grasp = np.inf, 0.0, False, 0, False, None
     src_index, plans = list(OBJECTS).index(source), []
     while not done and step < env.cfg.max_steps:
