@@ -1,6 +1,6 @@
 # Profile "sim_policy": the MuJoCo sim robot + camera_node + policy_node (all stages, one process).
-#   pip installs:  mix3d up sim_policy --checkpoint DIR
-#   ROS installs:  ros2 launch mix3d_ros sim_policy.launch.py checkpoint:=DIR
+#   pip installs:  mix3d up sim_policy [--checkpoint DIR]   (default: the shipped checkpoint)
+#   ROS installs:  ros2 launch mix3d_ros sim_policy.launch.py [checkpoint:=DIR]
 description: sim_node + camera_node + policy_node
 processes:
   - {package: sim_bridge, executable: sim_node}
@@ -16,10 +16,10 @@ parameters:
   camera_node:
     source: topics
     camera_names: [primary, wrist]
-    image_size: 112
+    image_size: auto          # the checkpoint's view size (its config.json)
     sync_tolerance: 0.01
   policy_node:
-    checkpoint: ""
+    checkpoint: ""          # empty = the shipped checkpoints/mix3d_tiny_gated
     input: observation        # camera_node prepares the views (without it: input auto/topics)
     max_age: 1.0
     noise_seed: -1

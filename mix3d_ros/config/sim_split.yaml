@@ -1,6 +1,6 @@
 # Profile "sim_split": the MuJoCo sim robot + camera_node + the split policy graph.
-#   pip installs:  mix3d up sim_split --checkpoint DIR
-#   ROS installs:  ros2 launch mix3d_ros sim_split.launch.py checkpoint:=DIR
+#   pip installs:  mix3d up sim_split [--checkpoint DIR]   (default: the shipped checkpoint)
+#   ROS installs:  ros2 launch mix3d_ros sim_split.launch.py [checkpoint:=DIR]
 # `processes` are started in order; `parameters` are each node's ROS parameters.
 description: sim_node + camera_node + geometry_node -> encoder_node -> action_node
 processes:
@@ -19,15 +19,15 @@ parameters:
   camera_node:
     source: topics
     camera_names: [primary, wrist]
-    image_size: 112
+    image_size: auto          # the checkpoint's view size (its config.json)
     sync_tolerance: 0.01
   geometry_node:
-    checkpoint: ""
+    checkpoint: ""          # empty = the shipped checkpoints/mix3d_tiny_gated
     max_age: 1.0
   encoder_node:
-    checkpoint: ""
+    checkpoint: ""          # empty = the shipped checkpoints/mix3d_tiny_gated
     max_age: 1.0
   action_node:
-    checkpoint: ""
+    checkpoint: ""          # empty = the shipped checkpoints/mix3d_tiny_gated
     max_age: 1.0
     noise_seed: -1

@@ -21,13 +21,7 @@ from pathlib import Path
 
 logger = logging.getLogger(__name__)
 
-DEFAULT_CKPT = Path("checkpoints") / "mix3d_tiny_gated"
-_REPO = Path(__file__).resolve().parents[3]
-
-
-def default_checkpoint() -> Path:
-    """checkpoints/mix3d_tiny_gated in the working directory, else in the source checkout."""
-    return DEFAULT_CKPT if DEFAULT_CKPT.is_dir() else _REPO / DEFAULT_CKPT
+from mix3d_ros.graph.profiles import DEFAULT_CKPT, default_checkpoint  # noqa: F401 - re-exported
 
 
 def demo_plan(tasks: list[str], episodes: int, seed_base: int) -> list[tuple[str, int]]:

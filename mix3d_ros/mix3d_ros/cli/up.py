@@ -7,11 +7,14 @@ import sys
 def register(sub) -> None:
     p = sub.add_parser("up", help="start a profile's ROS processes (sim, cameras, policy nodes); Ctrl-C stops all")
     p.add_argument("profile", nargs="?", help="profile name (config/<name>.yaml) or a YAML path")
-    p.add_argument("--checkpoint", help="policy checkpoint directory for every node with a 'checkpoint' parameter")
+    p.add_argument("--checkpoint", help="policy checkpoint directory for every node with a 'checkpoint' "
+                                        "parameter (default: the profile's, else the shipped "
+                                        "checkpoints/mix3d_tiny_gated)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="NODE.PARAM=VALUE",
                    help="override one node parameter (value parsed as YAML); repeatable")
     p.add_argument("--list", action="store_true", help="list the available profiles")
-    p.add_argument("--dry-run", action="store_true", help="print the commands instead of running them")
+    p.add_argument("--dry-run", action="store_true", help="print the commands (parameters inline) instead of "
+                                                          "running them; writes nothing")
     p.add_argument("--log-dir", help="write each process's output to <log-dir>/<name>.log")
     p.add_argument("--cores", type=int, default=None,
                    help="cores the CPU budget shares among the torch stages (default: the profile's "
@@ -40,7 +43,7 @@ def run(args) -> int:
     launcher = Launcher(profile, log_dir=args.log_dir, standby=False if args.no_standby else None)
     if args.dry_run:
         print(profile.budget_line())
-        for name, cmd in launcher.commands().items():
+        for name, cmd in launcher.commands(inline=True).items():
             print(f"{name}: {shlex.join(cmd)}")
         return 0
     return launcher.run()

@@ -6,6 +6,7 @@ of chosen topics (raw, parsed with the rosbags typestore) while being spun in a 
 """
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import signal
@@ -60,8 +61,9 @@ def entry_point(exe: str) -> str | None:
 
 
 def node_command(exe: str, node_name: str | None = None, params: dict[str, Any] | None = None,
-                 params_dir: str | None = None) -> list[str]:
-    """Command line running executable ``exe`` with ``params`` (via a --params-file)."""
+                 params_dir: str | None = None, inline: bool = False) -> list[str]:
+    """Command line running executable ``exe`` with ``params`` (via a --params-file, or with
+    ``inline`` as ``-p name:=value`` arguments: JSON values, which ROS parses as YAML)."""
     entry = entry_point(exe)
     module = None if entry is None else entry.partition(":")[0]
     if module is not None:
@@ -73,7 +75,10 @@ def node_command(exe: str, node_name: str | None = None, params: dict[str, Any] 
     ros_args = ["--ros-args"]
     if node_name:
         ros_args += ["-r", f"__node:={node_name}"]
-    if params:
+    if params and inline:
+        for key, value in params.items():
+            ros_args += ["-p", f"{key}:={json.dumps(value)}"]
+    elif params:
         fd, path = tempfile.mkstemp(prefix=f"{node_name or exe}_", suffix=".yaml", dir=params_dir)
         with os.fdopen(fd, "w") as f:
             yaml.safe_dump({"/**": {"ros__parameters": dict(params)}}, f)

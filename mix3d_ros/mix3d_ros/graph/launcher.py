@@ -13,140 +13,36 @@ machine's cores, logged at start) and respawn: a child that dies is started agai
 (a parameter error) is not respawned: it would fail the same way again. A torch stage is
 respawned in a warm standby when one is ready (`mix3d_ros.graph.standby`: a spare process that
 already imported torch and transformers), so its first chunk comes back in seconds.
+
+A stage that is alive but stuck (its executor blocked) is dead too: every `Stage` beats a file from
+its diagnostics timer (`mix3d_ros.heartbeat`), and a child whose beats stopped for `hang_timeout_s`
+is killed (SIGKILL) and respawned like any other death. A child that exits 2 (a parameter or
+checkpoint error: it would fail the same way on every start) stops the whole launch, which exits
+2 with that child's one line, instead of leaving half a graph running.
 """
 from __future__ import annotations
 
-import copy
 import ctypes
 import logging
 import os
 import shutil
 import signal
 import subprocess
+import sys
 import tempfile
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
-import yaml
-
-from mix3d_ros.graph.cpu_budget import describe, thread_budget, thread_env, usable_cores
 from mix3d_ros.graph.graph_tools import node_command
+# the profile side (what a launch is); re-exported: callers import them from here
+from mix3d_ros.graph.profiles import (ProcessSpec, Profile, RespawnPolicy, config_dirs,  # noqa: F401
+                                      list_profiles, load_profile, profile_path)
 from mix3d_ros.graph.standby import WARM_EXECUTABLES, WarmStandby
+from mix3d_ros.heartbeat import HEARTBEAT_ENV, seconds_since_beat
 
 logger = logging.getLogger(__name__)
 
-_SOURCE_CONFIG = Path(__file__).resolve().parents[2] / "config"
 _PR_SET_PDEATHSIG = 1
-
-
-@dataclass(frozen=True)
-class ProcessSpec:
-    package: str
-    executable: str
-    name: str
-    params: dict[str, Any] = field(default_factory=dict)
-    env: dict[str, str] = field(default_factory=dict)
-    respawn: bool = True
-
-
-@dataclass(frozen=True)
-class RespawnPolicy:
-    delay_s: float = 0.5
-    max_delay_s: float = 10.0
-    stable_s: float = 30.0  # a child that lived this long starts over at delay_s
-    standby_delay_s: float = 20.0  # the warm standby starts this long after the graph / a take-over
-
-
-@dataclass(frozen=True)
-class Profile:
-    name: str
-    description: str
-    processes: tuple[ProcessSpec, ...]
-    cores: int = 1
-    budget: dict[str, int] = field(default_factory=dict)
-    respawn: RespawnPolicy = field(default_factory=RespawnPolicy)
-    standby: bool = True  # keep a warm standby for the torch stages (profile key `standby`)
-
-    def budget_line(self) -> str:
-        return describe(self.budget, self.cores)
-
-
-def config_dirs() -> list[Path]:
-    dirs = [Path(p) / "share" / "mix3d_ros" / "config"
-            for p in filter(None, os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep))]
-    return [d for d in [_SOURCE_CONFIG, *dirs] if d.is_dir()]
-
-
-def list_profiles() -> list[str]:
-    return sorted({p.stem for d in config_dirs() for p in d.glob("*.yaml")})
-
-
-def profile_path(name: str) -> Path:
-    if name.endswith((".yaml", ".yml")) and Path(name).is_file():
-        return Path(name)
-    for d in config_dirs():
-        if (d / f"{name}.yaml").is_file():
-            return d / f"{name}.yaml"
-    raise FileNotFoundError(f"no profile '{name}'; available: {list_profiles()} (in {[str(d) for d in config_dirs()]})")
-
-
-def load_profile(name: str, checkpoint: str | None = None, overrides: list[str] | None = None,
-                 cores: int | None = None) -> Profile:
-    """Read a profile; ``checkpoint`` fills every node's `checkpoint` parameter;
-    ``overrides`` are ``node.param=value`` strings (value parsed as YAML); ``cores`` replaces
-    the profile's / this machine's core count in the CPU budget."""
-    path = profile_path(name)
-    data = yaml.safe_load(path.read_text()) or {}
-    if not isinstance(data, dict) or not isinstance(data.get("processes"), list):
-        raise ValueError(f"profile {path} needs a 'processes' list")
-    params = copy.deepcopy(data.get("parameters") or {})
-    for item in overrides or []:
-        key, sep, value = item.partition("=")
-        node, dot, pname = key.partition(".")
-        if not sep or not dot or not node or not pname:
-            raise ValueError(f"override {item!r} must look like node.param=value")
-        params.setdefault(node, {})[pname] = yaml.safe_load(value)
-    entries = []
-    for i, entry in enumerate(data["processes"]):
-        if not isinstance(entry, dict) or "executable" not in entry or "package" not in entry:
-            raise ValueError(f"profile {path}: process {i} needs 'package' and 'executable'")
-        name_ = entry.get("name", entry["executable"])
-        p = dict(params.get(name_, {}))
-        if checkpoint is not None and "checkpoint" in p:
-            p["checkpoint"] = str(checkpoint)
-        entries.append((entry, name_, p))
-    unknown = set(params) - {n for _, n, _ in entries}
-    if unknown:
-        raise ValueError(f"profile {path}: parameters for unknown processes {sorted(unknown)}")
-    n_cores = _cores(cores if cores is not None else data.get("cores", "auto"), path)
-    budget = thread_budget([(n, e["executable"], p) for e, n, p in entries], n_cores)
-    procs = []
-    for entry, name_, p in entries:
-        if name_ in budget:
-            p["threads"] = budget[name_]
-        procs.append(ProcessSpec(entry["package"], entry["executable"], name_, p,
-                                 env=thread_env(budget.get(name_, 1)), respawn=bool(entry.get("respawn", True))))
-    rs = data.get("respawn") or {}
-    if not isinstance(rs, dict):
-        raise ValueError(f"profile {path}: 'respawn' must be a mapping of delay_s / max_delay_s / stable_s")
-    try:
-        respawn = RespawnPolicy(**{k: float(v) for k, v in rs.items()})
-    except TypeError as exc:
-        raise ValueError(f"profile {path}: respawn: {exc}") from exc
-    standby = data.get("standby", True)
-    if not isinstance(standby, bool):
-        raise ValueError(f"profile {path}: 'standby' must be true or false, got {standby!r}")
-    return Profile(path.stem, str(data.get("description", "")), tuple(procs), n_cores, budget, respawn, standby)
-
-
-def _cores(value, path) -> int:
-    if value in (None, "auto", 0):
-        return usable_cores()
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"profile {path}: 'cores' must be 'auto' or an integer >= 1, got {value!r}")
-    return value
 
 
 def _child_setup() -> None:
@@ -162,8 +58,10 @@ class Launcher:
                  log_dir: str | None = None, standby: bool | None = None):
         self.profile = profile
         self.grace_s, self.kill_s = grace_s, kill_s
-        self.params_dir = tempfile.mkdtemp(prefix=f"mix3d_up_{profile.name}_")
+        self._params_dir: str | None = None  # made on first use: a dry run leaves nothing behind
         self.log_dir = log_dir
+        self.config_error: tuple[str, str] | None = None  # (child, its error line) of an exit 2
+        self.hung: dict[str, int] = {}  # children killed for a stopped heartbeat, how often
         self.procs: dict[str, subprocess.Popen] = {}
         self.started_at: dict[str, float] = {}
         self.respawns: dict[str, int] = {}
@@ -175,9 +73,20 @@ class Launcher:
                                    str(Path(log_dir) / "standby.log") if log_dir else None, _child_setup) \
             if warm and (profile.standby if standby is None else standby) else None
 
-    def commands(self) -> dict[str, list[str]]:
-        return {p.name: node_command(p.executable, p.name, p.params, self.params_dir)
+    @property
+    def params_dir(self) -> str:
+        if self._params_dir is None:
+            self._params_dir = tempfile.mkdtemp(prefix=f"mix3d_up_{self.profile.name}_")
+        return self._params_dir
+
+    def commands(self, inline: bool = False) -> dict[str, list[str]]:
+        """Each child's command line; ``inline``: parameters as ``-p name:=value`` instead of a
+        parameters file (what --dry-run prints: a file would be gone once it returns)."""
+        return {p.name: node_command(p.executable, p.name, p.params, None if inline else self.params_dir, inline)
                 for p in self.profile.processes}
+
+    def _beat_file(self, name: str) -> str:
+        return str(Path(self.params_dir) / f"{name}.beat")
 
     def start(self) -> None:
         logger.info("%s", self.profile.budget_line())
@@ -196,7 +105,9 @@ class Launcher:
 
     def _start_one(self, name: str, respawn: bool = False) -> None:
         spec = next(p for p in self.profile.processes if p.name == name)
-        env = self._env(spec.env)
+        beat = self._beat_file(name)
+        Path(beat).unlink(missing_ok=True)  # a respawn is judged by its own beats, not its predecessor's
+        env = self._env({**spec.env, HEARTBEAT_ENV: beat})
         log = str(Path(self.log_dir) / f"{name}.log") if self.log_dir else None
         cmd = self._cmds[name]
         if respawn and self.standby is not None:
@@ -219,14 +130,20 @@ class Launcher:
         pol = self.profile.respawn
         if self.standby is not None:
             self.standby.tick(now)
+        self._kill_hung()
         for name, p in self.procs.items():
             if p.poll() is None or name in self._due or self._delay.get(name) == float("inf"):
                 continue
             spec = next(s for s in self.profile.processes if s.name == name)
-            if not spec.respawn or p.returncode == 2:
-                why = "exit code 2 is a configuration error" if p.returncode == 2 else "respawn is off"
-                logger.error("%s exited with code %d; not respawned (%s); the others keep running",
-                             name, p.returncode, why)
+            if p.returncode == 2:
+                self._delay[name] = float("inf")
+                self.config_error = (name, self._error_line(name))
+                logger.error("%s exited with code 2, a configuration error (%s); stopping the launch",
+                             name, self.config_error[1])
+                continue
+            if not spec.respawn:
+                logger.error("%s exited with code %d; not respawned (respawn is off); the others keep running",
+                             name, p.returncode)
                 self._delay[name] = float("inf")
                 continue
             lived = now - self.started_at.get(name, now)
@@ -241,6 +158,38 @@ class Launcher:
                 del self._due[name]
                 self.respawns[name] = self.respawns.get(name, 0) + 1
                 self._start_one(name, respawn=True)
+
+    def _kill_hung(self) -> None:
+        """SIGKILL every child whose heartbeat stopped for hang_timeout_s (the next look respawns it)."""
+        limit = self.profile.respawn.hang_timeout_s
+        if limit <= 0:
+            return
+        for name, p in self.procs.items():
+            if p.poll() is not None:
+                continue
+            silent = seconds_since_beat(self._beat_file(name))
+            if silent is None or silent <= limit:
+                continue
+            logger.error("%s (pid %d) is alive but sent no heartbeat for %.1f s (hang_timeout_s %.1f): "
+                         "its executor is stuck; killing it to respawn", name, p.pid, silent, limit)
+            self.hung[name] = self.hung.get(name, 0) + 1
+            Path(self._beat_file(name)).unlink(missing_ok=True)
+            try:
+                os.killpg(p.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            p.wait()
+
+    def _error_line(self, name: str) -> str:
+        """The child's last 'error:' line in its log (without --log-dir it went to the terminal)."""
+        if not self.log_dir:
+            return "its error line is above"
+        try:
+            lines = (Path(self.log_dir) / f"{name}.log").read_text(errors="replace").splitlines()
+        except OSError:
+            return "no log"
+        found = [ln.strip() for ln in lines if "error:" in ln]
+        return found[-1] if found else (lines[-1].strip() if lines else "empty log")
 
     def alive(self) -> list[str]:
         return [n for n, p in self.procs.items() if p.poll() is None]
@@ -268,24 +217,36 @@ class Launcher:
             logger.warning("killing %s (did not stop within %.1f s)", self.alive(), self.kill_s)
             self._signal_all(signal.SIGKILL)
         codes = {n: p.wait() for n, p in self.procs.items()}
-        shutil.rmtree(self.params_dir, ignore_errors=True)
+        self.close()
         logger.info("all %d processes stopped in %.2f s", len(codes), time.monotonic() - t0)
         return codes
 
+    def close(self) -> None:
+        """Remove the parameter files (stop() does it; a dry run that wrote none has nothing to remove)."""
+        if self._params_dir is not None:
+            shutil.rmtree(self._params_dir, ignore_errors=True)
+            self._params_dir = None
+
     def run(self) -> int:
-        """Start, then wait until Ctrl-C / SIGTERM or every child has exited."""
+        """Start, then wait until Ctrl-C / SIGTERM, every child has exited, or one exited with a
+        configuration error (exit 2, returned as 2)."""
         stop = []
         old = {s: signal.signal(s, lambda *_: stop.append(1)) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
             self.start()
             while not stop:
                 self.supervise()  # first: the last child dying must schedule its respawn
-                if not (self.alive() or self._due):
+                if self.config_error is not None or not (self.alive() or self._due):
                     break
                 time.sleep(0.1)
         finally:
             codes = self.stop()
             for s, h in old.items():
                 signal.signal(s, h)
+        if self.config_error is not None:
+            name, line = self.config_error
+            print(f"mix3d up: {name} exited with a configuration error: {line}; every process of the "
+                  f"launch was stopped", file=sys.stderr, flush=True)
+            return 2
         failed = {n: c for n, c in codes.items() if c not in (0, -signal.SIGINT, 130)}
         return 0 if stop or not failed else 1

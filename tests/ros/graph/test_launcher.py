@@ -6,6 +6,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from importlib.metadata import entry_points
 from pathlib import Path
@@ -27,14 +28,23 @@ def _alive(pid: int) -> bool:
     return stat.rsplit(")", 1)[1].split()[0] != "Z"
 
 
-def test_profiles_and_overrides():
+@pytest.fixture
+def ckpt(tmp_path):
+    """A checkpoint directory as far as a profile reads one: config.json's image_size."""
+    (tmp_path / "ckpt").mkdir()
+    (tmp_path / "ckpt" / "config.json").write_text('{"image_size": 112}')
+    return str(tmp_path / "ckpt")
+
+
+def test_profiles_and_overrides(ckpt):
     assert {"sim_split", "sim_policy"} <= set(list_profiles())
     assert any(ep.name == "up" for ep in entry_points(group="mix3d.verbs"))
-    prof = load_profile("sim_split", checkpoint="/ckpt", overrides=["sim_node.task=stack_blocks", "action_node.noise_seed=3"])
+    prof = load_profile("sim_split", checkpoint=ckpt, overrides=["sim_node.task=stack_blocks", "action_node.noise_seed=3"])
     assert [p.executable for p in prof.processes] == ["sim_node", "camera_node", "geometry_node", "encoder_node",
                                                       "action_node"]
     by = {p.name: p.params for p in prof.processes}
-    assert by["geometry_node"]["checkpoint"] == by["action_node"]["checkpoint"] == "/ckpt"
+    assert by["geometry_node"]["checkpoint"] == by["action_node"]["checkpoint"] == ckpt
+    assert by["camera_node"]["image_size"] == 112  # 'auto': the checkpoint's view size
     assert by["sim_node"]["task"] == "stack_blocks" and by["action_node"]["noise_seed"] == 3
     assert "checkpoint" not in by["camera_node"]
     with pytest.raises(ValueError, match="node.param=value"):
@@ -128,7 +138,7 @@ def test_up_sim_policy_drives_the_sim(tmp_path):
             os.killpg(up.pid, signal.SIGKILL)
 
 
-def test_launch_files_start_the_profile_processes(monkeypatch):
+def test_launch_files_start_the_profile_processes(monkeypatch, ckpt):
     """Without the ROS launch packages installed here, stub them and check what the files build."""
     import importlib.util
     import types
@@ -139,7 +149,7 @@ def test_launch_files_start_the_profile_processes(monkeypatch):
 
     class Config(Rec):
         def perform(self, context):
-            return "/ckpt"
+            return ckpt
 
     stubs = {"launch": types.ModuleType("launch"), "launch.actions": types.ModuleType("launch.actions"),
              "launch.substitutions": types.ModuleType("launch.substitutions"),
@@ -158,16 +168,16 @@ def test_launch_files_start_the_profile_processes(monkeypatch):
         ld = mod.generate_launch_description()
         opaque = ld.args[0][1]
         nodes = opaque.kw["function"](None)
-        expected = load_profile(prof, checkpoint="/ckpt").processes
+        expected = load_profile(prof, checkpoint=ckpt).processes
         assert [(n.kw["package"], n.kw["executable"]) for n in nodes] == [(p.package, p.executable) for p in expected]
         assert [n.kw["parameters"] for n in nodes] == [[p.params] for p in expected]
 
 
-def test_cpu_budget_shares_the_cores_among_torch_stages():
-    """Issue 22 (defect 1): on 2 cores each split stage gets 1 thread, not torch's default 2."""
+def test_cpu_budget_shares_the_cores_among_torch_stages(ckpt):
+    """On 2 cores each split stage gets 1 thread, not torch's default 2."""
     from mix3d_ros.graph.cpu_budget import thread_budget
 
-    two = load_profile("sim_split", checkpoint="/ckpt", cores=2)
+    two = load_profile("sim_split", checkpoint=ckpt, cores=2)
     assert two.budget == {"geometry_node": 1, "encoder_node": 1, "action_node": 1}
     by = {p.name: p for p in two.processes}
     assert by["action_node"].params["threads"] == 1 and by["action_node"].env["OMP_NUM_THREADS"] == "1"
@@ -181,21 +191,17 @@ def test_cpu_budget_shares_the_cores_among_torch_stages():
 
 
 def test_a_dead_child_is_respawned_with_back_off(tmp_path):
-    """Issue 22 (defect 6): `mix3d up` restarts a node that died; exit code 2 is not retried."""
+    """`mix3d up` restarts a node that died (killed), after the profile's first delay."""
     path = tmp_path / "respawn.yaml"
     path.write_text(yaml.safe_dump({
-        "description": "one camera node, one with a bad parameter",
+        "description": "one camera node",
         "respawn": {"delay_s": 0.2, "max_delay_s": 1.0},
-        "processes": [{"package": "mix3d_ros", "executable": "camera_node", "name": "cam_a"},
-                      {"package": "mix3d_ros", "executable": "camera_node", "name": "cam_bad"}],
-        "parameters": {"cam_a": {"observation_topic": "/up_test/r"},
-                       "cam_bad": {"camera_names": ["a", "a"]}}}))
+        "processes": [{"package": "mix3d_ros", "executable": "camera_node", "name": "cam_a"}],
+        "parameters": {"cam_a": {"observation_topic": "/up_test/r"}}}))
     up = _up([str(path)])
     try:
-        first = _wait_children(up.pid, 1)
-        time.sleep(6.0)  # cam_bad exits 2 (duplicate camera names); cam_a is up
-        kids = child_pids(up.pid)
-        assert len(kids) == 1
+        kids = _wait_children(up.pid, 1)
+        time.sleep(3.0)
         os.kill(kids[0], signal.SIGKILL)
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline and not [k for k in child_pids(up.pid) if k != kids[0] and _alive(k)]:
@@ -205,17 +211,95 @@ def test_a_dead_child_is_respawned_with_back_off(tmp_path):
         time.sleep(1.0)
         os.killpg(up.pid, signal.SIGINT)
         out, _ = up.communicate(timeout=15)
-        assert "cam_bad exited with code 2; not respawned" in out, out
         assert "cam_a exited with code -9" in out and "respawning in 0.2 s" in out, out
-        assert first
     finally:
         if up.poll() is None:
             os.killpg(up.pid, signal.SIGKILL)
 
 
+def test_a_configuration_error_stops_the_whole_launch_with_exit_2(tmp_path):
+    """A child that exits 2 (duplicate camera names: fails the same on every start) is not
+    respawned and does not leave the rest running: the launcher stops every process and exits 2,
+    repeating the child's one error line."""
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump({
+        "description": "one good camera node, one with a bad parameter",
+        "processes": [{"package": "mix3d_ros", "executable": "camera_node", "name": "cam_a"},
+                      {"package": "mix3d_ros", "executable": "camera_node", "name": "cam_bad"}],
+        "parameters": {"cam_a": {"observation_topic": "/up_test/c"},
+                       "cam_bad": {"camera_names": ["a", "a"]}}}))
+    up = _up([str(path), "--log-dir", str(tmp_path)])
+    try:
+        kids = _wait_children(up.pid, 2)
+        out, _ = up.communicate(timeout=60)
+        assert up.returncode == 2, out
+        assert "cam_bad exited with a configuration error" in out and "camera_names" in out, out
+        assert not any(_alive(k) for k in kids), "the good node outlived the stopped launch"
+    finally:
+        if up.poll() is None:
+            os.killpg(up.pid, signal.SIGKILL)
+
+
+def test_a_stage_whose_heartbeat_stops_is_killed_and_respawned(tmp_path):
+    """Alive is not enough: a node whose executor stops (here SIGSTOP: the pid stays, nothing runs)
+    stops beating its heartbeat file; after hang_timeout_s the launcher kills and respawns it."""
+    path = tmp_path / "hang.yaml"
+    path.write_text(yaml.safe_dump({
+        "description": "one camera node that will hang",
+        "respawn": {"delay_s": 0.2, "hang_timeout_s": 2.0},
+        "processes": [{"package": "mix3d_ros", "executable": "camera_node", "name": "cam_h"}],
+        "parameters": {"cam_h": {"observation_topic": "/up_test/h", "diagnostics_period": 0.2}}}))
+    up = _up([str(path)])
+    try:
+        first = _wait_children(up.pid, 1)[0]
+        time.sleep(4.0)  # up and beating; a healthy node is never judged hung
+        assert _alive(first) and child_pids(up.pid) == [first]
+        os.kill(first, signal.SIGSTOP)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not [k for k in child_pids(up.pid) if k != first and _alive(k)]:
+            time.sleep(0.1)
+        assert [k for k in child_pids(up.pid) if k != first and _alive(k)], "the hung node was not replaced"
+        assert not _alive(first)
+        os.killpg(up.pid, signal.SIGINT)
+        out, _ = up.communicate(timeout=15)
+        assert "cam_h (pid %d) is alive but sent no heartbeat" % first in out, out
+    finally:
+        if up.poll() is None:
+            os.killpg(up.pid, signal.SIGKILL)
+
+
+def test_dry_run_prints_inline_parameters_and_leaves_no_files(tmp_path):
+    before = {p.name for p in Path(tempfile.gettempdir()).iterdir() if p.name.startswith(("mix3d_up_", "sim_node_"))}
+    out = subprocess.run([sys.executable, "-m", "mix3d_ros.cli.up", "sim_split", "--dry-run"], capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    after = {p.name for p in Path(tempfile.gettempdir()).iterdir() if p.name.startswith(("mix3d_up_", "sim_node_"))}
+    assert after == before, f"left behind: {after - before}"
+    assert "-p seed:=0" in out.stdout and "--params-file" not in out.stdout, out.stdout
+
+
+def test_profiles_default_to_the_shipped_checkpoint_and_its_view_size():
+    """`mix3d up sim_split` as typed: every torch stage gets the shipped checkpoint and camera_node
+    resizes to the size that checkpoint was trained at (224 px), not a fixed 112."""
+    import json
+
+    from mix3d_ros.graph.profiles import default_checkpoint
+
+    shipped = default_checkpoint().resolve()
+    size = json.loads((shipped / "config.json").read_text())["image_size"]
+    for name in ("sim_split", "sim_policy"):
+        by = {p.name: p.params for p in load_profile(name).processes}
+        ckpts = {v["checkpoint"] for v in by.values() if "checkpoint" in v}
+        assert ckpts == {str(shipped)}, (name, ckpts)
+        assert by["camera_node"]["image_size"] == size == 224
+    # an explicit checkpoint still wins, and the view size follows it
+    other = load_profile("sim_policy", checkpoint=str(shipped))
+    assert {p.name: p.params for p in other.processes}["policy_node"]["checkpoint"] == str(shipped)
+
+
 @pytest.mark.slow
 def test_a_killed_torch_stage_is_respawned_in_the_warm_standby(tmp_path):
-    """Issue 22 (respawn within 10 s): a spare that imported torch and transformers in advance
+    """Respawn within 10 s: a spare that imported torch and transformers in advance
     becomes the killed geometry_node (same pid as the spare, the node's own command line and log,
     model loaded without importing torch again); a new spare follows; Ctrl-C leaves nothing."""
     import re
