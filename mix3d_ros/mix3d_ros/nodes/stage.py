@@ -18,6 +18,7 @@ from collections.abc import Callable
 from typing import Any
 
 from mix3d_core.contract import DIAGNOSTICS_TOPIC, OBSERVATION_TOPIC
+from mix3d_ros.heartbeat import Heartbeat
 from mix3d_ros.nodes.diagnostics import StageMonitor
 from mix3d_ros.input_guard import LogThrottle, Rejected
 from mix3d_ros.nodes.params import Param, ParamError, declare_params
@@ -68,6 +69,7 @@ class Stage(abc.ABC):
         self.throttle = LogThrottle(self.p["log_throttle"])
         self.monitor = StageMonitor(self.NAME, self.monitored_inputs())
         self.diag_pub = tr.RawPublisher(self.node, tr.DIAGNOSTIC_ARRAY, DIAGNOSTICS_TOPIC, tr.qos_reliable(10))
+        self.heartbeat = Heartbeat()  # the launcher's liveness file (mix3d_ros.heartbeat), if it gave one
         self.setup()
         self.node.create_timer(self.p["diagnostics_period"], self.safe(self.publish_diagnostics))
 
@@ -99,6 +101,7 @@ class Stage(abc.ABC):
         return self.node.get_clock().now().nanoseconds
 
     def publish_diagnostics(self) -> None:
+        self.heartbeat.beat()
         self.check_graph()
         self.diag_pub.publish(self.monitor.to_msg(self.now_ns()))
         for topic, age in self.monitor.missing_inputs().items():
