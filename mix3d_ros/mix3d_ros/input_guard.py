@@ -14,73 +14,19 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-# The WidowX-250s-like arm of the sim (sim_bridge/assets/wx250s_like.xml; a test keeps them in
-# sync). They are the default joint contract of the policy nodes: a real arm sets its own.
-WX250S_JOINTS = ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate",
-                 "left_finger", "right_finger")
-WX250S_LOWER = (-3.14158, -1.88496, -2.14675, -3.14158, -1.74533, -3.14158, 0.015, -0.037)
-WX250S_UPPER = (3.14158, 1.98968, 1.6057, 3.14158, 2.14675, 3.14158, 0.037, -0.015)
+from mix3d_core.contract.embodiment import WIDOWX
+from mix3d_core.processor.state import (JOINT_NAMES, NONFINITE_INPUT, OUT_OF_LIMITS, JointMapper,  # noqa: F401
+                                        Rejected)
 
-# diagnostics counters of rejected inputs / outputs (see StageMonitor)
-JOINT_NAMES, NONFINITE_INPUT, OUT_OF_LIMITS = "joint_names", "nonfinite_input", "out_of_limits"
-NONFINITE_OUTPUT, BAD_IMAGE, OVERSIZE = "nonfinite_output", "bad_image", "oversize"
+# The WidowX-250s-like arm of the sim (its embodiment, mix3d_core.contract.WIDOWX): the default
+# joint contract of the policy nodes; a real arm sets its own.
+WX250S_JOINTS = WIDOWX.joint_names
+WX250S_LOWER = tuple(j.lower for j in WIDOWX.joints)
+WX250S_UPPER = tuple(j.upper for j in WIDOWX.joints)
 
-
-class Rejected(ValueError):
-    """An input or output that must be dropped; ``cause`` names its diagnostics counter."""
-
-    def __init__(self, cause: str, message: str):
-        super().__init__(message)
-        self.cause = cause
-
-
-class JointMapper:
-    """A JointState (names, positions) -> positions in the policy's joint order, or `Rejected`.
-
-    Names are matched, not positions: a driver that lists joints in another order is reordered,
-    extra joints (a second arm, a pan-tilt head) are ignored, a missing one rejects the state.
-    Positions must be finite and inside [lower - margin, upper + margin]: encoders slightly past
-    a soft limit are normal, a position far outside is a broken driver or a unit mix-up.
-    """
-
-    def __init__(self, names: Sequence[str], lower: Sequence[float], upper: Sequence[float],
-                 margin: float = 0.1):
-        self.names = tuple(names)
-        lo, hi = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
-        if not self.names or len(set(self.names)) != len(self.names):
-            raise ValueError(f"joint names must be non-empty and unique, got {list(self.names)}")
-        if lo.shape != (len(self.names),) or hi.shape != lo.shape:
-            raise ValueError(f"{len(self.names)} joint names need as many lower and upper limits, got "
-                             f"{lo.size} and {hi.size}")
-        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo <= hi)) or margin < 0:
-            raise ValueError(f"joint limits must be finite with lower <= upper and margin >= 0, got "
-                             f"{lo.tolist()}, {hi.tolist()}, margin {margin}")
-        self.lower, self.upper = lo - margin, hi + margin
-
-    def __call__(self, names: Sequence[str], positions) -> np.ndarray:
-        q_in = np.asarray(positions, dtype=np.float64).reshape(-1)
-        names = list(names)
-        if len(names) != q_in.size:
-            raise Rejected(JOINT_NAMES, f"joint state has {len(names)} names for {q_in.size} positions")
-        index = {n: i for i, n in enumerate(names)}
-        if len(index) != len(names):
-            raise Rejected(JOINT_NAMES, f"joint state names are not unique: {names}")
-        missing = [n for n in self.names if n not in index]
-        if missing:
-            raise Rejected(JOINT_NAMES, f"joint state lacks {missing} (has {names}; the policy needs "
-                                        f"{list(self.names)})")
-        q = q_in[[index[n] for n in self.names]]  # [d_s] in policy order
-        bad = np.nonzero(~np.isfinite(q))[0]
-        if bad.size:
-            raise Rejected(NONFINITE_INPUT, "joint state is not finite: " +
-                           ", ".join(f"{self.names[i]}={q[i]}" for i in bad))
-        out = np.nonzero((q < self.lower) | (q > self.upper))[0]
-        if out.size:
-            i = out[0]
-            raise Rejected(OUT_OF_LIMITS, f"joint '{self.names[i]}' = {q[i]:.4g} is outside its limits "
-                                          f"plus margin [{self.lower[i]:.4g}, {self.upper[i]:.4g}]"
-                                          + (f" (and {out.size - 1} more)" if out.size > 1 else ""))
-        return q
+# diagnostics counters of rejected inputs / outputs (see StageMonitor); a joint state is checked
+# and put in the policy's order by mix3d_core's JointMapper (the one assembler of state vectors)
+NONFINITE_OUTPUT, BAD_IMAGE, OVERSIZE, UNDERSIZE = "nonfinite_output", "bad_image", "oversize", "undersize"
 
 
 def check_finite(array, what: str = "action chunk") -> None:
@@ -108,6 +54,36 @@ def cap_instruction(text: str, max_chars: int, max_tokens: int = 0,
     if not note:
         return text, None
     return text, f"instruction too long: {' and '.join(note)}; using its first part {text[:60]!r}..."
+
+
+# bidirectional formatting characters (U+202E turns the rest of a line around); with the other
+# Unicode format (Cf) and control (Cc) characters they carry nothing an instruction means
+_KEEP_FORMAT = {"\u200c", "\u200d"}  # zero-width (non-)joiners: parts of emoji and some scripts
+_SPACES = {"\t", "\n", "\r"}
+
+
+def strip_control(text: str) -> tuple[str, int]:
+    """(text without control and format characters, how many were removed); tabs and line breaks
+    become spaces (not counted): an operator's multi-line instruction is still one sentence."""
+    import unicodedata
+
+    out, removed = [], 0
+    for ch in text:
+        if ch in _SPACES:
+            out.append(" ")
+        elif unicodedata.category(ch) in ("Cc", "Cf") and ch not in _KEEP_FORMAT:
+            removed += 1
+        else:
+            out.append(ch)
+    return "".join(out), removed
+
+
+def check_min_size(width: int, height: int, min_side: int) -> None:
+    """Views smaller than ``min_side`` on a side are dropped: enlarged to the policy's size, a
+    thumbnail hands it a blur nobody saw (0 disables)."""
+    if min_side and min(width, height) < min_side:
+        raise Rejected(UNDERSIZE, f"image {width}x{height} is below the minimum of {min_side} px a side "
+                                  "(parameter min_image_size)")
 
 
 def check_image(width: int, height: int, step: int, channels: int, nbytes: int,

@@ -8,6 +8,9 @@ from __future__ import annotations
 
 from types import ModuleType
 
+from mix3d_core.contract.embodiment import GRIPPER as _GRIPPER
+from mix3d_core.contract.embodiment import WIDOWX, WIDOWX_JOINT
+
 # --------------------------------------------------------------------------------- message types
 IMAGE = "sensor_msgs/msg/Image"
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
@@ -67,21 +70,19 @@ SIM_STATUS_SERVICE = f"/{SIM_NODE}/status"
 SIM_STATS_TOPIC = f"/{SIM_NODE}/stats"  # latched ChunkExecutor counters (JSON)
 
 # ------------------------------------------------------------------------- cameras, joints, actions
-DEFAULT_CAMERAS: tuple[str, ...] = ("primary", "wrist")  # policy camera order; the first is VGGT's reference
-# joints of the default arm (the WidowX-250s-like robot of sim_bridge/assets/wx250s_like.xml)
-JOINT_NAMES: tuple[str, ...] = (
-    "waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate",
-    "left_finger", "right_finger",
-)
-ARM_JOINT_NAMES: tuple[str, ...] = JOINT_NAMES[:6]
-FINGER_JOINT_NAMES: tuple[str, ...] = JOINT_NAMES[6:]
-GRIPPER = "gripper"
+# The default robot's names, all derived from its embodiment (contract.embodiment.WIDOWX, the sim's
+# WidowX-250s-like arm of sim_bridge/assets/wx250s_like.xml): another robot brings its own spec.
+DEFAULT_CAMERAS: tuple[str, ...] = WIDOWX.camera_names  # policy camera order; the first is VGGT's reference
+JOINT_NAMES: tuple[str, ...] = WIDOWX.joint_names
+ARM_JOINT_NAMES: tuple[str, ...] = WIDOWX.arm_joint_names
+FINGER_JOINT_NAMES: tuple[str, ...] = WIDOWX.gripper_joints
+GRIPPER = _GRIPPER
 # JointTrajectory joint_names of the default 7-D end-effector action (BridgeV2 deltas + gripper)
-EE_ACTION_NAMES: tuple[str, ...] = ("ee_x", "ee_y", "ee_z", "ee_roll", "ee_pitch", "ee_yaw", GRIPPER)
+EE_ACTION_NAMES: tuple[str, ...] = WIDOWX.action_names
 ACTION_NAMES = EE_ACTION_NAMES
 # joint-position control: the arm joints + gripper
-JOINT_ACTION_NAMES: tuple[str, ...] = (*ARM_JOINT_NAMES, GRIPPER)
-CONTROL_DT = 0.2  # seconds per control step (5 Hz); chunk point i is at time_from_start i * dt
+JOINT_ACTION_NAMES: tuple[str, ...] = WIDOWX_JOINT.action_names
+CONTROL_DT = WIDOWX.control_dt  # seconds per control step (5 Hz); chunk point i is at time_from_start i * dt
 
 
 def image_topic(camera: str) -> str:
@@ -118,7 +119,7 @@ def camera_of(topic: str) -> str:
 
 
 def action_names(control_mode: str) -> tuple[str, ...]:
-    """JointTrajectory joint_names of a control mode (``ee_delta`` or ``joint_pos``)."""
+    """JointTrajectory joint_names of the default robot's control mode (``ee_delta`` or ``joint_pos``)."""
     names = {"ee_delta": EE_ACTION_NAMES, "joint_pos": JOINT_ACTION_NAMES}.get(control_mode)
     if names is None:
         raise ValueError(f"unknown control mode {control_mode!r}; known: ee_delta, joint_pos")
