@@ -14,6 +14,10 @@ bias-free projection matrices as in the paper.
 pi-style (cfg.num_layers = N > 1): F_geo is projected once and shared; every fused layer i has
 its own gate network (W_gate, W_s, W_g) applied to H^(i); unfused layers (sparse fusion, see
 FusionConfig.sparse_k) pass H^(i) through alone.
+
+`GatedFusion.gate_pin` is a test-time ablation (never saved, default None = the learned gate):
+1.0 pins g to 1 (f_j = W_s s, the fused tokens carry no geometry), 0.0 pins it to 0
+(f_j = W_g F_geo_j, geometry only, no semantic blend).
 """
 from __future__ import annotations
 
@@ -34,20 +38,36 @@ class GateNet(nn.Module):
         self.w_s = nn.Linear(d, d, bias=False)
         self.w_g = nn.Linear(d, d, bias=False)
 
-    def forward(self, s: Tensor, f_geo: Tensor) -> Tensor:
-        s_b = s.expand(-1, f_geo.shape[1], -1)  # [B, N, D]
-        g = self.w_gate(torch.cat([s_b, f_geo], dim=-1)).sigmoid()  # [B, N, D]
+    def forward(self, s: Tensor, f_geo: Tensor, pin: float | None = None) -> Tensor:
+        if pin is None:
+            s_b = s.expand(-1, f_geo.shape[1], -1)  # [B, N, D]
+            g = self.w_gate(torch.cat([s_b, f_geo], dim=-1)).sigmoid()  # [B, N, D]
+        else:
+            g = torch.full_like(f_geo, pin)  # [B, N, D]
         # W_s s is the same for every position j: project once, then broadcast
         return g * self.w_s(s) + (1.0 - g) * self.w_g(f_geo)  # [B, N, D]
 
 
 @register_fusion("gated")
 class GatedFusion(FusionScheme):
+    GATE_PINS = (0.0, 1.0)
+
     def __init__(self, cfg: FusionConfig) -> None:
         super().__init__(cfg)
         self.w_proj = nn.Linear(cfg.d_vggt, cfg.d_model)
         self.fused = cfg.fused_layers()
         self.gates = nn.ModuleDict({str(i): GateNet(cfg.d_model) for i in self.fused})
+        self._gate_pin: float | None = None
+
+    @property
+    def gate_pin(self) -> float | None:
+        return self._gate_pin
+
+    @gate_pin.setter
+    def gate_pin(self, value: float | None) -> None:
+        if value is not None and float(value) not in self.GATE_PINS:
+            raise ValueError(f"GatedFusion.gate_pin must be None or one of {self.GATE_PINS}, got {value!r}")
+        self._gate_pin = None if value is None else float(value)
 
     def project(self, geo: Tensor) -> Tensor:
         return self.w_proj(self.require_geo(geo))  # [B, N, D]
@@ -63,7 +83,7 @@ class GatedFusion(FusionScheme):
                 masks.append(mask)
                 continue
             s = masked_mean(h, mask)  # [B, 1, D]
-            f_fused = self.gates[key](s, f_geo.to(h.dtype))  # [B, N, D]
+            f_fused = self.gates[key](s, f_geo.to(h.dtype), self._gate_pin)  # [B, N, D]
             tokens.append(torch.cat([h, f_fused], dim=1))  # [B, L + N, D]
             masks.append(extend_mask(mask, f_fused.shape[1]))  # [B, L + N]
         return Conditioning(tokens, masks)
