@@ -226,12 +226,16 @@ class Embodiment(DictConfig):
                 return j
         raise KeyError(f"embodiment '{self.name}' has no joint {name!r}; joints: {list(self.joint_names)}")
 
-    def with_cameras(self, names: Sequence[str]) -> "Embodiment":
-        """This robot seen through the cameras `names` (in that order; the first is the reference).
-        A camera it does not describe gets the reference camera's resolution."""
+    def with_cameras(self, names: Sequence[str],
+                     sizes: Mapping[str, tuple[int, int]] | None = None) -> "Embodiment":
+        """This robot seen through the cameras `names` (in that order; the first is the reference),
+        at `sizes` ({name: (width, height)}) where given. A camera it does not describe otherwise
+        gets the reference camera's resolution."""
         known = {c.name: c for c in self.cameras}
         ref = known[self.reference_camera]
-        cams = tuple(known.get(n) or CameraSpec(n, ref.width, ref.height) for n in names)
+        sizes = sizes or {}
+        cams = tuple(CameraSpec(n, *sizes[n]) if n in sizes else known.get(n) or CameraSpec(n, ref.width, ref.height)
+                     for n in names)
         return replace(self, cameras=cams, reference_camera=cams[0].name if cams else "")
 
     # ---- serialisation and identity -------------------------------------------------------------
@@ -353,6 +357,35 @@ for _spec in (WIDOWX, WIDOWX_JOINT):
     register_embodiment(_spec)
 
 
+def load_embodiment(spec: str) -> Embodiment:
+    """A registered embodiment's name, or a JSON / YAML file holding `Embodiment.to_dict()` (a
+    node parameter, a command-line flag). Errors name the file or list the registered names."""
+    from pathlib import Path
+
+    if spec in _REGISTRY:
+        return _REGISTRY[spec]
+    path = Path(spec)
+    if not path.is_file():
+        raise ValueError(f"embodiment {spec!r} is neither a registered name ({sorted(_REGISTRY)}) nor a file")
+    text = path.read_text()
+    if path.suffix in (".yaml", ".yml"):
+        import yaml  # only for YAML files: the module itself needs nothing beyond the standard library
+
+        try:
+            data = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise ValueError(f"embodiment file {path}: not valid YAML ({exc})") from None
+    else:
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"embodiment file {path}: not valid JSON ({exc})") from None
+    try:
+        return Embodiment.from_dict(data)
+    except ValueError as exc:
+        raise ValueError(f"embodiment file {path}: {exc}") from None
+
+
 def legacy_embodiment(action_names: Sequence[str], camera_names: Sequence[str] | None = None) -> Embodiment:
     """The embodiment of a bag or checkpoint saved before embodiments existed: the WidowX, in the
     control mode its action names say, seen through `camera_names` (default: its own)."""
@@ -367,4 +400,5 @@ def legacy_embodiment(action_names: Sequence[str], camera_names: Sequence[str] |
 
 __all__ = ["ACTION_KINDS", "ActionSpace", "CameraSpec", "EE_AXES", "Embodiment", "EmbodimentMismatch", "GRIPPER",
            "JOINT_KINDS", "JointSpec", "STATE_QUANTITIES", "StateField", "WIDOWX", "WIDOWX_JOINT", "check_compatible",
-           "first_difference", "get_embodiment", "legacy_embodiment", "list_embodiments", "register_embodiment"]
+           "first_difference", "get_embodiment", "legacy_embodiment", "list_embodiments", "load_embodiment",
+           "register_embodiment"]

@@ -16,6 +16,7 @@ import yaml
 from rosbags.highlevel import AnyReader
 
 from mix3d_core import contract
+from mix3d_core.contract import Embodiment, legacy_embodiment
 from mix3d_core.data.mcap_scan import McapFileError, ScanResult, has_summary, scan_chunks
 from mix3d_core.contract import mix3d_typestore
 
@@ -63,6 +64,26 @@ def read_custom_data(bag_dir: Path) -> dict[str, str]:
         return {}
     info = (load_metadata(meta) or {}).get("rosbag2_bagfile_information") or {}
     return {str(k): str(v) for k, v in (info.get("custom_data") or {}).items()}
+
+
+EMBODIMENT_FIELD = "mix3d.embodiment"  # custom_data key the writer stores the embodiment under
+
+
+def embodiment_of(custom_data: dict[str, str], where: str | Path) -> Embodiment:
+    """The embodiment a bag's custom_data names; a bag recorded before bags carried one is the
+    WidowX (migration: `legacy_embodiment`). A malformed one is a BagError naming the bag."""
+    raw = custom_data.get(EMBODIMENT_FIELD)
+    if not raw:
+        return legacy_embodiment(contract.EE_ACTION_NAMES)
+    try:
+        return Embodiment.from_json(raw)
+    except ValueError as exc:
+        raise BagError(f"{where}: metadata.yaml {EMBODIMENT_FIELD} is not a valid embodiment: {exc}") from exc
+
+
+def read_embodiment(bag_dir: str | Path) -> Embodiment:
+    """The embodiment of the bag directory `bag_dir` (`embodiment_of` its metadata.yaml)."""
+    return embodiment_of(read_custom_data(Path(bag_dir)), bag_dir)
 
 
 def bag_files(path: str | Path) -> tuple[Path, list[Path]]:
@@ -157,6 +178,11 @@ class BagReader:
             return self.typestore.deserialize_cdr(msg.data, msg.msgtype)
         except KeyError as exc:
             raise BagError(f"{self.path}: unknown message type {msg.msgtype} on {msg.topic}") from exc
+
+    @property
+    def embodiment(self) -> Embodiment:
+        """The recorded robot (`embodiment_of`; a killed bag without metadata.yaml reads as the WidowX)."""
+        return embodiment_of(self.custom_data, self.path)
 
     def episode(self) -> EpisodeInfo:
         """Episode metadata from the EpisodeEvent messages (custom_data fills gaps)."""

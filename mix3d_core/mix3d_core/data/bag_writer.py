@@ -26,9 +26,12 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.errors import WriterError
 
 from mix3d_core import contract
-from mix3d_core.contract import EPISODE_EVENT, mix3d_typestore
+from mix3d_core.contract import EPISODE_EVENT, WIDOWX, Embodiment, mix3d_typestore
 
 logger = logging.getLogger(__name__)
+
+# custom_data key (with the "mix3d." prefix) of the robot's embodiment, as canonical JSON
+EMBODIMENT_KEY = "embodiment"
 
 # rosbags writes ``ros_distro: rosbags``; these bags hold Jazzy messages and a Jazzy recording says so
 ROS_DISTRO = "jazzy"
@@ -168,14 +171,20 @@ class EpisodeBagWriter:
 
     ``write(topic, msgtype, msg, t_ns)`` takes a rosbags message object or CDR bytes (the recorder
     passes serialized messages straight through); ``t_ns`` is the bag (receive/log) time.
+    ``embodiment`` (default the WidowX) is the recorded robot: metadata.yaml carries it, and the
+    action helpers use its action names and control period.
     """
 
-    def __init__(self, out_dir: str | Path, episode_id: str, cfg: BagWriterConfig | None = None) -> None:
+    def __init__(self, out_dir: str | Path, episode_id: str, cfg: BagWriterConfig | None = None,
+                 embodiment: Embodiment = WIDOWX) -> None:
         self.episode_id = str(episode_id)
         if not self.episode_id or "/" in self.episode_id:
             raise ValueError(f"episode_id must be a non-empty name without '/', got {episode_id!r}")
         self.path = Path(out_dir) / self.episode_id
         self.cfg = cfg or BagWriterConfig()
+        if not isinstance(embodiment, Embodiment):
+            raise TypeError(f"embodiment must be an Embodiment, got {type(embodiment).__name__}")
+        self.embodiment = embodiment
         self.typestore = mix3d_typestore()
         self._writer = _Rosbag2Writer(self.path, self.cfg)
         self._writer.open()
@@ -183,7 +192,8 @@ class EpisodeBagWriter:
         self._lock = threading.Lock()
         self.meta: dict[str, str] = {"episode_id": self.episode_id,
                                      "log_time_clock": self.cfg.log_time_clock,
-                                     "header_stamp_clock": "sim_time"}
+                                     "header_stamp_clock": "sim_time",
+                                     EMBODIMENT_KEY: embodiment.to_json()}
         self.bytes_written = 0
         self.closed = False
 
@@ -243,15 +253,19 @@ class EpisodeBagWriter:
         return t
 
     def write_action_chunk(self, actions, t_obs_ns: int, t_ns: int | None = None) -> None:
-        """Action chunk [T, 7] (or one action [7]) computed from the observation stamped t_obs_ns."""
-        self.write(contract.ACTION_TOPIC, contract.TRAJECTORY, contract.action_chunk_msg(actions, t_obs_ns),
+        """Action chunk [T, d_a] (or one action [d_a]) computed from the observation stamped t_obs_ns."""
+        emb = self.embodiment
+        self.write(contract.ACTION_TOPIC, contract.TRAJECTORY,
+                   contract.action_chunk_msg(actions, t_obs_ns, emb.control_dt, emb.action_names),
                    t_obs_ns if t_ns is None else t_ns)
 
     def write_executed_action(self, action, t_obs_ns: int, t_ns: int | None = None,
                               hold: bool = False) -> None:
-        """The action [7] the robot executed in the tick after the observation stamped t_obs_ns."""
+        """The action [d_a] the robot executed in the tick after the observation stamped t_obs_ns."""
+        emb = self.embodiment
         self.write(contract.EXECUTED_ACTION_TOPIC, contract.TRAJECTORY,
-                   contract.executed_action_msg(action, t_obs_ns, hold=hold), t_obs_ns if t_ns is None else t_ns)
+                   contract.executed_action_msg(action, t_obs_ns, hold=hold, dt=emb.control_dt,
+                                                names=emb.action_names), t_obs_ns if t_ns is None else t_ns)
 
     def write_clock(self, t_ns: int) -> None:
         self.write(contract.CLOCK_TOPIC, contract.CLOCK, contract.clock_msg(t_ns), t_ns)

@@ -14,6 +14,11 @@ Alignment rule (what a training sample at control step t is):
   the robot executes only some of their points, so a bag with multi-point chunks and no executed
   actions gets a warning: its actions are what was planned, not necessarily what was done.
 * A duplicated stamp keeps the last message received.
+* The state is assembled from each joint state by name, in the embodiment's state layout
+  (`processor.state.StateAssembler`, positions as recorded); a joint state lacking a joint of
+  the layout, or actions named otherwise than the embodiment's, is an error naming the bag. The
+  embodiment is the bag's (metadata.yaml ``mix3d.embodiment``); a bag recorded before bags
+  carried one is the WidowX in the control mode its action names say, seen through its cameras.
 * The views at step t are, per camera, the image whose ``header.stamp`` equals the step stamp, or
   else the latest image stamped at most ``tolerance_ns`` before it; the joint state is chosen the
   same way from ``/joint_states``.  A step with a missing view or state is dropped (and logged).
@@ -31,6 +36,7 @@ files or the index parameters change.
 """
 from __future__ import annotations
 
+import functools
 import json
 import logging
 from dataclasses import dataclass
@@ -39,13 +45,15 @@ from pathlib import Path
 import numpy as np
 
 from mix3d_core import contract
-from mix3d_core.data.bag_reader import BagError, bag_files, read_custom_data
+from mix3d_core.contract import Embodiment, legacy_embodiment
+from mix3d_core.data.bag_reader import EMBODIMENT_FIELD, BagError, bag_files, embodiment_of, read_custom_data
 from mix3d_core.data.mcap_scan import McapFileError, ScanResult, scan_chunks
 from mix3d_core.contract import mix3d_typestore
+from mix3d_core.processor.state import Rejected, StateAssembler
 
 logger = logging.getLogger(__name__)
 
-INDEX_VERSION = 3  # 3: the altered-step flags
+INDEX_VERSION = 4  # 3: the altered-step flags; 4: the embodiment, state by its layout
 CACHE_NAME = "mix3d_index.npz"
 
 
@@ -67,6 +75,7 @@ class EpisodeIndex:
     success: bool | None
     truncated: bool
     state_names: list[str]
+    embodiment: Embodiment
 
     def __len__(self) -> int:
         return len(self.stamps)
@@ -100,6 +109,9 @@ def build_index(bag: str | Path, cameras: tuple[str, ...], tolerance_ns: int,
 
 def _scan(bag_dir: Path, files: list[Path], cameras, tolerance_ns: int) -> EpisodeIndex:
     ts = mix3d_typestore()
+    custom = read_custom_data(bag_dir)
+    emb = embodiment_of(custom, bag_dir) if custom.get(EMBODIMENT_FIELD) else None
+    action_names: list[str] | None = None
     cam_topic = {contract.image_topic(c): v for v, c in enumerate(cameras)}
     imgs: list[list[tuple[int, int, int, int, int]]] = [[] for _ in cameras]  # stamp, file, off, ch, t
     joints: list[tuple[int, np.ndarray]] = []
@@ -123,13 +135,14 @@ def _scan(bag_dir: Path, files: list[Path], cameras, tolerance_ns: int) -> Episo
                                                        m.channel_id, m.log_time))
                     elif topic == contract.JOINT_STATES_TOPIC:
                         js = ts.deserialize_cdr(m.data, contract.JOINT_STATE)
-                        joints.append((contract.stamp_ns(js.header.stamp), np.asarray(js.position)))
+                        joints.append((contract.stamp_ns(js.header.stamp), js))
                         state_names = state_names or list(js.name)
                     elif topic == contract.ACTION_TOPIC:
                         tr = ts.deserialize_cdr(m.data, contract.TRAJECTORY)
                         if tr.points:
                             chunks[contract.stamp_ns(tr.header.stamp)] = np.asarray(tr.points[0].positions)
                             longest_chunk = max(longest_chunk, len(tr.points))
+                            action_names = action_names or list(tr.joint_names)
                     elif topic == contract.EXECUTED_ACTION_TOPIC:
                         tr = ts.deserialize_cdr(m.data, contract.TRAJECTORY)
                         if tr.header.frame_id == contract.HOLD_FRAME:
@@ -149,7 +162,8 @@ def _scan(bag_dir: Path, files: list[Path], cameras, tolerance_ns: int) -> Episo
             logger.warning("%s: incomplete bag (writer killed?); indexed up to the last complete "
                            "chunk (%s)", file, scan.reason)
     steps = _steps(bag_dir, chunks, executed, longest_chunk, holds)
-    altered = set() if executed else _altered_stamps(bag_dir, sorted(chunks))
+    altered = set() if executed else _altered_stamps(bag_dir, custom, sorted(chunks))
+    emb = _embodiment(bag_dir, emb, action_names, found_cams)
     missing = [c for c, v in zip(cameras, imgs) if not v]
     if missing:
         # the usual cause is a dataset with other camera names: say which it has and how to train on it
@@ -160,6 +174,7 @@ def _scan(bag_dir: Path, files: list[Path], cameras, tolerance_ns: int) -> Episo
     for v in imgs:
         v.sort()
     joints.sort(key=lambda x: x[0])
+    joints = _states(bag_dir, emb, joints)
     img_stamps = [np.array([x[0] for x in v], dtype=np.int64) for v in imgs]
     js_stamps = np.array([x[0] for x in joints], dtype=np.int64)
 
@@ -193,8 +208,34 @@ def _scan(bag_dir: Path, files: list[Path], cameras, tolerance_ns: int) -> Episo
         instruction=instruction or (event.task if event else ""),
         task=event.task if event else "", episode_id=event.episode_id if event else bag_dir.name,
         success=bool(event.success) if event is not None and event.event == contract.EVENT_END else None,
-        truncated=truncated, state_names=state_names,
+        truncated=truncated, state_names=state_names, embodiment=emb,
     )
+
+
+def _embodiment(bag_dir: Path, emb: Embodiment | None, action_names: list[str] | None,
+                found_cams: set[str]) -> Embodiment:
+    """The bag's embodiment (module doc), its action names checked against the chunks'."""
+    if emb is None:
+        cams = contract.cameras_of_topics(contract.image_topic(c) for c in found_cams) or None
+        try:
+            return legacy_embodiment(action_names or contract.EE_ACTION_NAMES, cams)
+        except ValueError as exc:
+            raise BagError(f"{bag_dir}: {exc}") from None
+    if action_names is not None and tuple(action_names) != emb.action_names:
+        raise BagError(f"{bag_dir}: action chunks name {action_names}, its embodiment '{emb.name}' "
+                       f"{list(emb.action_names)}")
+    return emb
+
+
+def _states(bag_dir: Path, emb: Embodiment, joints: list) -> list[tuple[int, np.ndarray]]:
+    """(stamp, JointState) -> (stamp, state [d_s]) by the embodiment's layout, as recorded."""
+    assemble = StateAssembler(emb, check_limits=False)
+    try:
+        return [(t, assemble(js.name, js.position, js.velocity)) for t, js in joints]
+    except Rejected as exc:
+        hint = "" if EMBODIMENT_FIELD in read_custom_data(bag_dir) else \
+            " (the bag names no embodiment, so it is read as the WidowX: record or import it again)"
+        raise BagError(f"{bag_dir}: a joint state does not fit embodiment '{emb.name}': {exc}{hint}") from None
 
 
 def _steps(bag_dir: Path, chunks: dict, executed: dict, longest_chunk: int, holds: int) -> dict:
@@ -214,10 +255,10 @@ def _steps(bag_dir: Path, chunks: dict, executed: dict, longest_chunk: int, hold
     return chunks
 
 
-def _altered_stamps(bag_dir: Path, chunk_stamps: list[int]) -> set[int]:
+def _altered_stamps(bag_dir: Path, custom: dict[str, str], chunk_stamps: list[int]) -> set[int]:
     """Stamps of the steps metadata.yaml lists as altered (``mix3d.altered_steps``: indices into
     the action chunks in stamp order); an index beyond the chunks is an error naming the bag."""
-    raw = read_custom_data(bag_dir).get("mix3d.altered_steps", "").strip()
+    raw = custom.get("mix3d.altered_steps", "").strip()
     if not raw:
         return set()
     try:
@@ -235,13 +276,19 @@ _ARRAYS = ("stamps", "state", "actions", "img_file", "img_offset", "img_channel"
 
 def _save_cache(path: Path, key: str, idx: EpisodeIndex) -> None:
     meta = dict(key=key, instruction=idx.instruction, task=idx.task, episode_id=idx.episode_id,
-                success=idx.success, state_names=idx.state_names)
+                success=idx.success, state_names=idx.state_names, embodiment=idx.embodiment.to_json())
     try:
         tmp = path.with_name(path.name + ".tmp.npz")
         np.savez(tmp, meta=np.array(json.dumps(meta)), **{k: getattr(idx, k) for k in _ARRAYS})
         tmp.replace(path)
     except OSError as exc:  # read-only corpus: the index stays in memory
         logger.debug("cannot cache index at %s: %s", path, exc)
+
+
+@functools.lru_cache(maxsize=64)
+def _parsed(text: str) -> Embodiment:
+    """A cached index's embodiment: a corpus has a few, and warm indexing stays one file read per bag."""
+    return Embodiment.from_json(text)
 
 
 def _load_cache(path: Path, key: str, bag_dir: Path, files: list[Path]) -> EpisodeIndex | None:
@@ -251,6 +298,7 @@ def _load_cache(path: Path, key: str, bag_dir: Path, files: list[Path]) -> Episo
             if meta.pop("key") != key:
                 return None
             arrays = {k: z[k] for k in _ARRAYS}
+        meta["embodiment"] = _parsed(meta["embodiment"])
     except (OSError, KeyError, ValueError) as exc:
         logger.warning("%s: ignoring unreadable index cache (%s)", path, exc)
         return None

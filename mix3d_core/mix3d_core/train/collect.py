@@ -20,6 +20,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from mix3d_core.contract.embodiment import WIDOWX, Embodiment
 from mix3d_core.envs import DEFAULT_ENVIRONMENT, load_environment
 
 from .perturb import PerturbConfig, episode_rng, executed_action
@@ -79,6 +80,14 @@ def make_env(image_size: int, max_steps: int | None = None, environment: str = D
     return load_environment(environment).make(image_size=image_size, render_depth=False, max_steps=max_steps or None)
 
 
+def env_embodiment(env, obs) -> Embodiment:
+    """The robot an env records: the embodiment it declares (``env.embodiment``), else the WidowX
+    (the MuJoCo sim's arm), seen through the cameras and resolution of its observation `obs`."""
+    spec = getattr(env, "embodiment", None) or WIDOWX
+    sizes = {name: (int(rgb.shape[1]), int(rgb.shape[0])) for name, rgb in obs.images.items()}
+    return spec.with_cameras(list(obs.images), sizes) if sizes else spec
+
+
 def _check_one_source(perturb: PerturbConfig | None, driver) -> None:
     """Kicks and a driver policy both replace the executed action; one collection uses one."""
     if perturb is not None and perturb.enabled and driver is not None:
@@ -105,7 +114,7 @@ def record_episode(env, plan: EpisodePlan, out_dir: Path, writer_cfg=None,
     if driver is not None:
         driver.reset(plan.task, env.instruction, plan.seed)
     success, done, altered, step = False, False, [], 0  # altered: the steps kicked or driven
-    with EpisodeBagWriter(out_dir, plan.episode_id, writer_cfg) as w:
+    with EpisodeBagWriter(out_dir, plan.episode_id, writer_cfg, embodiment=env_embodiment(env, obs)) as w:
         w.meta.update(source="scripted_expert")
         if perturb.enabled:
             w.meta.update(perturb.as_meta())

@@ -23,6 +23,7 @@ No rclpy here (the ROS side is ``recorder_node``), so the rules can be tested wi
   one (a lockstep sim re-sends the observation it waits on when the policy is slow): it is not
   written again, and counted per topic (``repeats``), so a bag holds each observation once.
 - ``split=False``: one bag for the whole session, events recorded like any other topic.
+- Every bag's metadata carries ``embodiment``, the recorded robot (default the WidowX).
 
 The executor serves ready subscriptions in its own order, not in arrival order, so under load an
 END callback can run before the callbacks of images received earlier.  ``ReorderBuffer`` holds
@@ -44,7 +45,7 @@ from rosbags.interfaces import Qos
 
 from mix3d_core import contract
 from mix3d_core.data.bag_writer import BagWriterConfig, EpisodeBagWriter
-from mix3d_core.contract import EPISODE_EVENT, mix3d_typestore
+from mix3d_core.contract import EPISODE_EVENT, WIDOWX, Embodiment, mix3d_typestore
 
 logger = logging.getLogger(__name__)
 
@@ -84,7 +85,7 @@ class EpisodeRecorder:
     """Routes ``(topic, msgtype, cdr, t_ns)`` to the bag of the current episode."""
 
     def __init__(self, out_dir: str | Path, cfg: BagWriterConfig | None = None, split: bool = True,
-                 preroll_s: float = 0.5) -> None:
+                 preroll_s: float = 0.5, embodiment: Embodiment = WIDOWX) -> None:
         if preroll_s < 0:
             raise ValueError(f"preroll_s must be >= 0, got {preroll_s}")
         self.preroll_ns = int(preroll_s * 1e9)
@@ -92,6 +93,7 @@ class EpisodeRecorder:
         if self.out_dir.exists() and not self.out_dir.is_dir():
             raise NotADirectoryError(f"recorder output {self.out_dir} exists and is not a directory")
         self.cfg = cfg or BagWriterConfig()
+        self.embodiment = embodiment
         self.split = split
         self.writer: EpisodeBagWriter | None = None
         self.qos: dict[str, list[Qos]] = {}                 # topic -> offered profiles (for new bags)
@@ -197,7 +199,7 @@ class EpisodeRecorder:
 
     def _open(self, name: str) -> None:
         self.out_dir.mkdir(parents=True, exist_ok=True)   # only once there is something to write
-        self.writer = EpisodeBagWriter(self.out_dir, name, self.cfg)
+        self.writer = EpisodeBagWriter(self.out_dir, name, self.cfg, embodiment=self.embodiment)
         self._in_bag = set()
         self.bags.append(self.writer.path)
         logger.info("recording episode bag %s", self.writer.path)

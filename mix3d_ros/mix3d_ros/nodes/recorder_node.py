@@ -17,7 +17,8 @@ every ``flush_interval`` seconds, so a killed recorder loses at most the last ch
 messages still in the reorder window); SIGINT or SIGTERM close the open bag properly.  Episode splitting rules: ``mix3d_ros.nodes.episode_recorder``.
 Bag time = the middleware's receive time (wall clock), or ROS time when ``use_sim_time`` is set;
 header stamps stay the robot's (sim) time.  Each bag says which in its custom_data
-(``mix3d.log_time_clock``, ``mix3d.header_stamp_clock``).
+(``mix3d.log_time_clock``, ``mix3d.header_stamp_clock``), and which robot it recorded
+(``mix3d.embodiment``, from the ``embodiment`` parameter, seen through ``cameras``).
 """
 from __future__ import annotations
 
@@ -31,7 +32,7 @@ from rclpy.node import Node
 from rosbags.interfaces import QosDurability, QosReliability
 
 from mix3d_core import contract
-from mix3d_core.contract import boundary_topics
+from mix3d_core.contract import WIDOWX, boundary_topics, load_embodiment
 from mix3d_core.data.bag_writer import BagWriterConfig
 from mix3d_ros.nodes.episode_recorder import EpisodeRecorder, ReorderBuffer
 from mix3d_ros.nodes.params import Param, ParamError, declare_params
@@ -45,6 +46,8 @@ PARAMS = (
     Param("out_dir", str, "bags", "folder the episode bags are written to (created with the first bag)",
           required=True),
     Param("cameras", "str[]", list(contract.DEFAULT_CAMERAS), "camera names: /camera/<name>/{image_raw,camera_info}"),
+    Param("embodiment", str, WIDOWX.name, "the recorded robot, stored in every bag's metadata: a registered "
+          "embodiment name or a JSON/YAML file of one (mix3d_core.contract.embodiment)"),
     # [""] rather than []: rclpy types an empty list default as a byte array
     Param("extra_topics", "str[]", [""], "more topics to record (their type comes from discovery)"),
     Param("split_episodes", bool, True, "one bag per EpisodeEvent START..END (else one bag per run)"),
@@ -79,11 +82,17 @@ class RecorderNode(Node):
             if not topic.startswith("/"):
                 raise ParamError(f"parameter 'extra_topics': {topic!r} is not an absolute topic name")
             self.topics.setdefault(topic, None)
+        try:
+            embodiment = load_embodiment(self.p["embodiment"])
+        except ValueError as exc:
+            raise ParamError(f"parameter 'embodiment': {exc}") from None
+        if tuple(cameras) != embodiment.camera_names:
+            embodiment = embodiment.with_cameras(cameras)
         self._sim_time = bool(self.get_parameter("use_sim_time").value)
         cfg = BagWriterConfig(chunk_size=self.p["chunk_size"], flush_interval_s=self.p["flush_interval"],
                               log_time_clock="sim_time" if self._sim_time else "wall_clock")
         self.recorder = EpisodeRecorder(self.p["out_dir"], cfg, split=self.p["split_episodes"],
-                                      preroll_s=self.p["preroll"])
+                                      preroll_s=self.p["preroll"], embodiment=embodiment)
         self.subs: dict[str, _Subscribed] = {}
         self._type_warned: set[tuple[str, str]] = set()
         self.pending = ReorderBuffer()

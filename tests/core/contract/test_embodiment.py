@@ -166,3 +166,19 @@ def test_spec_module_needs_no_torch():
             "from mix3d_core.contract.embodiment import WIDOWX, Embodiment\n"
             "assert Embodiment.from_json(WIDOWX.to_json()) == WIDOWX\n")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_load_embodiment_by_name_or_file(tmp_path):
+    import yaml
+
+    from mix3d_core.contract import load_embodiment
+
+    assert load_embodiment("widowx_250s_sim") is WIDOWX
+    (tmp_path / "so.json").write_text(SO101_LIKE.to_json())
+    (tmp_path / "so.yaml").write_text(yaml.safe_dump(SO101_LIKE.to_dict()))
+    assert load_embodiment(str(tmp_path / "so.json")) == SO101_LIKE == load_embodiment(str(tmp_path / "so.yaml"))
+    with pytest.raises(ValueError, match="neither a registered name"):
+        load_embodiment("nope")
+    (tmp_path / "bad.json").write_text(json.dumps({**SO101_LIKE.to_dict(), "control_hz": -1}))
+    with pytest.raises(ValueError, match=r"embodiment file .*bad.json: .*control_hz must be > 0"):
+        load_embodiment(str(tmp_path / "bad.json"))

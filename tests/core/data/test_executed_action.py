@@ -64,12 +64,13 @@ def test_old_live_bag_warns_and_uses_chunk_points(tmp_path, caplog):
 
 def test_collect_bags_index_as_before(tmp_path, caplog):
     """One-step chunks, no executed-action topic: same steps, same actions, no warning, and no
-    step marked altered (the index version moved to 3 for those flags, so older caches rebuild)."""
+    step marked altered (the index version moved to 3 for those flags and to 4 for the embodiment,
+    so older caches rebuild)."""
     bag = synthetic.write_episode(tmp_path, "ep", steps=5, hw=HW)
     with caplog.at_level(logging.WARNING):
         idx = build_index(bag, contract.DEFAULT_CAMERAS, 0, cache=True)
     assert not caplog.records
-    assert INDEX_VERSION == 3 and not idx.altered.any()
+    assert INDEX_VERSION == 4 and not idx.altered.any()
     assert idx.stamps.tolist() == [int(1e9) + s * DT_NS for s in range(5)]
     np.testing.assert_allclose(idx.actions, np.stack([synthetic.action(s) for s in range(5)]), atol=1e-6)
     np.testing.assert_allclose(build_index(bag, contract.DEFAULT_CAMERAS, 0).actions, idx.actions)

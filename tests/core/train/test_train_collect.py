@@ -38,6 +38,11 @@ def test_collect_in_process_writes_readable_bags(tmp_path):
         assert counts["/mix3d/episode"] == 2 and counts["/clock"] == 5
     ds = BagDataset(out, DatasetConfig(image_size=(32, 32), chunk_len=3))
     assert len(ds) == 16 and not ds.skipped
+    # every bag says which robot recorded it: the sim's WidowX, at the collected resolution
+    from mix3d_core.contract import WIDOWX
+
+    assert {e.embodiment for e in ds.episodes} == {WIDOWX.with_cameras(WIDOWX.camera_names,
+                                                                       {"primary": (32, 32), "wrist": (32, 32)})}
     assert {e.instruction for e in ds.episodes} == {"put carrot on plate",
                                                     "stack the green block on the yellow block"}
     assert ds[0]["images"].shape == (2, 3, 32, 32)

@@ -36,6 +36,7 @@ def test_debug_prints_the_traceback(tmp_path):
     ("sim_node", ["task:=nope"], "unknown task 'nope'"),
     ("sim_node", ["seed:=abc"], "seed"),
     ("recorder_node", ["chunk_size:=5"], "chunk_size"),
+    ("recorder_node", ["embodiment:=no_such_robot"], "parameter 'embodiment': embodiment 'no_such_robot'"),
 ])
 def test_robot_side_nodes_refuse_bad_parameters_in_one_line(exe, params, word):
     args = [a for p in params for a in ("-p", p)]

@@ -132,3 +132,15 @@ def test_a_republished_observation_is_written_once(tmp_path):
     with BagReader(rec.bags[0]) as r:
         assert r.topics[contract.JOINT_STATES_TOPIC][1] == 2
     assert rec.repeats == {contract.JOINT_STATES_TOPIC: 2}
+
+
+def test_every_bag_carries_the_recorded_embodiment(tmp_path):
+    from mix3d_core.contract import WIDOWX, WIDOWX_JOINT
+
+    for spec, out in ((WIDOWX_JOINT, tmp_path / "joint"), (None, tmp_path / "default")):
+        rec = EpisodeRecorder(out, preroll_s=0.0, **({"embodiment": spec} if spec else {}))
+        _feed(rec, contract.EPISODE_TOPIC, EPISODE_EVENT, _event(contract.EVENT_START, "e", 10), 10)
+        _feed(rec, contract.JOINT_STATES_TOPIC, contract.JOINT_STATE, _joint(11), 11)
+        rec.close()
+        with BagReader(rec.bags[0]) as r:
+            assert r.embodiment == (spec or WIDOWX)
