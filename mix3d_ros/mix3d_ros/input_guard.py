@@ -14,7 +14,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from mix3d_core.contract.embodiment import WIDOWX
+from mix3d_core.contract.robots import WIDOWX
 from mix3d_core.processor.state import (JOINT_NAMES, NONFINITE_INPUT, OUT_OF_LIMITS, JointMapper,  # noqa: F401
                                         Rejected)
 

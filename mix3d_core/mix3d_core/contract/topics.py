@@ -9,7 +9,7 @@ from __future__ import annotations
 from types import ModuleType
 
 from mix3d_core.contract.embodiment import GRIPPER as _GRIPPER
-from mix3d_core.contract.embodiment import WIDOWX, WIDOWX_JOINT
+from mix3d_core.contract.robots import WIDOWX, WIDOWX_JOINT
 
 # --------------------------------------------------------------------------------- message types
 IMAGE = "sensor_msgs/msg/Image"

@@ -14,7 +14,7 @@ from typing import Sequence
 import numpy as np
 
 from mix3d_core.contract.embodiment import GRIPPER as GRIPPER_NAME
-from mix3d_core.contract.embodiment import WIDOWX
+from mix3d_core.contract.robots import WIDOWX
 
 GRIPPER_RANGE = WIDOWX.gripper_range  # absolute gripper command: 0 = open, 1 = closed
 

@@ -20,7 +20,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from mix3d_core.contract.embodiment import WIDOWX, Embodiment
+from mix3d_core.contract import WIDOWX, Embodiment
 from mix3d_core.envs import DEFAULT_ENVIRONMENT, load_environment
 
 from .perturb import PerturbConfig, episode_rng, executed_action

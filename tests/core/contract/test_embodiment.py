@@ -163,7 +163,8 @@ def test_registry_refuses_a_different_spec_under_a_taken_name():
 
 def test_spec_module_needs_no_torch():
     code = ("import sys; sys.modules['torch'] = None\n"
-            "from mix3d_core.contract.embodiment import WIDOWX, Embodiment\n"
+            "from mix3d_core.contract.embodiment import Embodiment\n"
+            "from mix3d_core.contract.robots import WIDOWX\n"
             "assert Embodiment.from_json(WIDOWX.to_json()) == WIDOWX\n")
     subprocess.run([sys.executable, "-c", code], check=True)
 
