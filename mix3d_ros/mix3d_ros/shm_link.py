@@ -27,7 +27,7 @@ import dataclasses
 import logging
 import struct
 import time
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Callable
 from typing import Any
 
@@ -36,6 +36,7 @@ import numpy as np
 from mix3d_core.contract import SHM_REF, header, stamp_ns
 from mix3d_ros import transport as tr
 from mix3d_ros.shm_ring import Overwritten, Ref, ShmError, ShmReader, ShmWriter, host_id, pid_alive
+from mix3d_ros.shm_validate import BadRef, slot_table
 
 logger = logging.getLogger(__name__)
 
@@ -120,11 +121,8 @@ def _serialize_into(msg: Any, typename: str, writer: ShmWriter) -> Ref:
 
 def _parse_slot(payload: np.ndarray, typename: str) -> Any:
     """The message in a slot's payload, a private copy or a pinned view (its arrays are views of
-    ``payload`` either way)."""
-    n_skel, n = struct.unpack_from("<QI", payload, 0)
-    table = 12 + 20 * n
-    entries = {k: (off, size) for k, off, size in
-               (struct.unpack_from("<IQQ", payload, 12 + 20 * j) for j in range(n))}
+    ``payload`` either way); `BadRef` if its table does not fit the payload."""
+    table, n_skel, entries = slot_table(payload)
     skeleton = tr.deserialize(payload[table: table + n_skel], typename)
     index = [0]
 
@@ -199,7 +197,16 @@ class LinkPublisher:
 
 
 class LinkSubscription:
-    """The reading side; ``callback`` gets the message, ``on_drop(cause, detail)`` every loss."""
+    """The reading side; ``callback`` gets the message, ``on_drop(cause, detail)`` every loss.
+
+    Nothing a message does leaves these callbacks: a reference that names what no writer of this
+    host made (`mix3d_ros.shm_validate`) is a ``bad_message`` drop ("bad shared-memory reference"),
+    an unparsable message goes to ``on_error`` (default: ``bad_message``), an exception out of
+    ``callback`` is ``error``.
+    ``dropped`` counts every cause."""
+
+    # publishers whose sequence a reader follows (count_gaps); forged pids cannot grow it further
+    MAX_PUBLISHERS = 64
 
     def __init__(self, node, typename: str, topic: str, callback: Callable[[Any], None], qos,
                  mode: str = "auto", on_error: Callable[[Exception, bytes], None] | None = None,
@@ -210,6 +217,7 @@ class LinkSubscription:
         self.views = views   # zero-copy: messages whose arrays pin their slot (see the module doc)
         self.callback, self.on_error = callback, on_error
         self.on_drop = on_drop or (lambda cause, detail: logger.warning("%s: %s", cause, detail))
+        self.dropped: Counter[str] = Counter()
         self.reader = ShmReader()
         self._host = host_id()
         self.received = {"shm": 0, "dds": 0}
@@ -220,9 +228,21 @@ class LinkSubscription:
         # again on the same path is a new message, e.g. a source that re-sends)
         self._recent: dict[str, deque[int]] = {"shm": deque(maxlen=32), "dds": deque(maxlen=32)}
         self._shm_sub = None if mode == "dds" else tr.raw_subscription(
-            node, SHM_REF, topic + SHM_SUFFIX, self._on_ref, qos, on_error=on_error)
+            node, SHM_REF, topic + SHM_SUFFIX, self._on_ref, qos, on_error=self._bad, on_drop=self.drop)
         self._dds_sub = None if mode == "shm" else tr.raw_subscription(
-            node, typename, topic, self._on_plain, qos, on_error=on_error, event_callbacks=event_callbacks)
+            node, typename, topic, self._on_plain, qos, on_error=self._bad, on_drop=self.drop,
+            event_callbacks=event_callbacks)
+
+    def drop(self, cause: str, detail: str) -> None:
+        self.dropped[cause] += 1
+        self.on_drop(cause, detail)
+
+    def _bad(self, exc: Exception, raw: bytes) -> None:
+        """An unparsable message: ``on_error``'s, else a ``bad_message`` drop."""
+        if self.on_error is None:
+            return self.drop("bad_message", f"{self.topic}: {type(exc).__name__}: {exc}")
+        self.dropped["bad_message"] += 1
+        self.on_error(exc, raw)
 
     def _deliver(self, msg: Any, path: str) -> None:
         stamp = stamp_ns(msg.header.stamp)
@@ -242,38 +262,46 @@ class LinkSubscription:
         self.node.destroy_subscription(self._shm_sub)
         self._shm_sub = None
 
+    def _follow(self, ref: Ref) -> None:
+        """Note the publisher's sequence (a reference that names a real slot): gaps are "missed"."""
+        last = self._last_seq.pop(ref.pid, None)
+        self._last_seq[ref.pid] = ref.sequence
+        if len(self._last_seq) > self.MAX_PUBLISHERS:
+            del self._last_seq[next(iter(self._last_seq))]
+        if self.count_gaps and last is not None and ref.sequence > last + 1:
+            self.drop("missed", f"{self.topic}: {ref.sequence - last - 1} messages never reached this reader")
+
     def _on_ref(self, ref_msg) -> None:
         if self._shm_sub is None:  # switched to DDS while this message waited
             return
         if ref_msg.message_type != self.typename:
-            self.on_drop("bad_message", f"{self.topic}{SHM_SUFFIX} carries {ref_msg.message_type}, expected {self.typename}")
-            return
+            return self.drop("bad_message", f"{self.topic}{SHM_SUFFIX} carries {ref_msg.message_type}, expected {self.typename}")
         ref = Ref(ref_msg.segment, int(ref_msg.slot), int(ref_msg.offset), int(ref_msg.size),
                   int(ref_msg.sequence), int(ref_msg.generation), int(ref_msg.publisher_pid))
         if ref_msg.host != self._host:
             if self.mode == "auto":
                 return self._fall_back(f"publisher on another host (boot id {ref_msg.host})")
-            return self.on_drop("shm_unavailable", f"{self.topic}: publisher on another host")
-        last = self._last_seq.get(ref.pid)
-        self._last_seq[ref.pid] = ref.sequence
-        if self.count_gaps and last is not None and ref.sequence > last + 1:
-            self.on_drop("missed", f"{self.topic}: {ref.sequence - last - 1} messages never reached this reader")
+            return self.drop("shm_unavailable", f"{self.topic}: publisher on another host")
         try:
             payload = self.reader.view(ref).array if self.views else self.reader.read(ref)
+        except BadRef as exc:   # before any byte was read: forged, or not from a writer of ours
+            return self.drop(BadRef.cause, f"{self.topic}: bad shared-memory reference: {exc}")
         except Overwritten as exc:
-            return self.on_drop("overwritten", f"{self.topic}: {exc}")
+            self._follow(ref)
+            return self.drop("overwritten", f"{self.topic}: {exc}")
         except ShmError as exc:
             if not pid_alive(ref.pid):
-                return self.on_drop("stale_link", f"{self.topic}: its publisher (pid {ref.pid}) is gone")
+                return self.drop("stale_link", f"{self.topic}: its publisher (pid {ref.pid}) is gone")
             if self.mode == "auto" and not self.received["shm"]:
                 return self._fall_back(str(exc))
-            return self.on_drop("shm_unavailable", f"{self.topic}: {exc}")
+            return self.drop("shm_unavailable", f"{self.topic}: {exc}")
+        self._follow(ref)
         try:
             msg = _parse_slot(payload, self.typename)
+        except BadRef as exc:
+            return self.drop(BadRef.cause, f"{self.topic}: bad shared-memory slot: {exc}")
         except Exception as exc:  # noqa: BLE001 - one unparsable message is one drop
-            if self.on_error is not None:
-                return self.on_error(exc, bytes(payload[:64]))
-            return self.on_drop("bad_message", f"{self.topic}: {exc}")
+            return self._bad(exc, bytes(payload[:64]))
         self._deliver(msg, "shm")
 
     def describe(self) -> str:

@@ -17,6 +17,10 @@ generation; the writer skips pinned slots. When every slot is pinned the writer 
 nor overwrites: it moves to a fresh segment (counted in ``full_rings``), and the old one lives
 on, unlinked, for as long as readers map it (the kernel frees it with the last mapping).
 
+A `Ref` comes from the network, so a reader opens only what a writer of this host could have made
+and reads only inside the layout its header describes, checked once per segment; per message
+only arithmetic (`mix3d_ros.shm_validate`; a refusal is a `BadRef`).
+
 Segments are named ``mix3d_<pid>_<tag>_<n>`` and unlinked by `ShmWriter.close` (normal exit).
 A writer that was SIGKILLed cannot clean up, so every new writer first unlinks the segments of
 dead pids (`sweep_stale_segments`): after a kill and a restart nothing is left in /dev/shm.
@@ -38,17 +42,10 @@ from pathlib import Path
 import numpy as np
 
 from mix3d_ros.shm_pins import Pins, SlotView, claim, pinned, unlock
+from mix3d_ros.shm_validate import (MAGIC, PREFIX, SEG_FORMAT, SEG_HEADER, SHM_DIR, SLOT_HEADER,  # noqa: F401
+                                    VERSION, BadRef, Layout, ShmError, check_name, open_segment)
 
-SHM_DIR = Path("/dev/shm")
-PREFIX = "mix3d_"
-_SEG_HEADER = 64                      # magic, version, slots, capacity
-_SLOT_HEADER = 64                     # generation, size, sequence (cache line, so payloads align)
-_MAGIC, _VERSION = b"MIX3DSHM", 1
 _NAME = re.compile(rf"^{PREFIX}(\d+)_")
-
-
-class ShmError(RuntimeError):
-    """Shared memory cannot serve this link (segment missing: another host or container)."""
 
 
 class Overwritten(RuntimeError):
@@ -129,16 +126,16 @@ class ShmWriter:
         self.swept = sweep_stale_segments()
 
     def _slot_offset(self, slot: int) -> int:
-        return _SEG_HEADER + slot * (_SLOT_HEADER + self.capacity)
+        return SEG_HEADER + slot * (SLOT_HEADER + self.capacity)
 
     def _grow(self, size: int) -> None:
         capacity = max(self.min_capacity, 1 << max(0, (size - 1).bit_length()))
         old = self.shm
         name = f"{PREFIX}{self.pid}_{self.tag}_{self._n}"
         self._n += 1
-        shm = shared_memory.SharedMemory(name=name, create=True, size=_SEG_HEADER + self.slots * (_SLOT_HEADER + capacity))
+        shm = shared_memory.SharedMemory(name=name, create=True, size=SEG_HEADER + self.slots * (SLOT_HEADER + capacity))
         _untrack(shm)
-        struct.pack_into("8sIIQ", shm.buf, 0, _MAGIC, _VERSION, self.slots, capacity)
+        struct.pack_into(SEG_FORMAT, shm.buf, 0, MAGIC, VERSION, self.slots, capacity)
         self.shm, self.capacity = shm, capacity
         self._written = [-1] * self.slots
         if old is not None:  # readers that mapped it keep their mapping; the name goes now
@@ -171,13 +168,13 @@ class ShmWriter:
         try:
             gen = struct.unpack_from("Q", buf, off)[0]
             struct.pack_into("Q", buf, off, gen + 1)              # odd: being written
-            fill(buf[off + _SLOT_HEADER: off + _SLOT_HEADER + size])
+            fill(buf[off + SLOT_HEADER: off + SLOT_HEADER + size])
             gen += 2
             struct.pack_into("QQQ", buf, off, gen, size, self.sequence)  # even: complete
         finally:
             unlock(self.shm._fd, slot)  # noqa: SLF001
         self._written[slot] = self.sequence
-        ref = Ref(self.shm.name, slot, off + _SLOT_HEADER, size, self.sequence, gen, self.pid)
+        ref = Ref(self.shm.name, slot, off + SLOT_HEADER, size, self.sequence, gen, self.pid)
         self.sequence += 1
         return ref
 
@@ -217,20 +214,30 @@ class _ReadOnlySegment:
     reader can change a ring's bytes. A view's arrays are read-only to numpy, but torch (and
     anything else given the raw pointer) ignores that flag: with a writable mapping, one node's
     in-place op on a tensor it was handed would silently rewrite the message under every other
-    reader of the topic. With this mapping it faults in that node instead."""
+    reader of the topic. With this mapping it faults in that node instead. What is opened, and
+    the header's layout, are checked first (`mix3d_ros.shm_validate`)."""
 
-    def __init__(self, name: str):
+    def __init__(self, name: str, pid: int):
+        check_name(name, pid)
+        self.fd, size = open_segment(name)
+        self.pid = pid
         try:
-            self.fd = os.open(SHM_DIR / name, os.O_RDONLY)
-        except FileNotFoundError as exc:
-            raise ShmError(f"shared-memory segment {name} not found (a publisher on another host "
-                           "or in a container without this /dev/shm, or it was replaced)") from exc
-        try:
-            self.mapping = mmap.mmap(self.fd, os.fstat(self.fd).st_size, access=mmap.ACCESS_READ)
+            self.mapping = mmap.mmap(self.fd, size, access=mmap.ACCESS_READ)
         except (OSError, ValueError) as exc:  # e.g. an empty file: a writer that died creating it
             os.close(self.fd)
-            raise ShmError(f"shared-memory segment {name} cannot be mapped: {exc}") from exc
+            raise BadRef(f"shared-memory segment {name} cannot be mapped: {exc}") from exc
         self.buf = memoryview(self.mapping)  # read-only, as the mapping is
+        try:
+            self.layout = Layout.parse(name, self.buf, size)
+        except BadRef:
+            self.close()
+            raise
+
+    def check(self, ref: Ref) -> None:
+        """The reference names one slot's payload of this ring (arithmetic only: per message)."""
+        if ref.pid != self.pid:
+            raise BadRef(f"segment {ref.segment} does not belong to publisher pid {ref.pid}")
+        self.layout.check(ref.segment, ref.slot, ref.offset, ref.size)
 
     def close(self) -> None:
         try:
@@ -257,13 +264,13 @@ class ShmReader:
         self._closed = False
         self.pins = Pins(on_last=self._unpinned)
 
-    def _segment(self, name: str) -> _ReadOnlySegment:
+    def _segment(self, ref: Ref) -> _ReadOnlySegment:
+        """The checked mapping of ``ref``'s segment (opened once), the reference checked against it:
+        `BadRef` if either is not what a writer of this host made."""
+        name = ref.segment
         shm = self._segments.get(name)
         if shm is None:
-            shm = _ReadOnlySegment(name)
-            if len(shm.buf) < _SEG_HEADER or struct.unpack_from("8s", shm.buf, 0)[0] != _MAGIC:
-                shm.close()
-                raise ShmError(f"shared-memory segment {name} is not a mix3d ring")
+            shm = _ReadOnlySegment(name, ref.pid)
             self._segments[name] = shm
             self._closed = False
             # closing a segment's descriptor would drop its pins: only unpinned ones are evicted
@@ -273,6 +280,7 @@ class ShmReader:
                     break
                 self._detach(old)
         self._segments.move_to_end(name)
+        shm.check(ref)
         return shm
 
     def _detach(self, name: str) -> None:
@@ -284,9 +292,9 @@ class ShmReader:
             self._detach(name)
 
     def read(self, ref: Ref) -> np.ndarray:
-        """The payload as a private uint8 array (copied), or `Overwritten` / `ShmError`."""
-        buf = self._segment(ref.segment).buf
-        head = ref.offset - _SLOT_HEADER
+        """The payload as a private uint8 array (copied), or `Overwritten` / `ShmError` (`BadRef`)."""
+        buf = self._segment(ref).buf
+        head = ref.offset - SLOT_HEADER
         if struct.unpack_from("Q", buf, head)[0] != ref.generation:
             raise Overwritten(f"slot {ref.slot} of {ref.segment} was rewritten before it was read "
                               f"(message {ref.sequence}; the reader lags the ring)")
@@ -301,9 +309,9 @@ class ShmReader:
     def view(self, ref: Ref) -> SlotView:
         """The payload in place, pinned (see `SlotView`): no copy. `Overwritten` if the slot no
         longer holds the message (the reader lags the ring) or is being rewritten, `ShmError` if
-        the segment is gone."""
-        shm = self._segment(ref.segment)
-        head = ref.offset - _SLOT_HEADER
+        the segment is gone, `BadRef` if the reference is not one a writer of this host made."""
+        shm = self._segment(ref)
+        head = ref.offset - SLOT_HEADER
 
         def still_valid() -> bool:
             return struct.unpack_from("QQQ", shm.buf, head) == (ref.generation, ref.size, ref.sequence)

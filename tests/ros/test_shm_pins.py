@@ -130,7 +130,7 @@ def test_views_across_processes_never_see_their_bytes_change():
 _PINNER = """
 import sys, time
 from mix3d_ros.shm_ring import Ref, ShmReader
-ref = Ref(sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5]), int(sys.argv[6]), 0)
+ref = Ref(sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5]), int(sys.argv[6]), int(sys.argv[7]))
 view = ShmReader().view(ref)
 print("pinned", flush=True)
 time.sleep(60)
@@ -140,7 +140,7 @@ time.sleep(60)
 def test_the_pins_of_a_sigkilled_reader_are_reclaimed(ring):
     writer, reader = ring
     ref = writer.write(64, _fill(9))
-    args = [str(x) for x in (ref.segment, ref.slot, ref.offset, ref.size, ref.sequence, ref.generation)]
+    args = [str(x) for x in (ref.segment, ref.slot, ref.offset, ref.size, ref.sequence, ref.generation, ref.pid)]
     proc = subprocess.Popen([sys.executable, "-c", _PINNER, *args], stdout=subprocess.PIPE, text=True)
     try:
         assert proc.stdout.readline().strip() == "pinned"
