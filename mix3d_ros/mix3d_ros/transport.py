@@ -18,6 +18,7 @@ import functools
 import importlib
 import logging
 import warnings
+from collections import Counter
 from collections.abc import Callable
 from typing import Any
 
@@ -93,7 +94,7 @@ class RawPublisher:
     """An rclpy publisher fed rosbags messages, serialised once with CDR and published raw."""
 
     def __init__(self, node, typename: str, topic: str, qos):
-        self.typename = typename
+        self.node, self.typename = node, typename
         self.pub = node.create_publisher(rclpy_type(typename), topic, qos)
 
     def publish(self, msg: Any) -> int:
@@ -108,26 +109,52 @@ class RawPublisher:
         return self.pub.get_subscription_count()
 
     def destroy(self) -> None:
-        self.pub.destroy()
+        # through the node: Publisher.destroy alone leaves its event handlers among the node's
+        # waitables, and every later spin of the node's executor raises InvalidHandle
+        self.node.destroy_publisher(self.pub)
+
+
+# (topic, cause) -> messages that this process's raw subscriptions dropped (every cause, whether
+# or not the subscription was given an ``on_drop``: for nodes without diagnostics of their own)
+DROPPED: Counter[tuple[str, str]] = Counter()
 
 
 def raw_subscription(node, typename: str, topic: str, callback: Callable[[Any], None], qos,
-                     on_error: Callable[[Exception, bytes], None] | None = None, **kwargs):
+                     on_error: Callable[[Exception, bytes], None] | None = None,
+                     on_drop: Callable[[str, str], None] | None = None, **kwargs):
     """Subscribe with ``raw=True``; ``callback`` gets the rosbags message (arrays are views).
 
-    A message that does not parse goes to ``on_error`` (default: log) and never raises into the
-    executor, so one bad message cannot stop a node.
+    Nothing raises into the executor, so one bad message cannot stop a node: a message that does
+    not parse goes to ``on_error`` (default: dropped as ``bad_message``), and an exception out of
+    ``callback`` (or out of ``on_error``) is dropped as ``error``. Drops go to
+    ``on_drop(cause, detail)`` (default: log) and are counted in `DROPPED`.
     """
+    def drop(cause: str, detail: str) -> None:
+        DROPPED[(topic, cause)] += 1
+        try:
+            if on_drop is None:
+                logger.error("dropping a %s on %s (%s): %s", typename, topic, cause, detail)
+            else:
+                on_drop(cause, detail)
+        except Exception:  # noqa: BLE001 - a failing reporter must not stop the node either
+            logger.exception("dropping a %s on %s (%s): %s", typename, topic, cause, detail)
+
     def _on_raw(raw: bytes) -> None:
         try:
             msg = deserialize(raw, typename)
         except Exception as exc:  # noqa: BLE001 - any parse failure is one dropped message
-            if on_error is not None:
+            if on_error is None:
+                return drop("bad_message", f"unparsable {typename} on {topic}: {exc}")
+            DROPPED[(topic, "bad_message")] += 1
+            try:
                 on_error(exc, raw)
-            else:
-                logger.error("dropping unparsable %s on %s: %s", typename, topic, exc)
+            except Exception as err:  # noqa: BLE001
+                drop("error", f"on_error for {topic} failed: {type(err).__name__}: {err}")
             return
-        callback(msg)
+        try:
+            callback(msg)
+        except Exception as exc:  # noqa: BLE001 - a callback that fails drops its message
+            drop("error", f"callback on {topic} failed: {type(exc).__name__}: {exc}")
 
     return node.create_subscription(rclpy_type(typename), topic, _on_raw, qos, raw=True, **kwargs)
 

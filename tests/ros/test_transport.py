@@ -126,3 +126,26 @@ def test_raw_publish_interoperates_with_plain_rclpy():
         b.destroy_node()
     finally:
         rclpy.shutdown()
+
+
+def test_a_destroyed_publisher_leaves_its_node_spinnable():
+    """A RawPublisher destroyed while its node lives (a link torn down at run time): the node's
+    executor keeps spinning and delivering; the publisher's event handlers do not stay behind."""
+    rclpy = pytest.importorskip("rclpy")
+    from rclpy.executors import SingleThreadedExecutor
+
+    rclpy.init()
+    try:
+        node = rclpy.create_node("tr_destroy")
+        ex = SingleThreadedExecutor()
+        ex.add_node(node)
+        got, qos = [], tr.qos_reliable(depth=5)
+        tr.raw_subscription(node, tr.STRING, "/t_destroy", lambda m: got.append(m.data), qos)
+        gone = tr.RawPublisher(node, tr.STRING, "/t_gone", qos)
+        gone.destroy()
+        pub = tr.RawPublisher(node, tr.STRING, "/t_destroy", qos)
+        pub.publish(tr.msg_type(tr.STRING)(data="after"))
+        assert _spin_until(ex, lambda: got) and got == ["after"]
+        node.destroy_node()
+    finally:
+        rclpy.shutdown()
