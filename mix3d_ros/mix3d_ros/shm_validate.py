@@ -108,6 +108,9 @@ class Layout:
 
     def check(self, name: str, slot: int, offset: int, size: int) -> None:
         """A reference's slot, offset and size name one slot's payload of this ring."""
+        if (0 <= slot < self.slots and 0 <= size <= self.capacity
+                and offset == SEG_HEADER + SLOT_HEADER + slot * (SLOT_HEADER + self.capacity)):
+            return   # the per-message path: arithmetic only
         if not 0 <= slot < self.slots:
             raise BadRef(f"slot {slot} of {name} does not exist (the ring has {self.slots})")
         if offset != self.slot_offset(slot) + SLOT_HEADER:
