@@ -131,7 +131,8 @@ def row_result(row: plan.Row, recipe: plan.Recipe, d: Path, table: dict, ev: dic
                                                   for c, v in table["cells"].items()},
             "trainable_params": trainable_parameters(d / "ckpt"),
             "training": training_speed(d / "ckpt", recipe.batch_size)
-            | {"wall_s": sum(json.loads((d / "train_wall.json").read_text()))},
+            | {"wall_s": sum(json.loads((d / "train_wall.json").read_text()))
+               if (d / "train_wall.json").is_file() else None},
             "chunk_latency_ms": {"mean": ev["mean_latency_ms"], "p95": ev["p95_latency_ms"]},
             "held_out_wall_s": ev["wall_s"], "run": str(d)}
 
@@ -175,6 +176,7 @@ def main(argv: list[str] | None = None) -> int:
              "held_out": {"seed_base": plan.HELD_OUT_BASE, "episodes_per_task": args.episodes}}
     out = Path(args.out)
     done: dict = {}
+    commands: list[str] = []
     if out.is_file():
         if not args.resume:
             raise SystemExit(f"bench_pilot: {out} exists; pass --resume to add rows to it")
@@ -182,7 +184,8 @@ def main(argv: list[str] | None = None) -> int:
         if {k: old.get(k) for k in fixed} != fixed:
             raise SystemExit(f"bench_pilot: {out} was made with another recipe, seeds or cells; "
                              f"use another --out (it has {({k: old.get(k) for k in fixed})})")
-        done = old["rows"]
+        done, commands = old["rows"], old.get("commands", [])
+    commands.append("python benchmarks/bench_pilot.py " + " ".join(argv))
     for row in rows:
         if row.name in done:
             log(f"{row.name}: in {out}, skipped")
@@ -203,22 +206,21 @@ def main(argv: list[str] | None = None) -> int:
         done[row.name] = row_result(row, recipe, d, table, ev)
         log(f"{row.name}: {100 * ev['mean_success_rate']:.1f}% held out with {table['best']} "
             f"({time.monotonic() - t0:.0f} s)")
-        emit(report(args, fixed, done, argv), str(out))
-    report_now = report(args, fixed, done, argv)
+        emit(report(args, fixed, done, commands), str(out))
     if done:
-        emit(report_now, str(out))
+        emit(report(args, fixed, done, commands), str(out))
     todo = [r.name for r in rows if r.name not in done]
     log(f"{len(done)} rows in {out}; still to run: {todo or 'none'}")
     return 0
 
 
-def report(args, fixed: dict, done: dict, argv: list[str]) -> dict:
+def report(args, fixed: dict, done: dict, commands: list[str]) -> dict:
     return {"benchmark": "pilot study: fusion schemes in closed loop, one recipe", **fixed,
             "settings": plan.SETTINGS,
             "rule": "the validation cell with the most successes; a tie keeps the first cell, then the larger k, "
                     "then fewer denoising steps (bench_sampling.sweep_table); held out once with it",
             "rows": with_params_added(done), "note": args.note,
-            "command": "python benchmarks/bench_pilot.py " + " ".join(argv)}
+            "commands": commands}  # every call of this script on the file, in order
 
 
 if __name__ == "__main__":
