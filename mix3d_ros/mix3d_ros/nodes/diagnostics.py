@@ -17,16 +17,20 @@ OK, WARN, ERROR, STALE = 0, 1, 2, 3
 # from the stamp gate; "future", "skew" and "clock_jump" from camera stamps; the rest from
 # mix3d_ros.input_guard; "overwritten", "stale_link" and "shm_unavailable" from the shared-memory
 # links (mix3d_ros.shm_link); "lost_in_transport" from DDS's message-lost event.
-# "instruction_capped" counts inputs that were used, cut to their cap.
+# "instruction_capped" and "instruction_control_chars" count inputs that were used, cut to their
+# cap or with their control characters removed. "far_past" is a frame far behind the newest that no
+# further frame confirmed as a new clock (`gating.BackJump`). "upstream_dropped" is an observation
+# a stage cannot use because the node where its input entered dropped a part of it (counted there);
+# "decimated" a synchronised set dropped to keep a camera flood at max_rate (by design, no WARN).
 DROP_REASONS = ("stale", "mismatch", "bad_message", "error", "future", "skew", "clock_jump",
-                "joint_names", "nonfinite_input", "out_of_limits", "nonfinite_output", "bad_image",
-                "oversize", "instruction_capped", "overwritten", "stale_link", "shm_unavailable",
-                "lost_in_transport")
+                "far_past", "joint_names", "nonfinite_input", "out_of_limits", "nonfinite_output",
+                "bad_image", "oversize", "undersize", "instruction_capped", "instruction_control_chars",
+                "upstream_dropped", "decimated", "overwritten", "stale_link", "shm_unavailable", "lost_in_transport")
 # Causes that mean the inputs themselves are wrong (not a node's own failure): WARN while recent.
-_TIMING = ("stale", "mismatch", "future", "skew", "clock_jump", "overwritten", "stale_link",
+_TIMING = ("stale", "mismatch", "future", "skew", "clock_jump", "far_past", "overwritten", "stale_link",
            "lost_in_transport")
 _FAILED = ("error", "bad_message", "joint_names", "nonfinite_input", "out_of_limits",
-           "nonfinite_output", "bad_image", "oversize", "shm_unavailable")
+           "nonfinite_output", "bad_image", "oversize", "undersize", "shm_unavailable")
 # Mistakes in the graph around a node, found by looking at the ROS graph (not at messages):
 # another node with this node's name, or another publisher on an output that must have one.
 GRAPH_FAULTS = ("duplicate_node", "competing_publishers")
@@ -174,7 +178,7 @@ class StageMonitor:
                      for t, a in sorted(missing.items())]
             return WARN, "missing input: " + ", ".join(parts), values
         failed = sum(self.drops[r] for r in _FAILED)
-        recent = [r for r in _TIMING + ("instruction_capped",)
+        recent = [r for r in _TIMING + ("instruction_capped", "instruction_control_chars")
                   if now - self._last_drop.get(r, -float("inf")) <= self.window_s]
         parts = [f"{failed} inputs failed"] if failed else []
         parts += [f"{r} inputs ({self.drops[r]} in all)" for r in recent]

@@ -35,7 +35,10 @@ class EncoderNode(PolicyStage):
         self.use_geo = self.policy.needs_geometry()
         self.expect(self.p["observation_topic"])
         if self.use_geo:
-            self.matcher = StampMatcher(("obs", "geo"), self.gate, keep_unmatched=("obs",))
+            # observations wait here for geometry of their stamp, which takes a VGGT pass to come:
+            # 32 covers max_age at the camera_node's max_rate (30 Hz) with room, where 8 was gone
+            # in 40 ms of a 200 Hz flood and no geometry ever found its views again
+            self.matcher = StampMatcher(("obs", "geo"), self.gate, capacity=32, keep_unmatched=("obs",))
             self.expect(self.p["geometry_topic"])
             self.subscribe(tr.TENSOR, self.p["geometry_topic"], self._on_geo, internal_qos(), views=True)
         self.subscribe(tr.OBSERVATION, self.p["observation_topic"], self._on_obs, tr.qos_sensor())

@@ -11,6 +11,46 @@ from __future__ import annotations
 from collections import OrderedDict
 from typing import Any
 
+from mix3d_ros.input_guard import Rejected
+
+# a new clock needs this many frames in a row on it before a node follows it (see BackJump)
+CLOCK_JUMP_CONFIRM = 3
+
+
+class BackJump:
+    """Tells a stray old frame from a clock that really went back.
+
+    A frame far behind the newest one is either a source that restarted (a respawned sim starts
+    its clock at 0, NTP stepped the clock) or a stray: a replayed bag, a driver's buffered frame,
+    a forged message stamped an hour ago. Acting on a stray would publish a chunk for a world long
+    gone, and following it as a new clock would call every real frame after it "future" or make
+    the node follow whoever sent it. A restarted source keeps publishing on its new clock, a stray
+    does not: the jump is followed only once `confirm` frames in a row agree on the new clock (each
+    no further than `spread_ns` after the one before; re-sent frames of one stamp count), and the
+    frames before that are dropped (`far_past`).
+    """
+
+    def __init__(self, spread_ns: int, confirm: int = CLOCK_JUMP_CONFIRM):
+        if confirm < 1 or spread_ns < 0:
+            raise ValueError(f"BackJump needs confirm >= 1 and spread_ns >= 0, got {confirm}, {spread_ns}")
+        self.spread_ns, self.confirm = int(spread_ns), int(confirm)
+        self._run: list[int] = []
+
+    def reset(self) -> None:
+        """A frame on the current clock arrived: the frames held so far were strays."""
+        self._run.clear()
+
+    def offer(self, stamp_ns: int) -> bool:
+        """A frame far behind the newest: True when it confirms a new clock (follow it now)."""
+        stamp_ns = int(stamp_ns)
+        if self._run and not self._run[-1] <= stamp_ns <= self._run[-1] + self.spread_ns:
+            self._run.clear()
+        self._run.append(stamp_ns)
+        if len(self._run) < self.confirm:
+            return False
+        self._run.clear()
+        return True
+
 
 class StampGate:
     """Reject stamps older than ``max_age_s`` relative to the newest observation seen."""
@@ -23,22 +63,30 @@ class StampGate:
         self.jump_ns = int(round((jump_s if jump_s is not None else max(2 * max_age_s, 2.0)) * 1e9))
         self.newest_ns: int | None = None
         self.epoch = 0  # bumped when the clock jumps back, so matchers forget the old clock
+        self.back = BackJump(self.jump_ns)
 
     def observe(self, stamp_ns: int) -> int:
         """Track the newest observation; returns how far (ns) the clock jumped back, else 0.
 
         Observations older than the newest by more than ``jump_s`` are not late work: their source
         restarted (a respawned sim restarts its clock at 0) or its clock was reset. Following the
-        new clock is the only way not to call everything after it stale, forever.
+        new clock is the only way not to call everything after it stale, forever; but only once
+        `BackJump` confirms it: until then such an observation raises `Rejected` ("far_past"), so
+        no stage acts on it.
         """
         stamp_ns = int(stamp_ns)
-        if self.newest_ns is None or stamp_ns > self.newest_ns:
-            self.newest_ns = stamp_ns
-        elif self.newest_ns - stamp_ns > self.jump_ns:
-            jumped, self.newest_ns = self.newest_ns - stamp_ns, stamp_ns
-            self.epoch += 1
-            return jumped
-        return 0
+        if self.newest_ns is None or self.newest_ns - stamp_ns <= self.jump_ns:
+            self.back.reset()
+            if self.newest_ns is None or stamp_ns > self.newest_ns:
+                self.newest_ns = stamp_ns
+            return 0
+        behind = self.newest_ns - stamp_ns
+        if not self.back.offer(stamp_ns):
+            raise Rejected("far_past", f"observation stamped {behind / 1e9:.3f} s before the newest one: "
+                           f"not acted on (a new clock is followed after {self.back.confirm} frames on it)")
+        self.newest_ns = stamp_ns
+        self.epoch += 1
+        return behind
 
     def age_ns(self, stamp_ns: int) -> int:
         return 0 if self.newest_ns is None else self.newest_ns - int(stamp_ns)

@@ -34,7 +34,7 @@ class GeometryNode(PolicyStage):
 
     def _on_obs(self, msg) -> None:
         t0 = time.monotonic()
-        stamp, images, names, _ = self.observation_arrays(msg)
+        stamp, images, names, _ = self.observation_arrays(msg, joints=False)  # VGGT sees views only
         cams = list(self.policy.config.camera_names)
         if names != cams:
             raise ValueError(f"observation views {names} != policy cameras {cams}")

@@ -53,6 +53,12 @@ class PolicyNode(PolicyStage):
         if mode == "observation":
             self.expect(self.p["observation_topic"])
         self.node.create_timer(self.p["waiting_log_period"], self.safe(self._report_waiting))
+        # Inputs are taken in their callbacks (cheap: checks, and the newest kept); the policy runs
+        # in this guard condition's callback on the newest input only. Acting inside the input
+        # callbacks made a flood a queue of work: after 200 Hz of frames the node spent seconds
+        # acting on frames the queues still held, one full inference each.
+        self._pending: tuple | None = None
+        self._work = self.node.create_guard_condition(self.safe(self._act_on_newest))
 
     def monitored_inputs(self):
         if self.p["input"] == "observation":
@@ -84,7 +90,7 @@ class PolicyNode(PolicyStage):
         self.last_obs_msg = time.monotonic()
         t0 = time.monotonic()
         stamp, images, names, q = self.observation_arrays(msg)
-        self._act(stamp, images, names, q, t0)
+        self._offer(stamp, images, names, q, t0)
 
     def _on_views(self, views: dict[str, np.ndarray], stamp: int, joint, t0: float) -> None:
         if self.p["input"] == "auto" and (time.monotonic() - self.last_obs_msg < OBSERVATION_FRESH_S or
@@ -92,12 +98,30 @@ class PolicyNode(PolicyStage):
             return  # a camera_node serves this robot: its observations are used, never both
         from mix3d_core.processor import prepare_view
 
-        names, pos = (joint[0], joint[1]) if joint else ([], np.zeros(0))
-        q = self.joints(names, pos)  # Rejected (counted) when missing, renamed or not finite
+        if joint is None:
+            # no valid joint state yet: a bad one was counted where it came in (ViewSync.on_joint),
+            # a missing one is reported as a missing input; counting it again here would be twice
+            self.warn("no_joint_state", "not acting: no valid /joint_states yet (see drops and missing inputs)")
+            return
+        q = self.joints(joint[0], joint[1])  # [d_s] in policy order (checked on arrival)
         size = self.policy.config.image_size
         images = np.stack([prepare_view(v, size) for v in views.values()])  # [V, s, s, 3]
         self.observe_stamp(stamp)
-        self._act(stamp, images, list(views), q, t0)
+        self._offer(stamp, images, list(views), q, t0)
+
+    def _offer(self, stamp: int, images: np.ndarray, names: list[str], q: np.ndarray, t0: float) -> None:
+        """Keep the newest input (an older one not acted on yet is superseded) and wake the policy."""
+        if self._pending is not None and self._pending[0] < stamp:
+            self.monitor.dropped("decimated", "superseded by a newer observation before the policy was free")
+        if self._pending is None or self._pending[0] < stamp:
+            # a view of a shared-memory slot pins it until acted on: copy what is kept
+            self._pending = (stamp, np.array(images), names, q, t0)
+        self._work.trigger()
+
+    def _act_on_newest(self) -> None:
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            self._act(*pending)
 
     def _act(self, stamp: int, images: np.ndarray, names: list[str], q: np.ndarray, t0: float) -> None:
         pobs = policy_io.policy_obs(self.policy, images, names, self.instruction, q)

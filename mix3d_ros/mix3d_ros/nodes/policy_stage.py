@@ -12,7 +12,7 @@ from mix3d_core.contract import ACTION_TOPIC, CONDITIONING_TOPIC, GEOMETRY_TOPIC
 from mix3d_ros.nodes import policy_io
 from mix3d_ros import transport as tr
 from mix3d_ros.nodes.gating import StampGate
-from mix3d_ros.input_guard import JointMapper, cap_instruction
+from mix3d_ros.input_guard import JointMapper, Rejected, cap_instruction, check_min_size, strip_control
 from mix3d_ros.nodes.joint_params import JOINT_PARAMS, joint_mapper  # noqa: F401 - JOINT_PARAMS re-exported
 from mix3d_ros.nodes.params import Param
 from mix3d_ros.qos_bridge import to_rclpy, topic_qos
@@ -97,26 +97,39 @@ class PolicyStage(Stage):
         """Subclasses create their topics here (self.policy and self.gate exist)."""
 
     # --- observations -------------------------------------------------------------------------
-    def observation_arrays(self, msg) -> tuple[int, np.ndarray, list[str], np.ndarray]:
-        """(stamp, views [V, H, W, 3], view names, joint positions in policy order); feeds the
-        stamp gate. Raises `Rejected` for views or a joint state the policy must not see."""
+    def observation_arrays(self, msg, joints: bool = True) -> tuple[int, np.ndarray, list[str], np.ndarray | None]:
+        """(stamp, views [V, H, W, 3], view names, joint positions in policy order, or None
+        without ``joints``: a stage that does not use them does not judge them); feeds the stamp
+        gate. Raises `Rejected` for views or a joint state the policy must not see."""
         stamp = tr.stamp_ns(msg.header.stamp)
         images, names, _ = tr.observation_arrays(msg, self.p["max_image_pixels"])
-        q = self.joint_state(msg)
+        check_min_size(images.shape[2], images.shape[1], self.p["min_image_size"])
+        q = self.joint_state(msg) if joints else None
         self.observe_stamp(stamp)
         return stamp, images, names, q
 
     def joint_state(self, msg) -> np.ndarray:
-        """The observation's joint positions mapped by name (Rejected if unusable)."""
+        """The observation's joint positions mapped by name (Rejected if unusable). An observation
+        without any is the work of the node where /joint_states entered the graph (camera_node
+        attaches none while the robot's is bad or missing, and counted it there): counted here as
+        upstream_dropped, not as a second bad joint state."""
+        if len(msg.joint_state.name) == 0 and len(msg.joint_state.position) == 0:
+            raise Rejected("upstream_dropped", "observation carries no joint state (the node that "
+                           "publishes observations has no valid /joint_states: see its diagnostics)")
         return self.joints(msg.joint_state.name, msg.joint_state.position)
 
     def observe_stamp(self, stamp: int) -> None:
-        """Only checked observations move the gate; a clock that jumped back resets it."""
-        jumped = self.gate.observe(stamp)
+        """Only checked observations move the gate; a clock that jumped back (confirmed by
+        `gating.BackJump`) resets it. An observation older than max_age relative to the newest,
+        or far behind it on no confirmed new clock, raises `Rejected`: nothing acts on it."""
+        jumped = self.gate.observe(stamp)  # Rejected("far_past") while a jump is unconfirmed
         if jumped:
             self.monitor.dropped("clock_jump", f"observation stamps went back by {jumped / 1e9:.3f} s")
             self.warn("clock_jump", f"observation stamps went back by {jumped / 1e9:.3f} s (source "
                       "restarted or clock reset): following the new clock")
+        elif self.gate.is_stale(stamp):
+            raise Rejected("stale", f"observation {self.gate.age_ns(stamp) / 1e9:.3f} s older than the newest "
+                           f"(max_age {self.p['max_age']} s)")
 
     def expect(self, topic: str) -> None:
         self.monitor.expect(topic, self.p["missing_input_timeout"])
@@ -143,7 +156,12 @@ class PolicyStage(Stage):
         if msg.data == self.raw_instruction:
             return
         self.raw_instruction = msg.data
-        text = self._capped(msg.data)
+        text, removed = strip_control(msg.data)
+        if removed:  # a U+202E reverses what a log reader sees; the MLLM gets noise tokens
+            note = f"instruction had {removed} control or format character(s) (e.g. U+202E); removed them"
+            self.monitor.dropped("instruction_control_chars", note)
+            self.warn("instruction_control_chars", note)
+        text = self._capped(text)
         if text != self.instruction:
             self.log.info(f"instruction: {text[:200]!r}")
         self.instruction = text

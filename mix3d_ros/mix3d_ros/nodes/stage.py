@@ -38,6 +38,10 @@ COMMON_PARAMS = (
     Param("diagnostics_period", float, 1.0, "seconds between /diagnostics messages", min=0.05),
     # 8 MP (4K UHD): far above any policy input, far below what stalls a node on one frame
     Param("max_image_pixels", int, 3840 * 2160, "images with more pixels are dropped (0 = no cap)", min=0),
+    # below 16 px a side an image holds not one 14 px VGGT patch of picture: a thumbnail or a
+    # broken driver, and enlarging it to the policy's size would feed the policy a blur
+    Param("min_image_size", int, 16, "images smaller than this on either side are dropped (0 = no minimum)",
+          min=0),
     Param("log_throttle", float, 2.0, "seconds between two log lines of one cause of dropped input",
           min=0.0),
     Param("transport", str, "auto", "large internal messages (observations, geometry, conditioning): "

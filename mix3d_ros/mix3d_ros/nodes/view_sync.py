@@ -8,9 +8,12 @@ Views are paired by stamp within `sync_tolerance`; the observation is stamped wi
 (first) view's stamp and published in stamp order. Stamps cannot latch it: a frame stamped more
 than `future_tolerance` ahead of the node's clock is dropped (and counted) before it can become
 "the newest"; a reference frame more than `clock_jump` behind the last published stamp means the
-source restarted or its clock was reset, so the sync starts over on the new clock. Frames a little
-behind (out of order) are dropped as stale; reference frames given up on because no partner view
-came within `sync_tolerance` are counted as skew.
+source restarted or its clock was reset, so the sync starts over on the new clock, once frames on
+it confirm it (`gating.BackJump`; a lone frame stamped an hour ago is dropped as far_past, never
+published). Frames a little behind (out of order) are dropped as stale; reference frames given up
+on because no partner view came within `sync_tolerance` are counted as skew; views smaller than
+`min_image_size` as undersize. A flood is thinned where it enters: at most `max_rate` observations
+per second of stamps are published, the newest ones (the rest counted as decimated).
 """
 from __future__ import annotations
 
@@ -22,6 +25,8 @@ import numpy as np
 
 from mix3d_core import contract
 from mix3d_ros import transport as tr
+from mix3d_ros.input_guard import check_min_size
+from mix3d_ros.nodes.gating import BackJump
 from mix3d_ros.nodes.params import Param, ParamError
 
 VIEW_PARAMS = (
@@ -33,7 +38,12 @@ VIEW_PARAMS = (
     Param("future_tolerance", float, 0.5, "drop frames stamped more than this (s) ahead of the node clock",
           min=0.0),
     Param("clock_jump", float, 1.0, "a reference frame this much (s) older than the last published "
-          "observation resets the stamp order (source restarted)", min=0.0),
+          "observation resets the stamp order (source restarted) once 3 frames in a row confirm the "
+          "new clock; until then such frames are dropped (far_past)", min=0.0),
+    # the policy replans a few times a second; a camera flood (200 Hz) must not become 200 Hz of
+    # observations that every stage then has to read, copy and match
+    Param("max_rate", float, 30.0, "publish at most this many observations per second of stamp time; "
+          "frames in between are dropped (counted as decimated); 0 = every frame", min=0.0),
 )
 
 # (views by camera name, reference stamp, joint state (names, positions, stamp) or None, t0)
@@ -67,6 +77,8 @@ class ViewSync:
         self.tol_ns = int(round(self.p["sync_tolerance"] * 1e9))
         self.future_ns = int(round(self.p["future_tolerance"] * 1e9))
         self.jump_ns = int(round(self.p["clock_jump"] * 1e9))
+        self.back = BackJump(self.jump_ns)
+        self.min_gap_ns = int(1e9 / self.p["max_rate"]) if self.p["max_rate"] > 0 else 0
         # camera_node attaches whatever joint state there is (none is allowed); policy_node needs one
         stage.subscribe(tr.JOINT_STATE, self.p["joint_states_topic"], self.on_joint, tr.qos_sensor(),
                         monitored=monitor_joints)
@@ -99,12 +111,19 @@ class ViewSync:
                               "synchronised", error=False)
             return
         img = tr.image_array(msg, self.p["max_image_pixels"])  # Rejected (counted) if malformed
+        check_min_size(img.shape[1], img.shape[0], self.p["min_image_size"])
         ref = self.names[0]
         if name == ref and 0 <= self.last_published_ns and stamp <= self.last_published_ns:
             behind = self.last_published_ns - stamp
             if behind <= self.jump_ns:
+                self.back.reset()
                 self.stage.reject("stale", f"{name} frame {behind / 1e9:.3f} s older than the last published "
                                   "observation (out of order or repeated)", error=False)
+                return
+            if not self.back.offer(stamp):  # a stray old frame, or the first of a new clock
+                self.stage.reject("far_past", f"{name} frame stamped {behind / 1e9:.3f} s before the last "
+                                  f"published observation: not used unless {self.back.confirm} frames in a row "
+                                  "confirm a new clock", error=False)
                 return
             self.stage.reject("clock_jump", f"{name} stamps went back by {behind / 1e9:.3f} s (source "
                               "restarted or clock reset): resynchronising on the new clock", error=False)
@@ -112,6 +131,8 @@ class ViewSync:
                 f.clear()
             self.open_refs.clear()
             self.last_published_ns = -1
+        elif name == ref:
+            self.back.reset()
         self.frames[name].append((stamp, img))
         if name == ref:
             self.open_refs[stamp] = None
@@ -134,6 +155,11 @@ class ViewSync:
                 chosen[other] = best[1]
             if len(chosen) == len(self.frames):
                 self.open_refs.pop(ref_stamp, None)
+                if 0 <= self.last_published_ns and ref_stamp - self.last_published_ns < self.min_gap_ns:
+                    # keep-last at max_rate: this set is dropped, a later frame will be the newest
+                    self.stage.reject("decimated", f"{ref} frame {ref_stamp} within 1/max_rate of the last "
+                                      f"published observation (max_rate {self.p['max_rate']} Hz)", error=False)
+                    return
                 self.publish(chosen, ref_stamp, t0)
                 return
 

@@ -193,12 +193,22 @@ def test_camera_stamps_cannot_latch(checkpoint):
         # an out-of-order (past) reference frame: stale, counted
         pubs[0].publish(tr.image_msg(IMG, t - 300_000_000))
         wait_until(lambda: h.drops("stale") == 1, what="stale frame counted")
-        # the source restarts its clock (a respawned sim publishes from t = 0): resynchronise
+        # a lone frame stamped an hour ago (a stray, a replayed or forged frame): dropped, never
+        # published, and it does not make the node follow it as a new clock
         n = h.n(out)
-        _pair(pubs, 5 * S)
+        _pair(pubs, now() - 3600 * S)
+        wait_until(lambda: h.drops("far_past") == 1, what="the stray old frame counted")
+        _pair(pubs, now())
+        wait_until(lambda: h.n(out) == n + 1, what="the next frame on the real clock")
+        assert h.drops("clock_jump") == 0
+        # the source restarts its clock (a respawned sim publishes from t = 0): after three frames
+        # in a row on the new clock (the first two counted far_past) the sync follows it
+        n = h.n(out)
+        for k in range(3):
+            _pair(pubs, 5 * S + k * 200_000_000)
         wait_until(lambda: h.n(out) == n + 1, what="observation on the restarted clock")
-        assert h.drops("clock_jump") == 1
-        _pair(pubs, 5 * S + 200_000_000)
+        assert h.drops("clock_jump") == 1 and h.drops("far_past") == 3
+        _pair(pubs, 5 * S + 600_000_000)
         wait_until(lambda: h.n(out) == n + 2, what="next observation on the new clock")
     finally:
         h.close()
