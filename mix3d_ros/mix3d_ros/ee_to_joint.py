@@ -22,9 +22,21 @@ it into what a ros2_control JointTrajectoryController executes, with the sim's n
 - `tick` holds once when chunks stop for `hold_after`, `hold` at once (the e-stop): a one-point
   arm trajectory at the measured joints. The gripper gets no hold: its controller keeps its last
   goal, and commanding the measured finger position would loosen a grasp.
+
+Planning is bounded: only the points due within `plan_horizon` seconds (and the first one after
+it, which the arm is heading for then) are planned and sent. The node sets the horizon to the
+latest time its hold timer stops a trajectory (hold_after plus one timer period): a newer chunk
+or that hold replaces the trajectory before any later point is due, so planning the rest would
+only cost IK solves, which one planning thread pays while the safety callbacks wait for the GIL.
+Between two points the planner yields the GIL (`time.sleep(0)`) and gives up when the e-stop
+was engaged meanwhile (`estop_drops`), so an e-stop is served at once and no plan begun before it
+is sent after it. `lock` guards what is commanded: the node holds it to publish a plan only while
+it is still the current one (`is_current`), and to send holds.
 """
 from __future__ import annotations
 
+import threading
+import time
 from collections import Counter
 from dataclasses import dataclass
 
@@ -105,7 +117,8 @@ class EEToJointPlanner:
 
     def __init__(self, kinematics, safety: SafetyFilter, gripper: GripperMap, *,
                  position_tolerance: float = 0.002, orientation_tolerance: float = 0.02,
-                 hold_time: float = 0.1, resync_tolerance: float = 0.3, first_point_time: float = 0.01) -> None:
+                 hold_time: float = 0.1, resync_tolerance: float = 0.3, first_point_time: float = 0.01,
+                 plan_horizon: float = float("inf")) -> None:
         if position_tolerance <= 0 or orientation_tolerance <= 0 or hold_time <= 0 or resync_tolerance <= 0:
             raise ValueError("EEToJointPlanner: tolerances, hold_time and resync_tolerance must be positive")
         # a commanded pose this far (rad or m, any joint) from the measured one is not where the arm
@@ -115,6 +128,10 @@ class EEToJointPlanner:
         if not first_point_time > 0:
             raise ValueError(f"EEToJointPlanner: first_point_time must be positive, got {first_point_time}")
         self.first_point_time = float(first_point_time)
+        if not plan_horizon > 0:
+            raise ValueError(f"EEToJointPlanner: plan_horizon must be positive, got {plan_horizon}")
+        self.plan_horizon = float(plan_horizon)
+        self.lock = threading.RLock()
         self.kin, self.safety, self.gripper = kinematics, safety, gripper
         self.tolerance = (float(position_tolerance), float(orientation_tolerance))
         self.hold_time = float(hold_time)
@@ -138,16 +155,29 @@ class EEToJointPlanner:
     def commanded(self, now: float) -> np.ndarray | None:
         """The arm joints commanded at `now` (the last trajectory, linearly interpolated as a JTC
         does for positions-only points; its last point once it is over), None if nothing is."""
-        if self._active is None:
+        with self.lock:
+            active = self._active
+        if active is None:
             return None
-        sent, q0, plan = self._active
+        sent, q0, plan = active
         times = np.r_[0.0, plan.times]
         points = np.vstack([q0, plan.arm])  # [T + 1, n]
         return np.array([np.interp(now - sent, times, points[:, j]) for j in range(points.shape[1])])
 
     def forget(self) -> None:
         """Nothing is commanded any more (the next chunk starts from the measured joints)."""
-        self._active = None
+        with self.lock:
+            self._active = None
+
+    def is_current(self, plan: JointPlan) -> bool:
+        """Whether `plan` is still what is commanded (no hold or e-stop replaced it since)."""
+        with self.lock:
+            return self._active is not None and self._active[2] is plan
+
+    def points_needed(self, n: int, dt: float) -> int:
+        """How many of a chunk's `n` points at spacing `dt` are planned: those due within
+        `plan_horizon`, and the first one after it."""
+        return int(min(n, np.floor(self.plan_horizon / dt + 1e-9) + 2))
 
     # -- chunks --------------------------------------------------------------------------------
     def plan(self, actions: np.ndarray, stamp: float, now: float, dt: float,
@@ -157,9 +187,43 @@ class EEToJointPlanner:
         actions = np.asarray(actions, dtype=np.float64)
         if actions.ndim != 2 or actions.shape[0] == 0 or actions.shape[1] != 7:
             raise ValueError(f"action chunk must be [T > 0, 7], got {list(actions.shape)}")
+        if self.first_point_time >= dt and len(actions) > 1:
+            raise ValueError(f"first_point_time {self.first_point_time} s must be below the chunk's dt {dt} s")
         self.last_drop = self.safety.admit_chunk(actions, stamp, now)
         if self.last_drop is not None:
             return None
+        q_start = self._start(now, q_measured)
+        if q_start is None:
+            return None
+        actions = actions[:self.points_needed(len(actions), dt)]
+        q_prev = self.safety.clamp_joints(q_start, q_start, dt, self.lower, self.upper, self.velocity)
+        arm, grip = [], []
+        for a in actions:
+            time.sleep(0)  # yield the GIL: the e-stop and the hold timer run in another thread
+            if self.safety.estopped:  # engaged while planning: this plan must never be sent
+                self.safety.count("estop_drops")
+                self.last_drop = "estop_drops"
+                return None
+            q_prev = self._step(q_prev, a, dt)
+            arm.append(q_prev)
+            g = float(np.clip(a[6], 0.0, 1.0))
+            if g != a[6]:
+                self.counts["gripper_clamps"] += 1
+            grip.append(self.gripper.positions(g))
+        plan = JointPlan(self.arm_joints, point_times(len(actions), dt, self.first_point_time), np.array(arm),
+                         tuple(self.gripper.joints), np.array(grip))
+        with self.lock:
+            if self.safety.estopped:  # engaged after the last point: the hold stands
+                self.safety.count("estop_drops")
+                self.last_drop = "estop_drops"
+                return None
+            self._active, self._last_chunk_at = (now, q_start, plan), now
+        return plan
+
+    def _start(self, now: float, q_measured: np.ndarray | None) -> np.ndarray | None:
+        """The joints a chunk received at `now` starts from: the commanded ones, or the measured
+        ones when nothing is commanded or the arm is not where it was commanded (`resyncs`); None
+        (counted `no_joint_state`) when neither is known."""
         q_start = self.commanded(now)
         if q_start is not None and q_measured is not None and \
                 np.max(np.abs(q_start - np.asarray(q_measured, dtype=np.float64))) > self.resync_tolerance:
@@ -171,21 +235,7 @@ class EEToJointPlanner:
                 self.last_drop = "no_joint_state"
                 return None
             q_start = np.asarray(q_measured, dtype=np.float64)
-        q_prev = self.safety.clamp_joints(q_start, q_start, dt, self.lower, self.upper, self.velocity)
-        arm, grip = [], []
-        for a in actions:
-            q_prev = self._step(q_prev, a, dt)
-            arm.append(q_prev)
-            g = float(np.clip(a[6], 0.0, 1.0))
-            if g != a[6]:
-                self.counts["gripper_clamps"] += 1
-            grip.append(self.gripper.positions(g))
-        if self.first_point_time >= dt and len(actions) > 1:
-            raise ValueError(f"first_point_time {self.first_point_time} s must be below the chunk's dt {dt} s")
-        plan = JointPlan(self.arm_joints, point_times(len(actions), dt, self.first_point_time), np.array(arm),
-                         tuple(self.gripper.joints), np.array(grip))
-        self._active, self._last_chunk_at = (now, q_start, plan), now
-        return plan
+        return q_start
 
     def _step(self, q_prev: np.ndarray, action: np.ndarray, dt: float) -> np.ndarray:
         """Joint targets after one point's end-effector delta from the commanded joints q_prev."""
@@ -220,15 +270,17 @@ class EEToJointPlanner:
     def tick(self, now: float, q_measured: np.ndarray | None) -> JointPlan | None:
         """The hold to send now when chunks stopped (`hold_after`) or the e-stop is engaged while
         something is commanded; once, then nothing until the next chunk."""
-        if self._active is None or not self.safety.should_hold(self._last_chunk_at, now):
-            return None
-        return self.hold(now, q_measured)
+        with self.lock:
+            if self._active is None or not self.safety.should_hold(self._last_chunk_at, now):
+                return None
+            return self.hold(now, q_measured)
 
     def hold(self, now: float, q_measured: np.ndarray | None) -> JointPlan | None:
         """A one-point arm trajectory at the measured joints (the commanded ones when none were
         measured; None when neither is known), reached after `hold_time`. Counted (`holds`)."""
-        q = q_measured if q_measured is not None else self.commanded(now)
-        self._active = None
+        with self.lock:
+            q = q_measured if q_measured is not None else self.commanded(now)
+            self._active = None
         if q is None:
             return None
         self.safety.count_hold()

@@ -10,6 +10,8 @@ one `EStopLink` around its `SafetyFilter`:
   so a node that starts (or respawns) while the stop is engaged starts stopped.
 
 `on_change(engaged)` runs when the state changes (the node makes the robot hold there).
+`callback_group`: the node's group for safety callbacks, which a thread of their own serves, so
+an e-stop never waits behind the node's other work (planning, a flood of chunks).
 """
 from __future__ import annotations
 
@@ -25,13 +27,15 @@ from .qos_bridge import topic_qos
 
 
 class EStopLink:
-    def __init__(self, node, safety: SafetyFilter, on_change: Callable[[bool], None] | None = None) -> None:
+    def __init__(self, node, safety: SafetyFilter, on_change: Callable[[bool], None] | None = None,
+                 callback_group=None) -> None:
         self._node, self._safety, self._on_change = node, safety, on_change
         qos = topic_qos(contract.ESTOP_TOPIC)
-        self._pub = node.create_publisher(Bool, contract.ESTOP_TOPIC, qos)
-        self._sub = node.create_subscription(Bool, contract.ESTOP_TOPIC, self._on_msg, qos)
-        node.create_service(Trigger, "~/estop", lambda req, res: self._serve(True, res))
-        node.create_service(Trigger, "~/estop_release", lambda req, res: self._serve(False, res))
+        group = {"callback_group": callback_group}
+        self._pub = node.create_publisher(Bool, contract.ESTOP_TOPIC, qos, **group)
+        self._sub = node.create_subscription(Bool, contract.ESTOP_TOPIC, self._on_msg, qos, **group)
+        node.create_service(Trigger, "~/estop", lambda req, res: self._serve(True, res), **group)
+        node.create_service(Trigger, "~/estop_release", lambda req, res: self._serve(False, res), **group)
 
     def _serve(self, engaged: bool, res: Trigger.Response) -> Trigger.Response:
         self.set(engaged, source="service")

@@ -187,3 +187,45 @@ def test_a_chunk_starts_from_the_measured_joints_when_the_arm_is_far_from_the_co
     b = planner.plan(chunk(n=4), 0.4, 0.5, DT, moved)
     np.testing.assert_allclose(b.arm[0], moved, atol=2e-3)  # a zero delta holds where the arm is
     assert planner.snapshot()["resyncs"] == 1
+
+
+def test_only_the_points_due_before_the_hold_are_planned():
+    safety = SafetyFilter(SafetyLimits())
+    kin = ArmKinematics(SIM_ARM, contract.ARM_JOINT_NAMES)
+    # the node's horizon: hold_after 0.5 s + its 0.05 s timer; points 0.01, 0.2, 0.4 and 0.6 s
+    planner = EEToJointPlanner(kin, safety, WX_GRIPPER, plan_horizon=0.55)
+    full = make()[0].plan(chunk(d=(0.01, 0.0, 0.0, 0.0, 0.0, 0.0)), 0.0, 0.0, DT, Q_DOWN)
+    plan = planner.plan(chunk(d=(0.01, 0.0, 0.0, 0.0, 0.0, 0.0)), 0.0, 0.0, DT, Q_DOWN)
+    np.testing.assert_allclose(plan.times, [0.01, 0.2, 0.4, 0.6])
+    np.testing.assert_allclose(plan.arm, full.arm[:4])  # the same points as the whole chunk's first four
+    assert plan.gripper.shape == (4, 1) and planner.points_needed(2, DT) == 2
+    assert planner.points_needed(64, 0.02) == 29  # floor(0.55 / 0.02) + 2
+
+
+class StopOnThirdIK(ArmKinematics):
+    """An IK during whose third solve the e-stop is engaged (as the node's safety thread does)."""
+
+    safety: SafetyFilter
+
+    def ik(self, pos, rot, q_init, dt):
+        self.calls = getattr(self, "calls", 0) + 1
+        if self.calls == 3:
+            self.safety.set_estop(True)
+        return super().ik(pos, rot, q_init, dt)
+
+
+def test_an_estop_during_planning_abandons_the_plan():
+    planner, kin, safety = make(kin_cls=StopOnThirdIK)
+    kin.safety = safety
+    assert planner.plan(chunk(), 0.0, 0.0, DT, Q_DOWN) is None and planner.last_drop == "estop_drops"
+    assert kin.calls == 3 and safety.snapshot()["estop_drops"] == 1  # no IK after the stop
+    assert planner.commanded(0.0) is None  # nothing is commanded: the hold stands
+
+
+def test_over_long_and_future_stamped_chunks_are_dropped_unplanned():
+    planner, kin, safety = make(SafetyLimits(max_chunk_points=16))
+    assert planner.plan(chunk(n=17), 0.0, 0.0, DT, Q_DOWN) is None and planner.last_drop == "too_long"
+    assert planner.plan(chunk(), 60.0, 0.0, DT, Q_DOWN) is None and planner.last_drop == "too_new"
+    assert planner.plan(chunk(), 0.05, 0.0, DT, Q_DOWN) is not None  # within max_future (0.1 s)
+    counts = safety.snapshot()
+    assert (counts["too_long"], counts["too_new"]) == (1, 1) and planner.commanded(0.0) is not None

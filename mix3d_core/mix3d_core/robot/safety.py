@@ -3,9 +3,14 @@
 Whoever executes action chunks (sim_node in its native end-effector mode, ee_to_joint_node in
 front of a ros2_control arm) runs every chunk and every commanded step through a `SafetyFilter`:
 
+- a chunk of more than `max_chunk_points` points is rejected whole (`too_long`) before anything
+  else looks at it: planning or executing it would cost time the executor owes its control loop;
 - a chunk with NaN or inf is rejected whole (`nonfinite`), never executed in part;
 - a chunk older than `max_age` seconds (robot clock minus the chunk's observation stamp) is
   dropped (`too_old`): it was planned for a world that has moved on;
+- a chunk stamped more than `max_future` seconds ahead of the robot clock is dropped (`too_new`):
+  no observation from the future exists, so its stamp is wrong (a skewed or forged clock) and
+  `max_age` could not bound its age;
 - while the emergency stop is engaged every chunk is dropped (`estop_drops`) and the robot holds;
 - each end-effector step is cut to `max_ee_step` metres and `max_ee_rot_step` radians
   (`ee_speed_clamps`), its target clamped into the workspace box (`workspace_clamps`);
@@ -25,8 +30,8 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-SAFETY_COUNTERS = ("nonfinite", "too_old", "estop_drops", "ee_speed_clamps", "workspace_clamps",
-                   "joint_limit_clamps", "velocity_clamps", "holds")
+SAFETY_COUNTERS = ("too_long", "nonfinite", "too_old", "too_new", "estop_drops", "ee_speed_clamps",
+                   "workspace_clamps", "joint_limit_clamps", "velocity_clamps", "holds")
 
 # name -> (default, description); the defaults are the sim's WidowX-250s-like workspace
 SAFETY_PARAMS = {
@@ -40,6 +45,16 @@ SAFETY_PARAMS = {
                                  "description gives none (MJCF has no velocity limits; URDF's <limit "
                                  "velocity> wins where present)"),
     "max_age": (1.0, "drop an action chunk whose observation stamp is older than this many seconds"),
+    # A chunk's stamp is its observation's, taken on the robot clock: never ahead of it. In
+    # lockstep it equals the clock exactly, live it is behind by the policy's latency; under
+    # use_sim_time the adapter's clock is the last /clock, which the sim publishes before the
+    # observation of that stamp. 0.1 s (half a control period) leaves room for the clock error
+    # of two synchronised hosts (milliseconds with chrony/PTP) and no room for a forged stamp.
+    "max_future": (0.1, "drop an action chunk whose observation stamp is more than this many seconds "
+                        "ahead of the robot clock"),
+    # the shipped policy's chunks have 16 points (its horizon): 4 horizons is room for any
+    # policy of this family, and a bound on what one chunk can cost to parse and plan
+    "max_chunk_points": (64, "reject an action chunk with more points than this"),
     "hold_after": (0.5, "hold position when no action chunk arrived for this many seconds"),
 }
 
@@ -53,6 +68,8 @@ class SafetyLimits:
     max_joint_velocity: float = SAFETY_PARAMS["max_joint_velocity"][0]
     max_age: float = SAFETY_PARAMS["max_age"][0]
     hold_after: float = SAFETY_PARAMS["hold_after"][0]
+    max_future: float = SAFETY_PARAMS["max_future"][0]
+    max_chunk_points: int = SAFETY_PARAMS["max_chunk_points"][0]
 
     def __post_init__(self) -> None:
         lo, hi = np.asarray(self.workspace_min, float), np.asarray(self.workspace_max, float)
@@ -64,12 +81,17 @@ class SafetyLimits:
                              f"{hi.tolist()} on every axis")
         object.__setattr__(self, "workspace_min", tuple(float(v) for v in lo))
         object.__setattr__(self, "workspace_max", tuple(float(v) for v in hi))
-        for name in ("max_ee_step", "max_ee_rot_step", "max_joint_velocity", "max_age", "hold_after"):
+        for name in ("max_ee_step", "max_ee_rot_step", "max_joint_velocity", "max_age", "hold_after",
+                     "max_future"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value) \
                     or value <= 0:
                 raise ValueError(f"SafetyLimits.{name} must be a positive number, got {value!r}")
             object.__setattr__(self, name, float(value))
+        n = self.max_chunk_points
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise ValueError(f"SafetyLimits.max_chunk_points must be an integer >= 1, got {n!r}")
+        object.__setattr__(self, "max_chunk_points", int(n))
 
     @classmethod
     def from_params(cls, values: dict) -> SafetyLimits:
@@ -112,17 +134,32 @@ class SafetyFilter:
 
     # whole chunks ------------------------------------------------------------------------------
     def admit_chunk(self, actions: np.ndarray, stamp: float, now: float) -> str | None:
-        """None when a chunk [T, D] may be executed, else the counter it was dropped under (counted)."""
-        reason = None
+        """None when a chunk [T, D] may be executed, else the counter it was dropped under (counted).
+
+        The length goes first: it is the one check whose cost does not grow with the chunk."""
+        reason = self.admit_length(len(actions))
+        if reason is not None:
+            return reason
         if not np.all(np.isfinite(np.asarray(actions, dtype=np.float64))):
             reason = "nonfinite"
         elif self._estop:
             reason = "estop_drops"
         elif now - stamp > self.limits.max_age:
             reason = "too_old"
+        elif stamp - now > self.limits.max_future:
+            reason = "too_new"
         if reason is not None:
             self._count(reason)
         return reason
+
+    def admit_length(self, points: int) -> str | None:
+        """The counter `too_long` (counted) when a chunk of `points` points is over
+        `max_chunk_points`, else None: callers check this before converting a chunk message,
+        whose cost grows with its length."""
+        if points <= self.limits.max_chunk_points:
+            return None
+        self._count("too_long")
+        return "too_long"
 
     def should_hold(self, last_chunk_at: float, now: float) -> bool:
         """True when chunks stopped (`hold_after` without one) or the e-stop is engaged."""

@@ -157,6 +157,17 @@ class Probe:
             for t in [topic] if topic else list(self.msgs):
                 self.msgs[t] = []
 
+    def trigger(self, service: str, timeout: float = 30.0) -> tuple[float, Any]:
+        """Call the std_srvs/Trigger `service`: (seconds until it answered, its response)."""
+        from std_srvs.srv import Trigger
+
+        client = self.node.create_client(Trigger, service)
+        assert client.wait_for_service(timeout_sec=20), f"service {service} not available"
+        t0 = time.monotonic()
+        future = client.call_async(Trigger.Request())
+        wait_until(future.done, timeout, what=service)
+        return time.monotonic() - t0, future.result()
+
     def wait_for(self, pred: Callable[[], bool], timeout: float) -> bool:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:

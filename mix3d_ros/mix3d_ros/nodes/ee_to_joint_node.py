@@ -10,6 +10,14 @@ point k at time_from_start k * dt (point 0 at first_point_time). The planning an
 clock, which follows /clock under use_sim_time). E-stop: `~/estop`, `~/estop_release` and the
 latched `/mix3d/estop` (`mix3d_ros.estop`); engaging it sends a hold at the measured joints at
 once. Every safety and planner counter is on /diagnostics. Nothing here needs the sim.
+
+Threads: the e-stop (services and topic), the hold timer and the diagnostics timer are one
+callback group (`safety_group`) and the node spins in a two-thread executor, so they are served
+while a chunk is being planned in the other thread: planning yields the GIL between points and
+gives up on an e-stop, and a plan is published only while it is still the commanded one.
+Planning is bounded: chunks over `max_chunk_points` are rejected before they are converted, and
+of the rest only the points due before the hold timer would stop the trajectory are planned
+(`plan_horizon` = hold_after + HOLD_PERIOD, see `mix3d_ros.ee_to_joint`).
 """
 from __future__ import annotations
 
@@ -17,6 +25,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 
 from mix3d_core import contract
 from mix3d_ros.ee_to_joint import EEToJointPlanner, GripperMap, JointPlan, chunk_dt
@@ -31,7 +40,8 @@ from mix3d_ros.nodes.stage import Stage, run_stage
 from mix3d_ros.qos_bridge import topic_qos
 
 # Stage's common parameters already hold `max_age` (same name, same default): the chunk age limit
-SAFETY_PARAM_SPECS = tuple(Param(name, "float[]" if isinstance(default, list) else float, default, desc)
+HOLD_PERIOD = 0.05  # s between two checks of the hold timer (hold_after, e-stop)
+SAFETY_PARAM_SPECS = tuple(Param(name, "float[]" if isinstance(default, list) else type(default), default, desc)
                            for name, (default, desc) in SAFETY_PARAMS.items() if name != "max_age")
 
 
@@ -103,8 +113,15 @@ class EEToJointNode(Stage):
     def monitored_inputs(self) -> dict[str, float]:
         return {contract.JOINT_STATES_TOPIC: self.p["missing_input_timeout"]}
 
+    def make_executor(self):
+        from rclpy.executors import MultiThreadedExecutor
+
+        # one thread for chunks (planning), joint states and the clock, one for safety_group
+        return MultiThreadedExecutor(num_threads=2)
+
     def setup(self) -> None:
         p = self.p
+        self.safety_group = MutuallyExclusiveCallbackGroup()  # e-stop, hold timer, diagnostics
         self.safety = SafetyFilter(SafetyLimits.from_params(p))
         kin = ArmKinematics(p["robot_description_path"], p["arm_joints"], ee_site=p["ee_site"],
                             ee_body=p["ee_body"], ee_offset=p["ee_offset"], base_frame=p["base_frame"],
@@ -113,7 +130,8 @@ class EEToJointNode(Stage):
         self.planner = EEToJointPlanner(kin, self.safety, gripper, position_tolerance=p["ik_position_tolerance"],
                                         orientation_tolerance=p["ik_orientation_tolerance"], hold_time=p["hold_time"],
                                         resync_tolerance=p["resync_tolerance"],
-                                        first_point_time=p["first_point_time"])
+                                        first_point_time=p["first_point_time"],
+                                        plan_horizon=self.safety.limits.hold_after + HOLD_PERIOD)
         missing = [n for n, v in zip(kin.joint_names, kin.velocity) if not np.isfinite(v)]
         if missing:
             self.log.info(f"{p['robot_description_path']} gives no velocity limit for {missing} (MJCF has "
@@ -132,8 +150,8 @@ class EEToJointNode(Stage):
         # an episode start (a sim reset, a task runner re-homing the arm) ends what was commanded
         self.subscribe(contract.EPISODE_EVENT, contract.EPISODE_TOPIC, self._on_episode,
                        topic_qos(contract.EPISODE_TOPIC), monitored=False)
-        self.estop = EStopLink(self.node, self.safety, self.safe(self._on_estop))
-        self.node.create_timer(0.05, self.safe(self._tick))
+        self.estop = EStopLink(self.node, self.safety, self.safe(self._on_estop), callback_group=self.safety_group)
+        self.node.create_timer(HOLD_PERIOD, self.safe(self._tick), callback_group=self.safety_group)
         self.log.info(f"{kin.path}: arm {list(kin.joint_names)} -> {arm}, gripper {list(gripper.joints)} -> "
                       f"{grip}; end effector '{kin.site}'")
 
@@ -151,6 +169,10 @@ class EEToJointNode(Stage):
         if tuple(msg.joint_names) != contract.EE_ACTION_NAMES:
             raise Rejected("bad_message", f"action chunk joint_names {list(msg.joint_names)} != "
                                           f"{list(contract.EE_ACTION_NAMES)} (this node turns end-effector chunks)")
+        if self.safety.admit_length(len(msg.points)) is not None:  # before converting it: that costs too
+            self.warn("too_long", f"dropped an action chunk of {len(msg.points)} points (max_chunk_points "
+                      f"{self.safety.limits.max_chunk_points}); see /diagnostics")
+            return
         try:
             dt = chunk_dt([contract.duration_s(pt.time_from_start) for pt in msg.points], contract.CONTROL_DT)
             actions = contract.action_chunk_to_array(msg)  # [T, 7]
@@ -161,7 +183,9 @@ class EEToJointNode(Stage):
         if plan is None:
             self.warn("chunk_dropped", f"dropped an action chunk ({self.planner.last_drop}); see /diagnostics")
             return
-        self._send(plan, latency_s=self.now_s() - t0)
+        with self.planner.lock:
+            if self.planner.is_current(plan):  # not replaced by an e-stop's or the timer's hold since
+                self._send(plan, latency_s=self.now_s() - t0)
 
     def _send(self, plan: JointPlan, latency_s: float | None = None) -> None:
         self.arm_pub.publish(trajectory_msg(plan.arm_joints, plan.times, plan.arm))
@@ -171,18 +195,20 @@ class EEToJointNode(Stage):
             self.monitor.published(self.p["gripper_controller_topic"])
 
     def _tick(self) -> None:
-        plan = self.planner.tick(self.now_s(), self.q_measured)
-        if plan is not None:
-            self.log.warning("no fresh action chunk: holding position")
-            self._send(plan)
+        with self.planner.lock:
+            plan = self.planner.tick(self.now_s(), self.q_measured)
+            if plan is not None:
+                self.log.warning("no fresh action chunk: holding position")
+                self._send(plan)
 
     def _on_estop(self, engaged: bool) -> None:
-        if engaged:
-            plan = self.planner.hold(self.now_s(), self.q_measured)
-            if plan is not None:
-                self._send(plan)
-        else:
-            self.planner.forget()
+        with self.planner.lock:  # a plan being finished in the other thread waits, then is not sent
+            if engaged:
+                plan = self.planner.hold(self.now_s(), self.q_measured)
+                if plan is not None:
+                    self._send(plan)
+            else:
+                self.planner.forget()
 
 
 def main(argv: list[str] | None = None) -> int:

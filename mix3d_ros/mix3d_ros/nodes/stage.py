@@ -61,6 +61,10 @@ POLICY_PARAMS = (
 class Stage(abc.ABC):
     NAME = "stage"
     PARAMS: tuple[Param, ...] = ()
+    # The callback group of the diagnostics timer (None: the node's default group). A node whose
+    # callbacks can run long sets one in setup() for its safety callbacks, and spins them in a
+    # thread of their own (`make_executor`), so diagnostics never wait behind its work.
+    safety_group = None
 
     def __init__(self, args: list[str] | None = None):
         import rclpy
@@ -75,7 +79,8 @@ class Stage(abc.ABC):
         self.diag_pub = tr.RawPublisher(self.node, tr.DIAGNOSTIC_ARRAY, DIAGNOSTICS_TOPIC, tr.qos_reliable(10))
         self.heartbeat = Heartbeat()  # the launcher's liveness file (mix3d_ros.heartbeat), if it gave one
         self.setup()
-        self.node.create_timer(self.p["diagnostics_period"], self.safe(self.publish_diagnostics))
+        self.node.create_timer(self.p["diagnostics_period"], self.safe(self.publish_diagnostics),
+                               callback_group=self.safety_group)
 
     # --- for subclasses ---------------------------------------------------------------------
     def monitored_inputs(self) -> dict[str, float]:
@@ -99,6 +104,13 @@ class Stage(abc.ABC):
     @abc.abstractmethod
     def setup(self) -> None:
         """Create the node's subscriptions, publishers and models (parameters are in self.p)."""
+
+    def make_executor(self):
+        """The executor `run_stage` spins this node in: one thread; a node with a `safety_group`
+        returns a MultiThreadedExecutor."""
+        from rclpy.executors import SingleThreadedExecutor
+
+        return SingleThreadedExecutor()
 
     # --- helpers ----------------------------------------------------------------------------
     def now_ns(self) -> int:
@@ -273,8 +285,13 @@ def _spin_stage(cls: type[Stage], argv: list[str] | None) -> int:
             return EXIT_BAD_INPUT
         stage.log.info(f"{cls.NAME} started")
         t0 = time.monotonic()
-        if spin_until_shutdown(lambda: rclpy.spin(stage.node)):
-            stage.log.info(f"{cls.NAME} stopping after {time.monotonic() - t0:.1f} s")
+        executor = stage.make_executor()
+        executor.add_node(stage.node)
+        try:
+            if spin_until_shutdown(executor.spin):
+                stage.log.info(f"{cls.NAME} stopping after {time.monotonic() - t0:.1f} s")
+        finally:
+            executor.shutdown(timeout_sec=1.0)  # (a MultiThreadedExecutor's worker threads)
     except (KeyboardInterrupt, ExternalShutdownException):  # Ctrl-C while the node starts
         pass
     finally:

@@ -92,8 +92,11 @@ def test_chunks_become_controller_trajectories_and_estop_holds(graph):
     arm, grip = probe.get(ARM)[0], probe.get(GRIP)[0]
     assert list(arm.joint_names) == list(contract.ARM_JOINT_NAMES) and list(grip.joint_names) == ["left_finger"]
     assert contract.stamp_ns(arm.header.stamp) == 0 and contract.stamp_ns(grip.header.stamp) == 0
+    # planned up to the hold timer's latest stop (hold_after 1.0 s + 0.05 s) and one point beyond:
+    # points 0..6 of the 16, point 6 at 1.2 s
     times = [contract.duration_s(p.time_from_start) for p in arm.points]
-    np.testing.assert_allclose(times, np.r_[0.01, np.arange(1, 16) * 0.2], atol=1e-9)
+    np.testing.assert_allclose(times, np.r_[0.01, np.arange(1, 7) * 0.2], atol=1e-9)
+    assert len(grip.points) == 7
     np.testing.assert_allclose([p.positions[0] for p in grip.points], 0.015)  # gripper 0 = closed
     q = np.stack([p.positions for p in arm.points])
     assert np.max(np.abs(q[0] - Q_DOWN)) < 0.2 and np.max(np.abs(q[-1] - Q_DOWN)) > 0.1
@@ -113,7 +116,7 @@ def test_chunks_become_controller_trajectories_and_estop_holds(graph):
     send(acts[:4])
     wait_until(lambda: any(len(m.points) == 4 for m in probe.get(ARM)), 20, what="a chunk after the bad ones")
     assert not any(len(m.points) == 3 for m in probe.get(ARM))
-    assert [len(m.points) for m in probe.get(GRIP)] == [16, 4]  # no gripper command from a bad chunk or a hold
+    assert [len(m.points) for m in probe.get(GRIP)] == [7, 4]  # no gripper command from a bad chunk or a hold
 
     # chunks stop: one hold after hold_after (1 s), then nothing is commanded
     wait_until(lambda: len(probe.get(ARM)[-1].points) == 1, 10, what="hold when chunks stop")
