@@ -19,13 +19,13 @@ from .wire import seconds_to_ns
 
 
 class SimHealth(StageMonitor):
-    def __init__(self, node, counters: Callable[[], dict], period: float) -> None:
+    def __init__(self, node, counters: Callable[[], dict], period: float, callback_group=None) -> None:
         if not period > 0:
             raise ValueError(f"SimNode: diagnostics_period must be > 0, got {period}")
         super().__init__(node.get_name())
         self._node, self._counters = node, counters
         self.pub = RawPublisher(node, c.DIAGNOSTIC_ARRAY, c.DIAGNOSTICS_TOPIC, topic_qos(c.DIAGNOSTICS_TOPIC))
-        node.create_timer(period, self.publish)
+        node.create_timer(period, self.publish, callback_group=callback_group)
 
     def status(self) -> tuple[int, str, dict[str, str]]:
         # the monitor's uptime and input rates; not its drop reasons and graph faults (all 0 here)

@@ -39,6 +39,10 @@ SIM_PARAMS = {
     "execute_steps": (0, "lockstep: control steps of each chunk executed before waiting for the next "
                          "(open-loop k); 0 = the whole chunk"),
     "resend_period": (1.0, "lockstep: re-publish the waiting observation every this many wall seconds"),
+    "auto_reset": (False, "after an episode ends, start the next (same task, next seed) auto_reset_delay sim "
+                          "seconds later, so a graph without a task runner (mix3d up) keeps working; off for "
+                          "evaluation, where the task runner resets (and lockstep refuses it)"),
+    "auto_reset_delay": (2.0, "auto_reset: sim seconds the arm holds between the end of an episode and the next"),
     "max_blind_steps": (2, "hold when the current chunk has been executed this many control periods without "
                            "a newer one (the policy replans every period; 0 = execute chunks to their end). "
                            "Lockstep ignores it: it executes execute_steps of each chunk by design"),

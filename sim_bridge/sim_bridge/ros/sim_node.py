@@ -19,6 +19,11 @@ the same actions whatever the policy's latency: open-loop execution of k steps p
 in-process evaluator does. The watchdog and the safety layer's hold_after are off there, since
 the clock runs only while executing.
 A lockstep node publishes nothing before its first ~/reset: the task runner starts every episode.
+`auto_reset` (live, no task runner: `mix3d up`): the next episode (same task, next seed) starts
+`auto_reset_delay` sim seconds after one ends.
+
+Threads: the sim thread owns the env and runs the control loop. Of the two executor threads one
+serves `safety_group` (e-stop, diagnostics); chunks are only parsed and posted (`chunk_mode`).
 """
 from __future__ import annotations
 
@@ -31,6 +36,7 @@ import uuid
 import rclpy
 from mix3d_msgs.srv import GetEpisodeStatus, ResetEpisode
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 
@@ -45,6 +51,11 @@ from .health import SimHealth
 from .params import CONTROL_MODES, NODE_PARAMS
 from .trajectory_mode import TrajectoryMode
 from .wire import SimWire
+
+# the process's thread switch interval (s): the sim thread gives up the GIL ~60 times a period (physics,
+# render) and waits up to this each time while a thread parses chunks (the default 5 ms: too long)
+SWITCH_INTERVAL = 0.0005
+STATS_MIN_INTERVAL = 0.05  # s: ~/stats at most this often while lockstep waits (and chunks pour in)
 
 
 class SimNode(Node):
@@ -85,7 +96,13 @@ class SimNode(Node):
         if self.execute_steps < 0 or self.resend_period <= 0:
             raise ValueError(f"SimNode: execute_steps must be >= 0 and resend_period > 0, got "
                              f"{self.execute_steps} and {self.resend_period}")
-        self._last_obs, self._last_publish, self._last_stats = None, 0.0, None
+        self.auto_reset, self.auto_reset_delay = bool(p["auto_reset"]), float(p["auto_reset_delay"])
+        if (self.auto_reset and self.lockstep) or self.auto_reset_delay < 0:
+            raise ValueError(f"SimNode: auto_reset (starts episodes itself) excludes lockstep (waits for a task "
+                             f"runner's ~/reset), and auto_reset_delay must be >= 0, got {self.auto_reset_delay}")
+        self._ended_at: float | None = None  # sim time the episode ended (auto_reset), None while one runs
+        self._last_obs, self._last_publish, self._last_stats, self._stats_at = None, 0.0, None, 0.0
+        self.safety_group = MutuallyExclusiveCallbackGroup()  # e-stop and diagnostics
         self._cause_loggers: dict = {}
         self._lock = threading.RLock()
         self._time_offset = 0.0  # sim clock = offset + env time, so the clock never runs backwards
@@ -100,7 +117,7 @@ class SimNode(Node):
             self.mode = ChunkMode(self, p, limits)
             self.safety, self.chunk_executor = self.mode.safety, self.mode.executor
         self.action_names = self.mode.names
-        self.health = SimHealth(self, self.mode.counters, float(p["diagnostics_period"]))
+        self.health = SimHealth(self, self.mode.counters, float(p["diagnostics_period"]), self.safety_group)
         self.create_service(ResetEpisode, "~/reset", self._on_reset)
         self.create_service(GetEpisodeStatus, "~/status", self._on_status)
         # The sim thread owns the env: its OpenGL context is current in the thread that made it.
@@ -159,6 +176,7 @@ class SimNode(Node):
             try:
                 box["episode_id"] = self._do_reset(task, seed)
             except (ValueError, RuntimeError) as err:
+                self.get_logger().error(f"reset to {task!r} seed {seed} failed: {err}")
                 box["error"] = err
             done.set()
 
@@ -168,7 +186,7 @@ class SimNode(Node):
             obs = self.env.reset(task or None, seed)
             self.mode.reset()
             self.episode_id = uuid.uuid4().hex[:12]
-            self.episode_done, self.episode_success = False, False
+            self.episode_done, self.episode_success, self._ended_at = False, False, None
             # the instruction goes first, so a policy planning on the reset observation has it
             self.wire.instruction(self.env.instruction)
             self._publish_obs(obs)
@@ -189,9 +207,12 @@ class SimNode(Node):
                 executed, held, (obs, success, done) = self.mode.tick(self.sim_time)
                 self.wire.executed(executed, followed, hold=held, dt=self.cfg.control_dt, names=self.action_names)
             else:  # between episodes the arm holds its commanded pose
+                if self.chunk_executor is not None:  # chunks still count (and are cleared at the reset)
+                    self.mode.admit_newest(self.sim_time)
                 obs, success, done = self.env.hold()
             if not self.episode_done and done:
                 self.episode_done, self.episode_success = True, bool(success)
+                self._ended_at = self.sim_time
                 self._publish_obs(obs)
                 self._event(contract.EVENT_END)
                 self._publish_stats()
@@ -211,7 +232,7 @@ class SimNode(Node):
         news = {k: v for k, v in counters.items() if not k.startswith("ticks_")}
         if only_if_changed and news == self._last_stats:
             return
-        self._last_stats = news
+        self._last_stats, self._stats_at = news, time.monotonic()
         self.wire.stats(counters)
 
     def _lockstep_waiting(self) -> bool:
@@ -219,12 +240,20 @@ class SimNode(Node):
         if not self.lockstep:
             return False
         with self._lock:
+            posted = self.mode.admit_newest(self.sim_time)  # the clock stands still: any time is now
             if self.chunk_executor.active and not self.episode_done:
                 return False
-            if not self.episode_done and self._last_obs is not None and \
-                    time.monotonic() - self._last_publish > self.resend_period:
+            resend = time.monotonic() - self._last_publish > self.resend_period
+            if not self.episode_done and self._last_obs is not None and resend:
                 self._publish_obs(self._last_obs)
+            if resend or (posted and time.monotonic() - self._stats_at > STATS_MIN_INTERVAL):
+                self._publish_stats(only_if_changed=True)
         return True
+
+    def _auto_reset_due(self) -> bool:
+        """auto_reset: the episode ended auto_reset_delay sim seconds ago and no reset is queued."""
+        return self.auto_reset and self._ended_at is not None and self._resets.empty() and \
+            self.sim_time - self._ended_at >= self.auto_reset_delay
 
     def _on_reset(self, req: ResetEpisode.Request, res: ResetEpisode.Response) -> ResetEpisode.Response:
         try:
@@ -265,6 +294,9 @@ class SimNode(Node):
         wall0, sim0 = time.monotonic(), self.sim_time
         try:
             while self._alive and rclpy.ok(context=self.context):
+                if self._auto_reset_due():  # queued as a ~/reset is: served (and paced) just below
+                    self._ended_at = None  # once: a reset that fails is logged, not retried in a loop
+                    self._resets.put((self.env.task.task_id, self.env.seed + 1, threading.Event(), {}))
                 if self._serve_resets() and self._running and not self.lockstep and self.rtf > 0:
                     # the reset observation stands one control period, as every other one does:
                     # ticking at once would put the first executed action on the wire next to the
@@ -310,6 +342,7 @@ def main(args=None) -> int:
             raise
         print(f"[sim_node] error: {one_line(exc)}", file=sys.stderr, flush=True)
         return EXIT_BAD_INPUT
+    sys.setswitchinterval(SWITCH_INTERVAL)
     executor = MultiThreadedExecutor(num_threads=2)
     executor.add_node(node)
     node.start()

@@ -79,11 +79,10 @@ class TrajectoryMode:
             except TrajectoryRejected as err:
                 node._warn(f"rejected_{name}_trajectory", f"rejected {name} trajectory on {self.topics[name]} "
                            f"({err.cause}): {err}", error=True)
-            node._publish_stats()
+            # ~/stats follows at the end of this control period (SimNode.tick): not per message
 
     def on_bad(self, name: str, err: Exception, _raw: bytes) -> None:
         with self.node._lock:
             self.unparsable[name] += 1
             self.node._warn(f"rejected_{name}_trajectory", f"rejected unparsable {name} trajectory on "
                             f"{self.topics[name]}: {err}", error=True)
-            self.node._publish_stats()

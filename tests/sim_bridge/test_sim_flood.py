@@ -1,0 +1,125 @@
+"""sim_node, run as a program (its own executor and sim thread), under a 200 Hz flood of action
+chunks from another process: the control period holds (/joint_states arrive at most 1.5 periods
+apart; 2 for a flood of over-long chunks), ~/stats is not published per chunk, the flood is
+counted (`superseded`, or `safety_too_long`), and the e-stop and /diagnostics are served within
+SERVED_WITHIN."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+pytest.importorskip("mix3d_msgs.msg", reason="mix3d_msgs not built (colcon build in ros2_ws)")
+
+from mix3d_core import contract  # noqa: E402
+from mix3d_ros import transport as tr  # noqa: E402
+from mix3d_ros.graph.graph_tools import Probe, stop_processes, wait_until  # noqa: E402
+from mix3d_ros.nodes.diagnostics import status_values  # noqa: E402
+from mix3d_ros.qos_bridge import topic_qos  # noqa: E402
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+DT = 0.2  # the sim's control period (real_time_factor 1: also wall seconds)
+FLOOD_HZ = 200.0
+SERVED_WITHIN = 1.0  # generous for a loaded 2-core machine
+
+
+class Flood:
+    """chunk_flood.py in a process of its own: chunks of `points` points at FLOOD_HZ."""
+
+    def __init__(self, points: int) -> None:
+        self.sent = 0
+        self.proc = subprocess.Popen([sys.executable, str(Path(__file__).with_name("chunk_flood.py")), str(points),
+                                      str(FLOOD_HZ)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+                                     env={**os.environ, "OMP_NUM_THREADS": "1"}, start_new_session=True)
+        assert self.proc.stdout.readline().strip() == "ready"
+
+    def close(self) -> int:
+        """Stop it; the number of chunks it sent."""
+        if self.proc.poll() is None:
+            out, _ = self.proc.communicate("", timeout=30)
+            self.sent = int(out.split()[-1])
+        return self.sent
+
+
+def _call(probe, service: str) -> float:
+    """Seconds until the Trigger `service` answered (success asserted)."""
+    seconds, res = probe.trigger(service)
+    assert res.success, res.message
+    return seconds
+
+
+def _stats(probe) -> dict:
+    msgs = probe.get(contract.SIM_STATS_TOPIC)
+    return json.loads(msgs[-1].data) if msgs else {}
+
+
+def _arrivals(probe, topic: str, since: float) -> np.ndarray:
+    return np.array([t for t, m in probe.timed(topic) if t >= since and (
+        topic != contract.DIAGNOSTICS_TOPIC or status_values(m, "sim_node") is not None)])
+
+
+# (points, the counter that absorbs the flood, the largest /joint_states gap in control periods).
+# An over-long chunk is rejected by its length before it is converted, but the transport has
+# deserialised it by then (~100 kB each, as fast as they come): CPU the 2-core machine's sim
+# process shares with the flood, hence the looser bound there
+FLOODS = [(16, "superseded", 1.5), (1_000, "safety_too_long", 2.0)]
+
+
+@pytest.mark.parametrize("points,absorbed,max_gap", FLOODS)
+def test_control_period_holds_under_a_chunk_flood_and_estop_is_served(points, absorbed, max_gap):
+    """Chunks of the policy's size (executed, the surplus superseded) or over-long ones (rejected)."""
+    args = [a for k, v in {"task": "stack_blocks", "seed": 3, "image_size": 48, "real_time_factor": 1.0,
+                           "max_steps": 100000, "diagnostics_period": 0.25}.items() for a in ("-p", f"{k}:={v}")]
+    proc = subprocess.Popen([sys.executable, "-m", "sim_bridge.ros.sim_node", "--ros-args", *args],
+                            env={**os.environ, "OMP_NUM_THREADS": "1"}, start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    probe = Probe("flood_probe")
+    flood = None
+    try:
+        probe.listen(tr.STRING, contract.SIM_STATS_TOPIC, topic_qos(contract.SIM_STATS_TOPIC))
+        probe.listen(tr.DIAGNOSTIC_ARRAY, contract.DIAGNOSTICS_TOPIC)
+        probe.listen(tr.JOINT_STATE, contract.JOINT_STATES_TOPIC, topic_qos(contract.JOINT_STATES_TOPIC))
+        wait_until(lambda: len(probe.get(contract.JOINT_STATES_TOPIC)) > 5 or proc.poll() is not None, 90,
+                   what="sim_node's joint states")
+        assert proc.poll() is None, proc.stderr.read()[-3000:]
+        flood = Flood(points)
+        wait_until(lambda: _stats(probe).get(absorbed, 0) > 0, 20, what=f"flooded chunks counted {absorbed}")
+        t0, stats0 = time.monotonic(), len(probe.get(contract.SIM_STATS_TOPIC))
+        time.sleep(4.0)
+        served = _call(probe, "/sim_node/estop")
+        time.sleep(2.0)
+        released = _call(probe, "/sim_node/estop_release")
+        time.sleep(2.0)
+        t1, sent = time.monotonic(), flood.close()  # (it sent a few before t0 as well)
+
+        joints = _arrivals(probe, contract.JOINT_STATES_TOPIC, t0)
+        gaps = np.diff(joints[joints <= t1])
+        assert sent > 0.5 * FLOOD_HZ * (t1 - t0), f"the flood sent only {sent} chunks in {t1 - t0:.1f} s"
+        print(f"{points}-point flood: {sent} chunks, /joint_states gaps max {gaps.max():.3f} s, e-stop {served:.3f} s")
+        assert gaps.max() <= max_gap * DT, f"/joint_states gaps up to {gaps.max():.3f} s under the flood " \
+                                       f"(median {np.median(gaps):.3f} s)"
+        assert served < SERVED_WITHIN and released < SERVED_WITHIN, (served, released)
+        diag = np.diff(_arrivals(probe, contract.DIAGNOSTICS_TOPIC, t0))
+        assert len(diag) >= 20 and diag.max() < SERVED_WITHIN, diag
+        stats_msgs = len(probe.get(contract.SIM_STATS_TOPIC)) - stats0
+        assert stats_msgs <= 1.5 * (t1 - t0) / DT + 5, f"{stats_msgs} ~/stats messages for {sent} chunks"
+        stats = _stats(probe)
+        if points == 16:  # executed, the surplus superseded, dropped while the e-stop was engaged
+            assert stats["superseded"] > sent / 4 and stats["accepted"] > 5 and stats["safety_estop_drops"] > 0, stats
+        else:  # each one that arrived (DDS keeps only the newest) rejected, nothing executed
+            wait_until(lambda: _stats(probe)["rejected"] == _stats(probe)["safety_too_long"], 5,
+                       what="every too_long chunk in the rejected total")
+            stats = _stats(probe)
+            assert stats["safety_too_long"] > 10 and stats["accepted"] == 0, stats
+    finally:
+        if flood is not None:
+            flood.close()
+        probe.close()
+        stop_processes([proc])
