@@ -1,5 +1,5 @@
 """`mix3d <verb>` turns bad input into one line on stderr and exit status 2, the traceback only
-with --debug (issue 22, defect 8); a bug still raises."""
+with --debug; a bug still raises."""
 from __future__ import annotations
 
 import json
@@ -117,3 +117,29 @@ def test_a_bug_is_not_hidden():
 def test_help_documents_the_exit_status():
     text = build_parser().format_help()
     assert "2 bad input" in text and "--debug" in text
+
+
+@pytest.mark.parametrize("name", ["model.safetensors", "mllm/model.safetensors"])
+def test_set_sampling_refuses_a_checkpoint_whose_weights_are_corrupt(tmp_path, capsys, name):
+    """Sampling settings written into a checkpoint with truncated weights would pass for a working
+    one: exit 2 naming the file, and config.json untouched."""
+    if not SHIPPED.is_dir():
+        pytest.skip("no shipped checkpoint")
+    ckpt = tmp_path / "ckpt"
+    shutil.copytree(SHIPPED, ckpt)
+    _truncate(name)(ckpt)
+    before = (ckpt / "config.json").read_text()
+    assert main(["set-sampling", str(ckpt), "--num-steps", "6"]) == EXIT_BAD_INPUT
+    _one_line_error(capsys, "mix3d set-sampling", name.rsplit("/", 1)[-1])
+    assert (ckpt / "config.json").read_text() == before
+
+
+def test_bag_info_on_a_truncated_bag_is_exit_2(tmp_path, capsys):
+    """The first 100 bytes of a recorded bag hold no complete message: an error, not an empty bag."""
+    from mix3d_core.data.synthetic import write_episode
+
+    bag = Path(write_episode(tmp_path / "bags", "ep0"))
+    mcap = next(bag.glob("*.mcap"))
+    mcap.write_bytes(mcap.read_bytes()[:100])
+    assert main(["bag-info", str(bag)]) == EXIT_BAD_INPUT
+    assert "no complete message" in capsys.readouterr().err

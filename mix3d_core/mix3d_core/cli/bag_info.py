@@ -11,8 +11,18 @@ def register(sub) -> None:
 def run(args) -> int:
     from mix3d_core.data import BagReader
 
+    import sys
+
+    from mix3d_core.cli.main import EXIT_BAD_INPUT
+
     # a missing or corrupt bag raises BagError: `mix3d` turns it into one line and exit status 2
     with BagReader(args.bag) as r:
+        if not r.complete and sum(c for _, c in r.topics.values()) == 0:
+            # a truncated file with not one complete message (e.g. 100 bytes of a bag) holds no
+            # episode to describe: that is an error, not an empty bag
+            print(f"mix3d bag-info: {r.path}: incomplete bag with no complete message (truncated, or the "
+                  "writer was killed before its first chunk)", file=sys.stderr)
+            return EXIT_BAD_INPUT
         print(f"bag:      {r.path}{'' if r.complete else '  (incomplete: writer killed?)'}")
         ep = r.episode()
         print(f"episode:  {ep.episode_id}  task={ep.task!r}  seed={ep.seed}  "

@@ -23,9 +23,32 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
+def _check_weights(ckpt: str) -> None:
+    """The checkpoint's weight files open (their safetensors headers cover the files): settings
+    written into a checkpoint whose weights are corrupt would pass for a working one. Reads the
+    headers only, not the tensors."""
+    from pathlib import Path
+
+    from safetensors import safe_open
+
+    from mix3d_core.policy.checkpoint import MLLM_DIR, WEIGHTS_FILE
+
+    root = Path(ckpt)
+    mllm = sorted((root / MLLM_DIR).glob("*.safetensors"))  # one file, or a large MLLM's shards
+    if not (root / WEIGHTS_FILE).is_file() or not mllm:
+        raise ValueError(f"checkpoint '{ckpt}' lacks {WEIGHTS_FILE} or {MLLM_DIR}/*.safetensors")
+    for path in (root / WEIGHTS_FILE, *mllm):
+        try:
+            with safe_open(str(path), framework="pt") as f:
+                f.keys()
+        except Exception as exc:  # safetensors raises its own error types for corrupt files
+            raise ValueError(f"cannot read '{path}': {exc}") from exc
+
+
 def run(args) -> int:
     from mix3d_core.policy.checkpoint import set_sampling
 
+    _check_weights(args.ckpt)
     for name, (old, new) in set_sampling(args.ckpt, num_steps=args.num_steps, noise_scale=args.noise_scale,
                                            execute_steps=args.execute_steps).items():
         print(f"{args.ckpt}: expert.{name} {old} -> {new}")
