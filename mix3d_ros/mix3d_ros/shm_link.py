@@ -36,7 +36,7 @@ import numpy as np
 from mix3d_core.contract import SHM_REF, header, stamp_ns
 from mix3d_ros import transport as tr
 from mix3d_ros.shm_ring import Overwritten, Ref, ShmError, ShmReader, ShmWriter, host_id, pid_alive
-from mix3d_ros.shm_validate import BadRef, slot_table
+from mix3d_ros.shm_validate import TABLE_ENTRY, TABLE_HEAD, BadRef, slot_table
 
 logger = logging.getLogger(__name__)
 
@@ -102,7 +102,7 @@ def _serialize_into(msg: Any, typename: str, writer: ShmWriter) -> Ref:
         return a
 
     skeleton = tr.serialize(_walk(msg, take), typename)
-    table = 12 + 20 * len(big)
+    table = TABLE_HEAD + TABLE_ENTRY * len(big)
     offsets, pos = [], _aligned(table + len(skeleton))
     for _, a in big:
         offsets.append(pos)
@@ -111,7 +111,7 @@ def _serialize_into(msg: Any, typename: str, writer: ShmWriter) -> Ref:
     def fill(view: memoryview) -> None:
         struct.pack_into("<QI", view, 0, len(skeleton), len(big))
         for j, ((k, a), off) in enumerate(zip(big, offsets)):
-            struct.pack_into("<IQQ", view, 12 + 20 * j, k, off, a.nbytes)
+            struct.pack_into("<IQQ", view, TABLE_HEAD + TABLE_ENTRY * j, k, off, a.nbytes)
         view[table: table + len(skeleton)] = skeleton
         for (_, a), off in zip(big, offsets):
             np.frombuffer(view, np.uint8, a.nbytes, off)[:] = a.reshape(-1)
