@@ -265,7 +265,6 @@ def _spin_stage(cls: type[Stage], argv: list[str] | None) -> int:
     argv = [a for i, a in enumerate(argv) if a != "--debug" or ("--ros-args" in argv[:i])]
     debug = debug or bool(os.environ.get("MIX3D_DEBUG"))
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     rclpy.init(args=argv)
     stage = None
     try:
@@ -280,8 +279,8 @@ def _spin_stage(cls: type[Stage], argv: list[str] | None) -> int:
                 raise
             if debug:
                 traceback.print_exc()
+            # one line, once: a log record beside it printed the same error twice on a terminal
             print(f"[{cls.NAME}] error: {one_line(exc)}", file=sys.stderr, flush=True)
-            logging.getLogger(cls.NAME).error("%s", one_line(exc))
             return EXIT_BAD_INPUT
         stage.log.info(f"{cls.NAME} started")
         t0 = time.monotonic()

@@ -1,5 +1,5 @@
 """A node executable given a corrupt checkpoint exits 2 with one line on stderr (not a traceback,
-which only --debug prints); the launcher does not respawn exit 2 (issue 22, defect 8)."""
+which only --debug prints); the launcher does not respawn exit 2."""
 from __future__ import annotations
 
 import os
@@ -24,6 +24,8 @@ def test_corrupt_checkpoint_config_exits_2_with_one_line(tmp_path):
     lines = [ln for ln in out.stderr.splitlines() if ln.startswith("[action_node] error: ")]
     assert len(lines) == 1 and "not valid JSON" in lines[0], out.stderr[-2000:]
     assert "Traceback" not in out.stderr
+    # printed once: not again as a log record
+    assert out.stderr.count(lines[0].removeprefix("[action_node] error: ")) == 1, out.stderr[-2000:]
 
 
 def test_debug_prints_the_traceback(tmp_path):
