@@ -68,6 +68,21 @@ def test_nonfinite_chunk_is_rejected_whole(graph):
     _still(probe, twin, t)
 
 
+def test_future_stamped_and_over_long_chunks_are_rejected(graph):
+    sim, probe, twin = graph
+    probe.reset("stack_blocks", 3)
+    before = {k: probe.stats().get(k, 0) for k in ("safety_too_new", "safety_too_long", "rejected", "accepted")}
+    t = probe.now()
+    step = np.tile([0.03, 0, 0, 0, 0, 0, 1.0], (4, 1))
+    probe.chunks.publish(chunk_msg(step, t + 60.0))  # stamped a minute ahead: max_age alone let it in
+    probe.wait_counted("safety_too_new", before["safety_too_new"], "future-stamped chunk")
+    probe.chunks.publish(chunk_msg(np.tile(step[0], (sim.safety.limits.max_chunk_points + 1, 1)), t))
+    probe.wait_counted("safety_too_long", before["safety_too_long"], "over-long chunk")
+    wait_for(lambda: probe.stats().get("rejected", 0) == before["rejected"] + 2, what="both in the rejected total")
+    assert probe.stats()["accepted"] == sim.chunk_executor.stats.accepted == before["accepted"]
+    _still(probe, twin, t)
+
+
 def test_chunk_older_than_max_age_is_dropped(graph):
     sim, probe, twin = graph
     probe.reset("stack_blocks", 3)
