@@ -13,6 +13,7 @@ parameters:
     image_size: 224
     real_time_factor: 1.0
     max_steps: 60
+    auto_reset: true          # no task runner here: the next episode (next seed) starts 2 s after one ends
   camera_node:
     source: topics
     camera_names: [primary, wrist]

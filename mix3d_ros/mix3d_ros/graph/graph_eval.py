@@ -128,7 +128,9 @@ class GraphEvaluation:
     # --- processes ------------------------------------------------------------------------------
     def profile(self, first_task: str, first_seed: int) -> Profile:
         c = self.cfg
-        sets = {"sim_node.lockstep": True, "sim_node.real_time_factor": c.real_time_factor, "sim_node.execute_steps": self.k,
+        # the task runner starts every episode: the profiles' auto_reset (for `mix3d up`) is off here
+        sets = {"sim_node.lockstep": True, "sim_node.auto_reset": False,
+                "sim_node.real_time_factor": c.real_time_factor, "sim_node.execute_steps": self.k,
                 "sim_node.image_size": c.camera_size, "sim_node.task": first_task, "sim_node.seed": first_seed,
                 "camera_node.image_size": self.image_size}
         if c.max_steps is not None:
