@@ -47,7 +47,7 @@ def test_lockstep_refuses_auto_reset():
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     try:
-        with pytest.raises(ValueError, match="auto_reset"):
+        with pytest.raises(ValueError, match="excludes lockstep"):
             SimNode(context=ctx, lockstep=True, auto_reset=True, image_size=48)
     finally:
         rclpy.shutdown(context=ctx)
