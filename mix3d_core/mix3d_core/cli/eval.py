@@ -112,6 +112,11 @@ def run(args) -> int:
         vla = VLAPolicy.from_pretrained(ckpt)
         execution = execution.with_default_steps(vla.config.expert.execute_steps)
         env = backend.make(render_depth=False)  # the policy reads RGB only
+        from mix3d_core.contract import check_compatible, embodiment_of_env
+
+        # a policy never runs on a robot it was not trained for: one line naming both
+        check_compatible(vla.config.embodiment, embodiment_of_env(env), f"mix3d eval of {ckpt} in {args.env!r}",
+                         cameras=vla.config.camera_names)
         policy, label = VLAPolicyAdapter(vla, num_steps=args.num_steps, noise_scale=args.noise_scale,
                                          device=args.device), \
             args.label or ckpt.name

@@ -6,7 +6,8 @@ def register(sub) -> None:
     p = sub.add_parser("export-lerobot", help="export episode bags as a LeRobotDataset v3.0")
     p.add_argument("bags", nargs="+", help="bag directories, or folders of bag directories")
     p.add_argument("out", help="output dataset directory (new or empty)")
-    p.add_argument("--fps", type=int, default=5, help="frames per second (control rate)")
+    p.add_argument("--fps", type=int, default=None,
+                   help="frames per second (default: the control rate of the bags' embodiment, 5 for the WidowX)")
     p.add_argument("--cameras", default="primary,wrist", help="comma-separated camera names")
     p.add_argument("--lossless", action="store_true", help="bit-exact RGB video (libx264rgb qp 0)")
     p.set_defaults(func=run)

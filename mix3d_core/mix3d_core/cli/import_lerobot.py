@@ -6,7 +6,9 @@ def register(sub) -> None:
     p = sub.add_parser("import-lerobot", help="convert a LeRobotDataset v3 directory to episode bags",
                        description="Cameras are the dataset's image and video features (either storage). "
                                    "A feature with no place in a bag (e.g. next.reward) is an error that "
-                                   "lists the features found, unless --skip-unknown.")
+                                   "lists the features found, unless --skip-unknown. The robot (joints, "
+                                   "action space, cameras, rate) is built from the features and recorded "
+                                   "in every bag; a failed import leaves no bag.")
     p.add_argument("dir", help="LeRobotDataset root (with meta/info.json)")
     p.add_argument("out", help="folder to write bag directories into")
     p.add_argument("--camera-map", action="append", default=[], metavar="NAME=OURS",

@@ -92,6 +92,12 @@ def load_embodiment(spec: str) -> Embodiment:
         raise ValueError(f"embodiment file {path}: {exc}") from None
 
 
+def embodiment_of_env(env) -> Embodiment:
+    """The robot an environment says it is (``env.embodiment``), else the WidowX: the MuJoCo sim,
+    whose arm it is, was written before environments declared one."""
+    return getattr(env, "embodiment", None) or WIDOWX
+
+
 def legacy_embodiment(action_names: Sequence[str], camera_names: Sequence[str] | None = None) -> Embodiment:
     """The embodiment of a bag or checkpoint saved before embodiments existed: the WidowX, in the
     control mode its action names say, seen through `camera_names` (default: its own)."""
@@ -104,5 +110,5 @@ def legacy_embodiment(action_names: Sequence[str], camera_names: Sequence[str] |
     return spec if camera_names is None or tuple(camera_names) == spec.camera_names else spec.with_cameras(camera_names)
 
 
-__all__ = ["WIDOWX", "WIDOWX_JOINT", "get_embodiment", "legacy_embodiment", "list_embodiments", "load_embodiment",
+__all__ = ["WIDOWX", "WIDOWX_JOINT", "embodiment_of_env", "get_embodiment", "legacy_embodiment", "list_embodiments", "load_embodiment",
            "register_embodiment"]

@@ -29,7 +29,7 @@ from mix3d_core import contract
 from mix3d_core.data.bag_reader import BagError
 from mix3d_core.data.episode_index import EpisodeIndex, build_index
 from mix3d_core.data.mcap_scan import McapFileError, read_chunk
-from mix3d_core.contract import mix3d_typestore
+from mix3d_core.contract import Embodiment, check_compatible, mix3d_typestore
 
 logger = logging.getLogger(__name__)
 
@@ -111,6 +111,19 @@ def dataset_cameras(paths: str | Path | Sequence[str | Path]) -> tuple[str, ...]
     if not common:
         raise BagError(f"no camera that every bag records under {', '.join(map(str, [paths] if isinstance(paths, (str, Path)) else paths))}")
     return tuple(contract.cameras_of_topics(contract.image_topic(c) for c in common))
+
+
+def episodes_embodiment(episodes: Sequence[EpisodeIndex], cameras: Sequence[str] | None = None) -> Embodiment:
+    """The one embodiment of indexed episodes (the first's): every other must be compatible with
+    it for the views `cameras`, else `EmbodimentMismatch` in one line naming both and the bags."""
+    if not episodes:
+        raise ValueError("no episodes: no embodiment")
+    first = episodes[0]
+    for ep in episodes[1:]:
+        if ep.embodiment is not first.embodiment and ep.embodiment != first.embodiment:
+            check_compatible(first.embodiment, ep.embodiment, f"bags {first.bag} and {ep.bag} mix two robots",
+                             cameras=cameras)
+    return first.embodiment
 
 
 class BagDataset(torch.utils.data.Dataset):
@@ -207,6 +220,11 @@ class BagDataset(torch.utils.data.Dataset):
         return sample
 
     # -- corpus-level ---------------------------------------------------------------------------
+    @property
+    def embodiment(self) -> Embodiment:
+        """The robot of every episode (`episodes_embodiment`: two robots are refused in one line)."""
+        return episodes_embodiment(self.episodes, self.cfg.camera_names)
+
     def stats(self) -> dict[str, Stats]:
         """Normalisation statistics of state and action over every step of every episode."""
         if not self.episodes:

@@ -4,12 +4,16 @@ Layout written (all episodes in file-000 of chunk-000 per kind, as LeRobot does 
 reaches its size limit):
   meta/info.json, meta/stats.json, meta/tasks.parquet, meta/episodes/chunk-000/file-000.parquet,
   data/chunk-000/file-000.parquet, videos/observation.images.<camera>/chunk-000/file-000.mp4
-One frame per control step (fps = control rate); ``action`` is the step's action a[t].
+One frame per control step (fps = control rate); ``action`` is the step's action a[t]. Feature
+names are the bags' embodiment's (state layout, action names); an import builds the embodiment
+from the dataset's features (`lerobot_embodiment`) and records it in every bag.
 """
 from __future__ import annotations
 
 import json
 import logging
+import shutil
+import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -21,6 +25,7 @@ from tqdm import tqdm
 from mix3d_core import contract
 from mix3d_core.data.bag_writer import EpisodeBagWriter
 from mix3d_core.data.dataset import BagDataset, DatasetConfig
+from mix3d_core.data.lerobot_embodiment import dataset_embodiment
 from mix3d_core.data.video import VideoWriter, probe_video, read_video
 
 logger = logging.getLogger(__name__)
@@ -56,10 +61,15 @@ def _tasks_table(tasks: list[str]) -> pa.Table:
     return table.replace_schema_metadata({b"pandas": json.dumps(pandas_meta).encode()})
 
 
-def export_lerobot(bags: str | Path | Sequence[str | Path], out: str | Path, *, fps: int = 5,
+_ROBOT_TYPES = {contract.WIDOWX.name: "wx250s", contract.WIDOWX_JOINT.name: "wx250s"}  # LeRobot's name for it
+
+
+def export_lerobot(bags: str | Path | Sequence[str | Path], out: str | Path, *, fps: int | None = None,
                    camera_names: Sequence[str] = contract.DEFAULT_CAMERAS, lossless: bool = False,
-                   robot_type: str = "wx250s") -> dict:
-    """Write a LeRobotDataset v3.0 directory from bag directories; returns info.json's content."""
+                   robot_type: str | None = None) -> dict:
+    """Write a LeRobotDataset v3.0 directory from bag directories; returns info.json's content.
+    fps (default: the embodiment's control rate), feature names and robot_type (default: the
+    embodiment's name) come from the bags' embodiment; bags of two robots are refused."""
     out = Path(out)
     if out.exists() and any(out.iterdir()):
         raise FileExistsError(f"{out}: exists and is not empty")
@@ -69,6 +79,9 @@ def export_lerobot(bags: str | Path | Sequence[str | Path], out: str | Path, *, 
     H, W, _ = ds.frame(0, 0, 0, resize=False).shape
     ds = BagDataset([], DatasetConfig(camera_names=tuple(camera_names), image_size=(H, W), chunk_len=1),
                     _episodes=ds.episodes)
+    emb = ds.embodiment
+    fps = int(round(emb.control_hz)) if fps is None else fps
+    robot_type = robot_type or _ROBOT_TYPES.get(emb.name, emb.name)
     tasks = list(dict.fromkeys(e.instruction for e in ds.episodes))
     keys = [IMAGE_KEY.format(c) for c in camera_names]
     writers = {k: VideoWriter(out / VIDEO_PATH.format(video_key=k, chunk_index=0, file_index=0), fps, W, H,
@@ -148,8 +161,8 @@ def export_lerobot(bags: str | Path | Sequence[str | Path], out: str | Path, *, 
         stats[k] = _image_stats(np.concatenate(img_sum[k]))  # [P, 3] pixels
     features = {
         "observation.state": {"dtype": "float32", "shape": [state.shape[1]],
-                              "names": ds.episodes[0].state_names},
-        "action": {"dtype": "float32", "shape": [action.shape[1]], "names": list(contract.ACTION_NAMES)},
+                              "names": list(emb.state_names)},
+        "action": {"dtype": "float32", "shape": [action.shape[1]], "names": list(emb.action_names)},
         "timestamp": {"dtype": "float32", "shape": [1], "names": None},
         "frame_index": _SCALAR, "episode_index": _SCALAR, "index": _SCALAR, "task_index": _SCALAR,
     }
@@ -221,7 +234,9 @@ def plan_import(feats: Mapping[str, dict], camera_map: Mapping[str, str], skip_u
 def import_lerobot(root: str | Path, out_bags: str | Path, *, stamp0_ns: int = 1_000_000_000,
                    camera_map: Mapping[str, str] | None = None, skip_unknown: bool = False) -> list[Path]:
     """Write one bag per episode of a LeRobotDataset v3.x directory; returns the bag paths.
-    ``camera_map`` renames cameras ({"top": "primary"}); see `plan_import` for what is refused."""
+    ``camera_map`` renames cameras ({"top": "primary"}); see `plan_import` for what is refused.
+    The bags are written in a temporary folder beside `out_bags` and moved in only when every
+    episode is written: a failure leaves no partial bag."""
     root, out_bags = Path(root), Path(out_bags)
     info_path = root / "meta" / "info.json"
     try:
@@ -236,8 +251,6 @@ def import_lerobot(root: str | Path, out_bags: str | Path, *, stamp0_ns: int = 1
     if skipped:
         logger.warning("import-lerobot: skipped features with no place in a bag (--skip-unknown): %s",
                        ", ".join(skipped))
-    state_names = feats.get("observation.state", {}).get("names") or [f"joint_{i}" for i in
-                                                                      range(feats["observation.state"]["shape"][0])]
     tasks = pq.read_table(root / "meta" / "tasks.parquet").to_pydict()
     task_of = dict(zip(tasks["task_index"], tasks.get("task") or tasks.get("__index_level_0__")))
     episodes = _read_parquets(root, "meta/episodes").to_pylist()
@@ -246,7 +259,25 @@ def import_lerobot(root: str | Path, out_bags: str | Path, *, stamp0_ns: int = 1
     state = np.asarray(data["observation.state"].to_pylist(), np.float64)
     action = np.asarray(data["action"].to_pylist(), np.float64)
     task_idx = np.asarray(data["task_index"])
+    emb = dataset_embodiment(info, video_keys, cams, state, action, str(info_path))
+    ids = [ep.get("mix3d/episode_id") or f"episode_{int(ep['episode_index']):06d}" for ep in episodes]
+    taken = [i for i in ids if (out_bags / i).exists()]
+    if taken:
+        raise FileExistsError(f"{out_bags}: bags {taken[:3]} exist already; import into another folder")
+    out_bags.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{out_bags.name}.importing-", dir=out_bags.parent))
+    try:
+        written = _write_bags(root, info, feats, video_keys, cams, emb, episodes, ids, data, ep_col, state,
+                              action, task_idx, task_of, fps, stamp0_ns, staging)
+        out_bags.mkdir(parents=True, exist_ok=True)
+        return [bag.replace(out_bags / bag.name) for bag in written]
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
 
+
+def _write_bags(root, info, feats, video_keys, cams, emb, episodes, ids, data, ep_col, state, action, task_idx,
+                task_of, fps, stamp0_ns, out_bags) -> list[Path]:
+    """One bag per episode into `out_bags` (the import's staging folder)."""
     # decode each video file once, frames keyed by (file, frame number at fps)
     frames: dict[tuple[str, Path], dict[int, np.ndarray]] = {}
 
@@ -259,13 +290,12 @@ def import_lerobot(root: str | Path, out_bags: str | Path, *, stamp0_ns: int = 1
         return frames[(key, path)]
 
     out: list[Path] = []
-    for ep in tqdm(episodes, desc="import-lerobot", unit="episode"):
+    for ep, ep_id in zip(tqdm(episodes, desc="import-lerobot", unit="episode"), ids):
         e = int(ep["episode_index"])
         rows = np.nonzero(ep_col == e)[0]
-        ep_id = ep.get("mix3d/episode_id") or f"episode_{e:06d}"
         instruction = task_of[int(task_idx[rows[0]])] if len(rows) else (ep.get("tasks") or [""])[0]
         success = ep.get("mix3d/success", -1)
-        with EpisodeBagWriter(out_bags, ep_id) as w:
+        with EpisodeBagWriter(out_bags, ep_id, embodiment=emb) as w:
             w.start_episode(stamp0_ns - 1, task=ep.get("mix3d/task") or instruction, instruction=instruction)
             for t, r in enumerate(rows):
                 ts = stamp0_ns + int(round(t * 1e9 / fps))
@@ -280,7 +310,7 @@ def import_lerobot(root: str | Path, out_bags: str | Path, *, stamp0_ns: int = 1
                         raise ValueError(f"{root}: video {k} has no frame {first + t} for episode {e}")
                     w.write(contract.image_topic(cam), contract.IMAGE, contract.image_msg(rgb, ts, f"{cam}_optical_frame"), ts)
                 w.write(contract.JOINT_STATES_TOPIC, contract.JOINT_STATE,
-                        contract.joint_state_msg(state_names, state[r], None, ts), ts)
+                        contract.joint_state_msg(emb.joint_names, state[r], None, ts), ts)
                 w.write_action_chunk(action[r], ts)
             end = stamp0_ns + int(round(len(rows) * 1e9 / fps))
             if success in (0, 1):

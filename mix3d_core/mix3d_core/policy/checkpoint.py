@@ -30,6 +30,7 @@ import torch
 from safetensors import safe_open
 from safetensors.torch import save_file
 
+from mix3d_core.contract import Embodiment, legacy_embodiment
 from mix3d_core.dataclass_dict import from_dict, read_json_object
 
 from .config import PolicyConfig
@@ -90,9 +91,18 @@ def load_config(path: str | Path) -> PolicyConfig:
         missing = [k for k in _REQUIRED if k not in raw]
         if missing:
             raise ValueError(f"config lacks the section(s) {missing} (a checkpoint saved by mix3d has them)")
+        if "embodiment" not in raw:  # saved before checkpoints carried it: the WidowX, same behaviour
+            raw["embodiment"] = legacy_embodiment(raw["action_names"], raw["camera_names"]).to_dict()
         return from_dict(PolicyConfig, raw)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"invalid policy config in '{root / CONFIG_FILE}': {exc}") from exc
+
+
+def embodiment_of_checkpoint(path: str | Path) -> Embodiment:
+    """The robot a checkpoint directory's policy is for (its config's embodiment; the WidowX for a
+    checkpoint saved before checkpoints carried one), read from config.json alone: a node checks
+    it against its data before it loads any weights."""
+    return load_config(path).embodiment
 
 
 def set_sampling(path: str | Path, *, num_steps: int | None = None, noise_scale: float | None = None,

@@ -17,8 +17,8 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping
 
-# camera and action names are the robot-boundary contract's
-from mix3d_core.contract import DEFAULT_CAMERAS
+# camera and action names are the robot-boundary contract's; the robot is an embodiment (the WidowX by default)
+from mix3d_core.contract import DEFAULT_CAMERAS, WIDOWX, Embodiment
 from mix3d_core.contract import EE_ACTION_NAMES as DEFAULT_ACTION_NAMES
 from mix3d_core.dataclass_dict import DictConfig, from_dict
 from mix3d_core.fusion.base import FusionConfig
@@ -71,6 +71,10 @@ class PolicyConfig(DictConfig):
         which way an elongated object lies, for the grasp's yaw. Default False (configs saved
         before the field existed, and the tiny preset: the shipped gated policy turned it on in a
         warm-started continuation; no policy has been trained with it from step 0).
+    embodiment: the robot the policy is for (`mix3d_core.contract.Embodiment`): `action_names`,
+        `control_dt` and the expert's `action_dim` / `state_dim` must be its (`for_embodiment`
+        sets them all). A config saved before the field existed is the WidowX (`load_config`).
+        `camera_names` are the views the policy reads, which data for it must have.
     """
 
     expert: ActionExpertConfig = field(default_factory=ActionExpertConfig.tiny)
@@ -96,6 +100,7 @@ class PolicyConfig(DictConfig):
     geo_objects_semantic: bool = False
     geo_objects_lift: bool = False
     geo_objects_shape: bool = False
+    embodiment: Embodiment = WIDOWX
     preset: str = "custom"
 
     def __post_init__(self) -> None:
@@ -139,9 +144,33 @@ class PolicyConfig(DictConfig):
             )
         if self.control_dt <= 0:
             raise ValueError(f"PolicyConfig.control_dt must be > 0, got {self.control_dt}")
+        self._check_embodiment()
         # frozen dataclass: normalise list inputs to tuples once (hashable, comparable)
         object.__setattr__(self, "camera_names", tuple(self.camera_names))
         object.__setattr__(self, "action_names", tuple(self.action_names))
+
+    def _check_embodiment(self) -> None:
+        emb = self.embodiment
+        if not isinstance(emb, Embodiment):
+            raise TypeError(f"PolicyConfig.embodiment must be an Embodiment, got {type(emb).__name__}")
+        fits = {"action_names": (tuple(self.action_names), emb.action_names),
+                "expert.action_dim": (self.expert.action_dim, emb.action_dim),
+                "expert.state_dim": (self.expert.state_dim, emb.state_dim)}
+        for name, (own, its) in fits.items():
+            if own != its:
+                raise ValueError(f"PolicyConfig.{name} is {list(own) if isinstance(own, tuple) else own}, but "
+                                 f"embodiment '{emb.name}' has {list(its) if isinstance(its, tuple) else its} "
+                                 "(PolicyConfig.for_embodiment sets both)")
+        if abs(self.control_dt - emb.control_dt) > 1e-9:
+            raise ValueError(f"PolicyConfig.control_dt is {self.control_dt}, but embodiment '{emb.name}' runs at "
+                             f"{emb.control_hz:g} Hz ({emb.control_dt:g} s)")
+
+    def for_embodiment(self, embodiment: Embodiment) -> "PolicyConfig":
+        """This config for the robot `embodiment`: its action names, control period and the
+        expert's action / state widths (the rest, cameras included, unchanged)."""
+        return dataclasses.replace(
+            self, embodiment=embodiment, action_names=embodiment.action_names, control_dt=embodiment.control_dt,
+            expert=dataclasses.replace(self.expert, action_dim=embodiment.action_dim, state_dim=embodiment.state_dim))
 
     def object_tokens_used(self) -> bool:
         """Whether the policy builds object tokens: on, and the scheme reads VGGT tokens at inference."""
@@ -240,10 +269,15 @@ def preset(name: str, *, expert_kw: Mapping[str, Any] | None = None, vggt_kw: Ma
         raise KeyError(f"unknown policy preset '{name}'; choose from {sorted(PRESET_SPECS)}")
     spec = PRESET_SPECS[name]
     style = kw.get("style", "groot")
+    emb = kw.get("embodiment")
+    dims = {}
+    if emb is not None:  # the robot's action names, period and widths unless given
+        kw = {"action_names": emb.action_names, "control_dt": emb.control_dt, **kw}
+        dims = {"action_dim": emb.action_dim, "state_dim": emb.state_dim}
     fields = {**spec.fields, **kw}
     if fields.get("geo_objects_context") != "extra" and "geo_objects_semantic" not in kw:
         kw = {**kw, "geo_objects_semantic": False}  # the preset's semantic roles need their own context
-    expert = {"num_layers": spec.expert_layers.get(style, spec.expert_layers["groot"]),
+    expert = {"num_layers": spec.expert_layers.get(style, spec.expert_layers["groot"]), **dims,
               **fusion_expert_needs(fields.get("fusion", "gated")),
               **object_expert_needs(fields.get("fusion", "gated"), fields.get("geo_objects", 0),
                                     fields.get("geo_objects_context", "fused")),

@@ -20,7 +20,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from mix3d_core.contract import WIDOWX, Embodiment
+from mix3d_core.contract import Embodiment, embodiment_of_env
 from mix3d_core.envs import DEFAULT_ENVIRONMENT, load_environment
 
 from .perturb import PerturbConfig, episode_rng, executed_action
@@ -83,7 +83,7 @@ def make_env(image_size: int, max_steps: int | None = None, environment: str = D
 def env_embodiment(env, obs) -> Embodiment:
     """The robot an env records: the embodiment it declares (``env.embodiment``), else the WidowX
     (the MuJoCo sim's arm), seen through the cameras and resolution of its observation `obs`."""
-    spec = getattr(env, "embodiment", None) or WIDOWX
+    spec = embodiment_of_env(env)
     sizes = {name: (int(rgb.shape[1]), int(rgb.shape[0])) for name, rgb in obs.images.items()}
     return spec.with_cameras(list(obs.images), sizes) if sizes else spec
 

@@ -22,6 +22,9 @@ from mix3d_core.dataclass_dict import ConfigFieldError, convert, field_hints
 LEGACY_KEYS = {"fusion": "fusion", "vggt_checkpoint": "vggt_path"}
 SECTIONS = ("expert", "mllm", "vggt")
 _SECTION_ALIASES = {"expert_kw": "expert", "mllm_kw": "mllm", "vggt_kw": "vggt"}
+# fields whose value is one whole object, set and saved as such (the robot: a saved config's
+# `policy.embodiment`), not a section of separately overridable keys
+_WHOLE = ("embodiment",)
 
 
 class PolicyOverrideError(ValueError):
@@ -35,7 +38,7 @@ def flatten(value: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
         key = f"{prefix}{key}"
         head, dot, rest = key.partition(".")
         key = f"{_SECTION_ALIASES.get(head, head)}{dot}{rest}"
-        if isinstance(v, Mapping):
+        if isinstance(v, Mapping) and key not in _WHOLE:
             out.update(flatten(v, f"{key}."))
         else:
             out[key] = v

@@ -1,6 +1,7 @@
 """From a TrainConfig to a trained checkpoint: policy, bag datasets, normalisation, resume, DDP."""
 from __future__ import annotations
 
+import dataclasses
 import logging
 from pathlib import Path
 from typing import Any, Sequence
@@ -16,15 +17,38 @@ from mix3d_core.train.trainer import Trainer, TrainResult
 logger = logging.getLogger(__name__)
 
 
+def _check_vggt_path(cfg: TrainConfig) -> None:
+    vggt_path = cfg.policy.vggt_path
+    if vggt_path and not Path(vggt_path).exists():
+        raise FileNotFoundError(f"policy.vggt_path (vggt_checkpoint) {vggt_path} does not exist")
+
+
 def build_policy(cfg: TrainConfig):
     """The untrained policy of `cfg.policy` (a VGGT path that does not exist is an error here,
     before any backbone is built)."""
     from mix3d_core.policy import VLAPolicy
 
-    vggt_path = cfg.policy.vggt_path
-    if vggt_path and not Path(vggt_path).exists():
-        raise FileNotFoundError(f"policy.vggt_path (vggt_checkpoint) {vggt_path} does not exist")
+    _check_vggt_path(cfg)
     return VLAPolicy(cfg.policy)
+
+
+def for_data(cfg: TrainConfig, train_ds, val_ds) -> TrainConfig:
+    """`cfg` with its policy for the robot of the data (`BagDataset.embodiment`): training on bags
+    of embodiment X builds a policy for X; bags of two robots are refused in one line."""
+    from mix3d_core.data.dataset import episodes_embodiment
+
+    emb = episodes_embodiment(train_ds.episodes + val_ds.episodes, cfg.policy.camera_names)
+    if emb == cfg.policy.embodiment:
+        return cfg
+    logger.info("data embodiment %s: the policy is built for it", emb.describe())
+    return dataclasses.replace(cfg, policy=cfg.policy.for_embodiment(emb))
+
+
+def check_policy_fits_data(policy_cfg, data_cfg: TrainConfig, what: str) -> None:
+    """A checkpoint's policy (resumed, or the warm start's) must be for the data's robot."""
+    from mix3d_core.contract import check_compatible
+
+    check_compatible(policy_cfg.embodiment, data_cfg.policy.embodiment, what, cameras=policy_cfg.camera_names)
 
 
 def build_datasets(cfg: TrainConfig, policy_cfg):
@@ -121,12 +145,26 @@ def run_training(cfg: TrainConfig, *, resume: bool = False) -> TrainResult:
             resume_state = {"dir": str(out)}
         elif resume:
             logger.warning("--resume given but %s holds no trainer state: starting fresh", out)
+        _check_vggt_path(cfg)
         torch.manual_seed(cfg.seed)  # identical initial weights on every rank
         if resume_state is not None:
             from mix3d_core.policy import VLAPolicy
 
             policy = VLAPolicy.from_pretrained(str(out))
+            train_ds, val_ds = build_datasets(cfg, policy.config)
+            check_policy_fits_data(policy.config, for_data(cfg, train_ds, val_ds),
+                                   f"cannot resume {out} on {', '.join(map(str, cfg.data))}")
         else:
+            train_ds, val_ds = build_datasets(cfg, cfg.policy)  # the policy's views, size and horizon
+            cfg = for_data(cfg, train_ds, val_ds)
+            if cfg.init_from:
+                from mix3d_core.policy.checkpoint import load_config
+
+                try:
+                    init_cfg = load_config(cfg.init_from)
+                except (FileNotFoundError, ValueError) as exc:
+                    raise ConfigError(f"init_from: {exc}") from exc
+                check_policy_fits_data(init_cfg, cfg, f"--init-from {cfg.init_from} on {', '.join(map(str, cfg.data))}")
             policy = build_policy(cfg)
             if cfg.init_from:
                 from mix3d_core.train.warm_start import warm_start
@@ -135,7 +173,6 @@ def run_training(cfg: TrainConfig, *, resume: bool = False) -> TrainResult:
         if resume_state is not None and cfg.init_from:
             logger.info("resuming %s: init_from %s is not read (the checkpoint already holds the run's weights)",
                         out, cfg.init_from)
-        train_ds, val_ds = build_datasets(cfg, policy.config)
         if resume_state is None:
             fit_normalizers(policy, train_ds)
         from mix3d_core.data import collate

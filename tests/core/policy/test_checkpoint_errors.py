@@ -5,6 +5,7 @@ import json
 
 import pytest
 
+from mix3d_core.contract import WIDOWX
 from mix3d_core.models.action_expert import ActionExpertConfig
 from mix3d_core.policy import PolicyConfig
 from mix3d_core.policy.checkpoint import CONFIG_FILE, FORMAT, VERSION, load_config
@@ -68,8 +69,10 @@ def test_shipped_checkpoint_configs_load_into_the_typed_tree(name):
     assert {k: again[k] for k in saved if k != "expert"} == {k: v for k, v in saved.items() if k != "expert"}
     assert {k: again["expert"][k] for k in saved["expert"]} == saved["expert"]
     added = set(again) - set(saved)
-    assert added <= {"geo_position", "geo_objects", "geo_objects_context", "geo_objects_semantic", "geo_objects_lift"}
+    assert added <= {"geo_position", "geo_objects", "geo_objects_context", "geo_objects_semantic", "geo_objects_lift",
+                     "embodiment"}
     assert all(getattr(cfg, k) == PolicyConfig.__dataclass_fields__[k].default for k in added)
+    assert cfg.embodiment == WIDOWX  # saved before checkpoints carried their robot: the WidowX
     added_expert = set(again["expert"]) - set(saved["expert"])
     assert added_expert <= {"fold_cross_attention"}
     assert all(getattr(cfg.expert, k) == ActionExpertConfig.__dataclass_fields__[k].default for k in added_expert)
