@@ -1,8 +1,11 @@
-"""Fault injection against the live `mix3d up sim_split` graph (issue 22).
+"""Fault injection against the live `mix3d up sim_split` graph.
 
 Starts the default sim_split profile (CPU budget and respawn as shipped) with a checkpoint, waits
-until sim_node accepts chunks, then runs each case of `fault_cases.py` in turn (the issue's cases,
-then faults likely on a real robot): inject the fault for `--seconds`, stop, and measure. Chunks
+until sim_node accepts chunks, then runs each case in turn: `fault_cases.py` (the first hostile
+probe's cases, then faults likely on a real robot) and `fault_hostile.py` (the second probe's:
+e-stops under floods, an over-long chunk into the joint-space adapter, forged shared-memory
+references, floods, stray and future stamps, thumbnails, control characters, bad joint states
+counted once, a hung stage): inject the fault for `--seconds`, stop, and measure. Chunks
 the bench publishes itself carry frame_id "fault_injection" and are excluded from the boundary
 check and from recovery. Per case (JSON):
 - node_deaths: children that exited other than the one a case kills on purpose (goal 0),
@@ -38,7 +41,8 @@ from pathlib import Path
 
 import numpy as np
 
-from fault_cases import INSTRUCTION, cases, kill_evidence, respawn_timeline
+from fault_cases import INSTRUCTION, cases, kill_evidence, respawn_timeline, summarize
+from fault_hostile import HostileInjections, hostile_cases
 from mix3d_ros import transport
 from mix3d_ros.graph.cpu_budget import thread_env
 from mix3d_ros.nodes.diagnostics import status_values
@@ -50,11 +54,12 @@ S = 1_000_000_000
 DT = 0.2
 
 
-class Bench:
+class Bench(HostileInjections):
     def __init__(self, probe: Probe, up: subprocess.Popen, work: Path, ckpt: str):
         self.probe, self.up, self.work, self.logs, self.ckpt = probe, up, work, work / "logs", ckpt
         self.nonfinite = 0
         self.kill_stamp_ns = -1
+        self.extra: dict = {}  # what the last injection measured (fault_hostile)
         probe.listen(transport.TRAJECTORY, CHUNKS, transport.qos_reliable(10), on_msg=self._check_chunk)
         probe.listen(transport.JOINT_STATE, JOINTS, transport.qos_sensor())
         probe.listen(transport.DIAGNOSTIC_ARRAY, DIAG, transport.qos_reliable(50))
@@ -85,6 +90,9 @@ class Bench:
                     # a dropped input (drops_<cause>) or a graph fault (faults_<cause>)
                     return sum(int(got[2].get(f"drops_{c}", got[2].get(f"faults_{c}", 0))) for c in spec[2].split("|"))
             return 0
+        if kind == "value":  # a key of the node's status (e.g. the adapter's safety_<counter>)
+            got = next((g for m in reversed(self.probe.get(DIAG)) if (g := status_values(m, spec[1]))), None)
+            return int(got[2].get(spec[2], 0)) if got else 0
         if kind == "stats":
             msgs = self.probe.get(STATS)
             return int(json.loads(msgs[-1].data).get(spec[1], 0)) if msgs else 0
@@ -112,15 +120,17 @@ class Bench:
     def run_case(self, name: str, inject, seconds: float, spec: tuple | None, kill: str | None = None) -> dict:
         kids0, nf0 = children(self.up.pid), self.nonfinite
         before = self.evidence(spec) if spec else 0
+        self.extra = {}
         t_end = inject(seconds)
+        replaced = self.extra.pop("expected_replacement", [])
         recovery = self.first_chunk_after(t_end, 60.0 if kill else 20.0,
                                           self.kill_stamp_ns + int(2 * DT * S) if kill else -1)
         time.sleep(1.2)  # diagnostics are published every second
         kids1 = children(self.up.pid)
-        deaths = [n for n in kids0 if n != kill and kids1.get(n) != kids0[n]]
+        deaths = [n for n in kids0 if n != kill and n not in replaced and kids1.get(n) != kids0[n]]
         row = {"case": name, "node_deaths": len(deaths), "died": deaths,
                "nonfinite_on_boundary": self.nonfinite - nf0,
-               "recovery_s": None if recovery is None else round(recovery, 2)}
+               "recovery_s": None if recovery is None else round(recovery, 2), **self.extra}
         if spec:
             after = self.evidence(spec)
             got = after - before
@@ -324,7 +334,7 @@ def run_graph(args, ckpt: str, work: Path, standby: bool, kills_only: bool = Fal
                 raise SystemExit(f"no chunk within 300 s; logs in {work}")
             startup = time.monotonic() - t0
             time.sleep(3.0)
-            for name, inject, spec in ([] if kills_only else cases(b)):
+            for name, inject, spec in ([] if kills_only else cases(b) + hostile_cases(b, work)):
                 if wanted(name):
                     rows.append(b.run_case(name, inject, args.seconds, spec))
             for node in filter(None, args.kill.split(",")):
@@ -349,24 +359,6 @@ def run_graph(args, ckpt: str, work: Path, standby: bool, kills_only: bool = Fal
             "startup_to_first_chunk_s": round(startup, 2), "summary": summarize(rows), "cases": rows,
             "budget": next((ln.split("INFO mix3d_ros.graph.launcher: ")[-1]
                             for ln in (work / "up.log").read_text().splitlines() if "CPU budget" in ln), None)}
-
-
-def summarize(rows: list[dict]) -> dict:
-    """The goals over all cases: deaths 0, non-finite 0, recovery <= 2 s (10 s for a kill), all counted."""
-    kills = [r for r in rows if r["case"].startswith("SIGKILL")]
-    faults = [r for r in rows if r not in kills]
-    rec = [r["recovery_s"] for r in faults if r["recovery_s"] is not None]
-    countable = [r for r in rows if isinstance(r["logged_and_counted"], bool)]
-    return {
-        "cases": len(rows), "node_deaths": sum(r["node_deaths"] for r in rows),
-        "nonfinite_on_boundary": sum(r["nonfinite_on_boundary"] for r in rows),
-        "recovery_max_s": max(rec, default=None),
-        "recovered_within_2_s": sum(x <= 2.0 for x in rec), "input_cases": len(faults),
-        "not_recovered": [r["case"] for r in faults if r["recovery_s"] is None],
-        "kill_recovery_s": {r["case"]: r["recovery_s"] for r in kills},
-        "countable_cases": len(countable), "logged_and_counted": sum(r["logged_and_counted"] for r in countable),
-        "not_counted": [r["case"] for r in countable if not r["logged_and_counted"]],
-    }
 
 
 if __name__ == "__main__":

@@ -1,5 +1,5 @@
-"""The case table of `bench_fault_injection.py` (issue 22): every fault the issue's probe found,
-then faults judged likely on a real robot.
+"""The case table of `bench_fault_injection.py`: every fault the first hostile probe found, then
+faults judged likely on a real robot (the second probe's cases are in `fault_hostile.py`).
 
 Each case is (name, injection, evidence). The injection is built from a `Bench` (the harness);
 the evidence says where the stack records the case:
@@ -61,27 +61,27 @@ def cases(b) -> list[tuple[str, object, tuple | None]]:
     is ahead of sim time."""
     # joint-state faults are counted by camera_node, where /joint_states enters the split graph
     js, img, chunk, now = b.flood_joints, b.images, b.chunks, b.sim_ns
-    issue = [
-        # defect 2: NaN, inf or huge joint states (the policy used to turn them into NaN chunks)
+    probe = [
+        # NaN, inf or huge joint states (the policy used to turn them into NaN chunks)
         ("joint_states NaN", js(lambda k: (NAMES, np.r_[np.nan, Q[1:]])), ("diag", "camera_node", "nonfinite_input")),
         ("joint_states inf", js(lambda k: (NAMES, np.r_[Q[:3], np.inf, Q[4:]])), ("diag", "camera_node", "nonfinite_input")),
         ("joint_states 1e6", js(lambda k: (NAMES, np.r_[1e6, Q[1:]])), ("diag", "camera_node", "out_of_limits")),
-        # defect 4: joint names and order
+        # joint names and order
         ("joint_states missing joint", js(lambda k: (NAMES[:7], Q[:7])), ("diag", "camera_node", "joint_names")),
         ("joint_states renamed joint", js(lambda k: (("base",) + NAMES[1:], Q)), ("diag", "camera_node", "joint_names")),
         ("joint_states reordered (mapped by name)", js(lambda k: ([NAMES[i] for i in PERM], Q[PERM])), None),
         ("joint_states 7 names for 8 positions", js(lambda k: (NAMES[:7], Q)), ("diag", "camera_node", "joint_names")),
-        # defect 3: stamps
+        # stamps
         ("camera future stamp (+1 h)", img(lambda: transport.image_msg(_img(), _wall(3600))), ("diag", "camera_node", "future")),
         ("camera past stamp (0.5 s old)", img(lambda: transport.image_msg(_img(), now(-0.5))), ("diag", "camera_node", "stale")),
         ("camera pair skew 50 ms", b.image_pairs(0.05), ("diag", "camera_node", "skew")),
-        # defect 7: silent acceptance or loss
+        # silent acceptance or loss
         ("camera size mismatch (crop)", img(lambda: _edit(transport.image_msg(_img(), 0), height=112)), ("diag", "camera_node", "bad_image")),
         ("camera zero size", img(_empty_image), ("diag", "camera_node", "bad_image")),
         ("camera 4000x4000", img(lambda: transport.image_msg(_img(4000, 4000), 0), 1.0), ("diag", "camera_node", "oversize|lost_in_transport")),
         ("camera unsupported encoding 16UC1", img(lambda: _raw_image("16UC1", 2, 0)), ("diag", "camera_node", "bad_image")),
         ("camera row step too small", img(lambda: _edit(transport.image_msg(_img(), 0), step=224)), ("diag", "camera_node", "bad_image")),
-        # defect 5: instruction length
+        # instruction length
         ("instruction 100 kB", b.instruction("put the carrot on the plate " * 3600), ("diag", "encoder_node", "instruction_capped")),
         # the probe's sim_node cases: malformed chunks into the robot side
         ("chunk NaN into sim_node", chunk(lambda t: np.full((8, 7), np.nan)), ("stats", "rejected")),
@@ -136,7 +136,7 @@ def cases(b) -> list[tuple[str, object, tuple | None]]:
         ("duplicate node name (second action_node)", b.extra_node("action_node"), ("diag", "action_node", "duplicate_node")),
         ("two policy nodes publishing at once", b.extra_node("action_node_b"), ("diag", "action_node", "competing_publishers")),
     ]
-    return issue + robot
+    return probe + robot
 
 
 def kill_evidence(node: str) -> tuple:
@@ -171,3 +171,26 @@ def respawn_timeline(work: Path, node: str, kill_wall: float, recovery_s: float 
               "started -> first chunk (next input, first inference, downstream stages)":
                   None if recovery_s is None or at["node_started_s"] is None else round(recovery_s - at["node_started_s"], 2)}
     return at | {"respawn_phases_s": phases}
+
+
+def summarize(rows: list[dict]) -> dict:
+    """The goals over all cases: deaths 0, non-finite 0, recovery <= 2 s (10 s for a kill), all counted."""
+    kills = [r for r in rows if r["case"].startswith("SIGKILL")]
+    faults = [r for r in rows if r not in kills]
+    rec = [r["recovery_s"] for r in faults if r["recovery_s"] is not None]
+    countable = [r for r in rows if isinstance(r["logged_and_counted"], bool)]
+    estops = [r["estop_service_latency_s"] for r in rows if r.get("estop_service_latency_s") is not None]
+    gaps = [r["joint_states_max_gap_s"] for r in rows if r.get("joint_states_max_gap_s") is not None]
+    return {
+        "estop_service_latency_max_s": max(estops, default=None),
+        "joint_states_max_gap_s": max(gaps, default=None),
+        "counted_again_by_stages": sum(r.get("counted_again_by_stages", 0) for r in rows),
+        "cases": len(rows), "node_deaths": sum(r["node_deaths"] for r in rows),
+        "nonfinite_on_boundary": sum(r["nonfinite_on_boundary"] for r in rows),
+        "recovery_max_s": max(rec, default=None),
+        "recovered_within_2_s": sum(x <= 2.0 for x in rec), "input_cases": len(faults),
+        "not_recovered": [r["case"] for r in faults if r["recovery_s"] is None],
+        "kill_recovery_s": {r["case"]: r["recovery_s"] for r in kills},
+        "countable_cases": len(countable), "logged_and_counted": sum(r["logged_and_counted"] for r in countable),
+        "not_counted": [r["case"] for r in countable if not r["logged_and_counted"]],
+    }

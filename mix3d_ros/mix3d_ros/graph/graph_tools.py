@@ -158,10 +158,15 @@ class Probe:
                 self.msgs[t] = []
 
     def trigger(self, service: str, timeout: float = 30.0) -> tuple[float, Any]:
-        """Call the std_srvs/Trigger `service`: (seconds until it answered, its response)."""
+        """Call the std_srvs/Trigger `service`: (seconds until it answered, its response). The
+        client is kept per service, so a second call's time is the server's, not the matching of
+        a new client's DDS endpoints."""
         from std_srvs.srv import Trigger
 
-        client = self.node.create_client(Trigger, service)
+        clients = self.__dict__.setdefault("_trigger_clients", {})
+        if service not in clients:
+            clients[service] = self.node.create_client(Trigger, service)
+        client = clients[service]
         assert client.wait_for_service(timeout_sec=20), f"service {service} not available"
         t0 = time.monotonic()
         future = client.call_async(Trigger.Request())
