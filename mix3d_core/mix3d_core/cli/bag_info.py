@@ -28,6 +28,8 @@ def run(args) -> int:
         print(f"episode:  {ep.episode_id}  task={ep.task!r}  seed={ep.seed}  "
               f"success={ep.success}  steps={ep.steps}")
         print(f"instruction: {ep.instruction!r}")
+        emb = r.embodiment
+        print(f"robot:    {emb.describe()}{'' if 'mix3d.embodiment' in r.custom_data else ' (no embodiment recorded: the WidowX)'}")
         topics = r.topics
         print(f"messages: {sum(c for _, c in topics.values())}")
         for name, (msgtype, count) in sorted(topics.items()):

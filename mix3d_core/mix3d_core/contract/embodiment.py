@@ -304,5 +304,30 @@ def check_compatible(expected: Embodiment, got: Embodiment, what: str,
                                  f"{got.describe()}: {diff}")
 
 
+def check_data(expected: Embodiment, what: str, *, joint_names: Sequence[str] | None = None,
+               camera_names: Sequence[str] | None = None, needed_cameras: Sequence[str] | None = None,
+               action_names: Sequence[str] | None = None) -> None:
+    """Data that names no embodiment (a node's first JointState, its camera topics, a driver's
+    action names) against the embodiment a policy is for: `EmbodimentMismatch` in one line naming
+    the embodiment and what the data lack. Extra joints and cameras are fine (names are matched)."""
+    problems = []
+    if joint_names is not None:
+        need = [f.joint for f in expected.state]
+        missing = [j for j in dict.fromkeys(need) if j not in set(joint_names)]
+        if missing:
+            problems.append(f"joints {list(joint_names)} lack {missing}")
+    if camera_names is not None:
+        need = tuple(needed_cameras) if needed_cameras is not None else expected.camera_names
+        missing = [c for c in need if c not in set(camera_names)]
+        if missing:
+            problems.append(f"cameras {list(camera_names)} lack {missing}")
+    if action_names is not None and tuple(action_names) != expected.action_names:
+        problems.append(f"action names {list(action_names)} are not {list(expected.action_names)}")
+    if problems:
+        raise EmbodimentMismatch(f"{what}: embodiment {expected.describe()} does not match the data: "
+                                 + "; ".join(problems))
+
+
 __all__ = ["ACTION_KINDS", "ActionSpace", "CameraSpec", "EE_AXES", "Embodiment", "EmbodimentMismatch", "GRIPPER",
-           "JOINT_KINDS", "JointSpec", "STATE_QUANTITIES", "StateField", "check_compatible", "first_difference"]
+           "JOINT_KINDS", "JointSpec", "STATE_QUANTITIES", "StateField", "check_compatible", "check_data",
+           "first_difference"]

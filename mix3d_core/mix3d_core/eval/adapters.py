@@ -47,6 +47,11 @@ class VLAPolicyAdapter:
         self.camera_names = tuple(cfg.camera_names)
         self.image_size = cfg.image_size
         self.action_dim = int(cfg.expert.action_dim)
+        from mix3d_core.processor.state import StateAssembler
+
+        # the state by the checkpoint's embodiment, by joint name (the sim reports its state as
+        # recorded, so no limit check: a finger a hair past its range is the sim, not a fault)
+        self.state = StateAssembler(cfg.embodiment, check_limits=False)
         self._gen = torch.Generator(device="cpu")
         self._instruction = ""
         self.latencies_s: list[float] = []
@@ -63,8 +68,8 @@ class VLAPolicyAdapter:
 
         from mix3d_core.processor import policy_inputs
 
-        batch = policy_inputs(obs.images, obs.joint_positions, self._instruction,
-                              self.camera_names, self.image_size)
+        state = self.state(obs.joint_names, obs.joint_positions, getattr(obs, "joint_velocities", None))
+        batch = policy_inputs(obs.images, state, self._instruction, self.camera_names, self.image_size)
         batch = {k: v.to(self.device) if torch.is_tensor(v) else v for k, v in batch.items()}
         noise = torch.randn((1, self.horizon, self.action_dim), generator=self._gen).to(self.device)
         t0 = time.perf_counter()

@@ -183,3 +183,16 @@ def test_load_embodiment_by_name_or_file(tmp_path):
     (tmp_path / "bad.json").write_text(json.dumps({**SO101_LIKE.to_dict(), "control_hz": -1}))
     with pytest.raises(ValueError, match=r"embodiment file .*bad.json: .*control_hz must be > 0"):
         load_embodiment(str(tmp_path / "bad.json"))
+
+
+def test_data_without_an_embodiment_is_checked_in_one_line():
+    from mix3d_core.contract import check_data
+
+    check_data(WIDOWX, "policy_node", joint_names=list(reversed(contract.JOINT_NAMES)) + ["pan"],
+               camera_names=["wrist", "primary", "top"], action_names=contract.EE_ACTION_NAMES)
+    with pytest.raises(EmbodimentMismatch) as err:
+        check_data(SO101_LIKE, "policy_node ckpt/", joint_names=contract.JOINT_NAMES, camera_names=["primary"])
+    msg = str(err.value)
+    assert "\n" not in msg and msg.startswith("policy_node ckpt/: embodiment 'so101_like'")
+    assert "lack ['shoulder_pan'," in msg and "cameras ['primary'] lack ['front', 'wrist']" in msg
+    check_data(SO101_LIKE, "x", camera_names=["wrist"], needed_cameras=["wrist"])

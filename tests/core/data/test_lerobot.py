@@ -84,6 +84,7 @@ def test_cli_verbs(tmp_path, capsys):
     assert main(["bag-info", str(tmp_path / "bags" / "ep_c")]) == 0
     out = capsys.readouterr().out
     assert "/camera/wrist/image_raw" in out and "seed=4" in out and "success=True" in out
+    assert "robot:    'widowx_250s_sim' (8-D state, 7-D ee_delta action" in out
     assert main(["bag-info", str(tmp_path / "missing_bag")]) == 2  # bad input: one line on stderr
     assert "missing_bag" in capsys.readouterr().err
     assert main(["export-lerobot", str(tmp_path / "bags"), str(tmp_path / "lr")]) == 0
