@@ -1,6 +1,6 @@
-"""An SO-101-like arm for the embodiment tests: 6 joints (the gripper one of them), joint-position
-actions named as the joints, two 640x480 cameras, 30 Hz. Not a robot this project drives: it is
-the second embodiment that shows nothing assumes the WidowX."""
+"""An SO-101-like arm for the embodiment tests (core and ROS): 6 joints (the gripper one of them),
+joint-position actions named as the joints, two 640x480 cameras, 30 Hz. Not a robot this project
+drives: it is the second embodiment that shows nothing assumes the WidowX."""
 from __future__ import annotations
 
 from mix3d_core.contract import ActionSpace, CameraSpec, Embodiment, JointSpec, StateField
