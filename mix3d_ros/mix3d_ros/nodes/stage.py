@@ -287,7 +287,8 @@ def _spin_stage(cls: type[Stage], argv: list[str] | None) -> int:
         executor = stage.make_executor()
         executor.add_node(stage.node)
         try:
-            if spin_until_shutdown(executor.spin):
+            # (a MultiThreadedExecutor's spin returns, rather than raises, once Ctrl-C shut the context)
+            if spin_until_shutdown(executor.spin) and rclpy.ok():
                 stage.log.info(f"{cls.NAME} stopping after {time.monotonic() - t0:.1f} s")
         finally:
             executor.shutdown(timeout_sec=1.0)  # (a MultiThreadedExecutor's worker threads)
