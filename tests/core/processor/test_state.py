@@ -41,3 +41,22 @@ def test_postprocess_clamps_only_an_absolute_gripper():
     # the SO-101's "gripper" is a joint position (radians here), not a [0, 1] command
     so = np.array([[0.0] * 5 + [1.5]])
     np.testing.assert_array_equal(embodiment_postprocess(so, SO101_LIKE), so)
+
+
+def test_the_sims_state_is_the_widowx_layout():
+    """The 8-D state the shipped policy was trained on (the sim's joint_positions) is what the
+    WidowX spec's layout assembles from the sim's joint names."""
+    pytest.importorskip("sim_bridge.env")
+    from sim_bridge.config import SimConfig
+    from sim_bridge.env import SimEnv
+
+    from mix3d_core.processor.state import StateAssembler
+
+    env = SimEnv(SimConfig(render=False))
+    try:
+        obs = env.reset("carrot_on_plate", 3)
+        obs, _, _ = env.step(np.array([0.02, 0.0, -0.01, 0.0, 0.05, 0.0, 0.0]))
+        state = StateAssembler(WIDOWX)(obs.joint_names, obs.joint_positions, obs.joint_velocities)
+        np.testing.assert_array_equal(state, obs.joint_positions)
+    finally:
+        env.close()

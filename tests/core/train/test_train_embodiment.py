@@ -30,17 +30,25 @@ def so_bags(tmp_path_factory):
     return root
 
 
+@pytest.fixture(scope="module")
+def so_ckpt(so_bags, tmp_path_factory):
+    """A 2-step run on the SO-101-like bags (a tiny policy for that arm, random but for two steps)."""
+    out = tmp_path_factory.mktemp("so_run") / "ckpt"
+    torch.set_num_threads(1)
+    assert mix3d(["train", "--data", str(so_bags), "--out", str(out), "--max-steps", "2", *COMMON]) == 0
+    return out
+
+
 def _stderr_line(capsys) -> str:
     err = capsys.readouterr().err.strip().splitlines()
     return err[-1] if err else ""
 
 
-def test_training_on_so101_bags_builds_an_so101_policy(so_bags, tmp_path, one_thread, capsys):
+def test_training_on_so101_bags_builds_an_so101_policy(so_ckpt, tmp_path, one_thread, capsys):
     from mix3d_core.policy import VLAPolicy
     from mix3d_core.policy.checkpoint import embodiment_of_checkpoint
 
-    out = tmp_path / "ckpt"
-    assert mix3d(["train", "--data", str(so_bags), "--out", str(out), "--max-steps", "2", *COMMON]) == 0
+    out = so_ckpt
     assert embodiment_of_checkpoint(out) == SO101_LIKE
     saved = json.loads((out / "config.json").read_text())
     assert saved["embodiment"]["name"] == "so101_like" and saved["action_names"] == list(SO101_LIKE.action_names)
@@ -66,6 +74,21 @@ def test_bags_of_two_robots_are_refused_in_one_line(so_bags, tmp_path, capsys):
     line = _stderr_line(capsys)
     assert rc == 2 and "mix two robots" in line and "'so101_like'" in line and "'widowx_250s_sim'" in line
     assert "state 6 [shoulder_pan" in line and not (tmp_path / "o").exists()
+
+
+def test_resuming_on_another_robots_bags_is_refused_in_one_line(so_ckpt, tmp_path, capsys):
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(so_ckpt, run)
+    wx = tmp_path / "wx"
+    for i in range(2):
+        write_episode(wx, f"wx{i}", steps=5, hw=(32, 32), cameras=("front", "wrist"), seed=i)
+    capsys.readouterr()
+    rc = mix3d(["train", "--data", str(wx), "--out", str(run), "--max-steps", "4", "--resume", *COMMON])
+    line = _stderr_line(capsys)
+    assert rc == 2 and line.startswith(f"mix3d train: cannot resume {run} on {wx}: embodiment 'so101_like'")
+    assert "'widowx_250s_sim'" in line
 
 
 def test_warm_start_from_another_robot_is_refused_in_one_line(so_bags, tmp_path, capsys):
