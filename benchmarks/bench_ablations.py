@@ -135,8 +135,11 @@ def main(argv: list[str] | None = None) -> int:
     for arm in args.arms:
         parse_arm(arm)
     import json
+    import logging
 
     import torch
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
 
     from mix3d_core.envs import DEFAULT_ENVIRONMENT, load_environment
 
