@@ -105,7 +105,8 @@ class ChunkMode:
 
     # the mailbox -----------------------------------------------------------------------------
     def take(self) -> tuple[float, float, np.ndarray] | None:
-        """Empty the mailbox (sim thread): its chunk, if any; unparsable ones counted as rejected."""
+        """Empty the mailbox (sim thread): its chunk, if any; the chunks the callback refused
+        (over-long, unparsable) since the last look are added to the executor's `rejected`."""
         with self._inbox_lock:
             chunk, self._inbox = self._inbox, None
             refused, self._refused = self._refused, 0
@@ -161,6 +162,8 @@ class ChunkMode:
                 setattr(self.executor.stats, _TOTALS[reason], getattr(self.executor.stats, _TOTALS[reason]) + 1)
             why = {"nonfinite": "rejected action chunk: NaN or inf in its actions",
                    "estop_drops": "dropped action chunk: emergency stop engaged",
+                   "too_long": f"rejected action chunk of {len(actions)} points (max_chunk_points "
+                               f"{self.safety.limits.max_chunk_points})",
                    "too_old": f"dropped action chunk stamped {stamp:.3f}: {now - stamp:.2f} s old on the sim clock "
                               f"(max_age {self.safety.limits.max_age} s)",
                    "too_new": f"rejected action chunk stamped {stamp:.3f}: {stamp - now:.2f} s ahead of the sim "
