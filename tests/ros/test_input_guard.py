@@ -72,10 +72,10 @@ def test_policy_io_chunk_msg_refuses_nan():
     torch = pytest.importorskip("torch")
     from types import SimpleNamespace
 
+    from mix3d_core.contract import WIDOWX
     from mix3d_ros.nodes import policy_io
 
-    cfg = SimpleNamespace(control_dt=0.2, action_names=("a",) * 7)
-    policy = SimpleNamespace(config=cfg)
+    policy = SimpleNamespace(config=SimpleNamespace(embodiment=WIDOWX))  # what chunk_msg reads
     ok = policy_io.chunk_msg(policy, torch.zeros(1, 4, 7), 5)
     assert len(ok.points) == 4
     with pytest.raises(ig.Rejected):

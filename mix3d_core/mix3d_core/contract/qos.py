@@ -99,6 +99,7 @@ INTERNAL = reliable(2)  # tensor topics between stages: reliable, shallow (only 
 DEFAULT = reliable(10)
 ESTOP = reliable(1, latched=True)  # a node that starts late still learns that the robot is stopped
 CONTROLLER = reliable(1)  # a JTC acts on the newest trajectory only
+EMBODIMENT = reliable(1, latched=True)  # a policy node that starts late still learns what the robot is
 
 _BY_TOPIC = {_t.JOINT_STATES_TOPIC: SENSOR_DATA, _t.ACTION_TOPIC: ACTION,
              _t.EXECUTED_ACTION_TOPIC: EXECUTED, _t.INSTRUCTION_TOPIC: INSTRUCTION,
@@ -106,7 +107,7 @@ _BY_TOPIC = {_t.JOINT_STATES_TOPIC: SENSOR_DATA, _t.ACTION_TOPIC: ACTION,
              _t.GEOMETRY_TOPIC: INTERNAL, _t.CONDITIONING_TOPIC: INTERNAL,
              _t.DIAGNOSTICS_TOPIC: DIAGNOSTICS, _t.SIM_STATS_TOPIC: SIM_STATS,
              _t.ESTOP_TOPIC: ESTOP, _t.ARM_CONTROLLER_TOPIC: CONTROLLER,
-             _t.GRIPPER_CONTROLLER_TOPIC: CONTROLLER}
+             _t.GRIPPER_CONTROLLER_TOPIC: CONTROLLER, _t.EMBODIMENT_TOPIC: EMBODIMENT}
 
 
 def for_topic(topic: str) -> QosSpec:

@@ -51,6 +51,9 @@ CAMERA_INFO_SUFFIX = "/camera_info"
 # the emergency stop: latched std_msgs/Bool, True = stop, False = released; every node that
 # enforces the safety layer (mix3d_core.robot.safety) listens, and its ~/estop services publish here
 ESTOP_TOPIC = "/mix3d/estop"
+# the robot announces what it is: latched std_msgs/String, `Embodiment.to_json()` (a driver's node
+# publishes it; a policy node for another embodiment refuses to run, in one line naming both)
+EMBODIMENT_TOPIC = "/mix3d/embodiment"
 # ros2_control's JointTrajectoryController listens on /<controller>/joint_trajectory
 ARM_CONTROLLER_TOPIC = "/arm_controller/joint_trajectory"
 GRIPPER_CONTROLLER_TOPIC = "/gripper_controller/joint_trajectory"

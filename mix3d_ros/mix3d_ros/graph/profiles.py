@@ -9,7 +9,6 @@ the checkpoint was trained at (its config.json), so the cameras always match the
 from __future__ import annotations
 
 import copy
-import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,6 +16,7 @@ from typing import Any
 
 import yaml
 
+from mix3d_ros.checkpoint_info import config_value
 from mix3d_ros.graph.cpu_budget import describe, thread_budget, thread_env, usable_cores
 
 _SOURCE_CONFIG = Path(__file__).resolve().parents[2] / "config"
@@ -33,13 +33,9 @@ def default_checkpoint() -> Path:
 def checkpoint_image_size(checkpoint: str) -> int:
     """The square view size a checkpoint's policy takes (config.json's image_size), read without
     importing torch; ValueError naming the file when it cannot be read."""
-    path = Path(checkpoint) / "config.json"
-    try:
-        size = json.loads(path.read_text()).get("image_size")
-    except (OSError, ValueError) as exc:
-        raise ValueError(f"cannot read the policy config {path}: {exc}") from exc
+    size = config_value(checkpoint, "image_size")
     if isinstance(size, bool) or not isinstance(size, int) or size < 1:
-        raise ValueError(f"{path} has no valid image_size ({size!r})")
+        raise ValueError(f"{Path(checkpoint) / 'config.json'} has no valid image_size ({size!r})")
     return size
 
 

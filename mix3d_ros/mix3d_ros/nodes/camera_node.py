@@ -23,7 +23,7 @@ import sys
 import numpy as np
 
 from mix3d_ros import transport as tr
-from mix3d_ros.nodes.joint_params import JOINT_PARAMS, joint_mapper
+from mix3d_ros.nodes.joint_params import JOINT_PARAMS, joint_mapper, param_embodiment
 from mix3d_ros.nodes.params import Param, ParamError
 from mix3d_ros.nodes.stage import Stage, run_stage
 from mix3d_ros.nodes.view_sync import VIEW_PARAMS, ViewSync, image_topics
@@ -41,6 +41,11 @@ class CameraNode(Stage):
               "(plays a video file from its first frame to a late listener)"),
     )
 
+    def resolve_params(self) -> None:
+        self.robot = param_embodiment(self.p)  # cameras and joints of the robot (default the WidowX)
+        if not self.p["camera_names"]:
+            self.p["camera_names"] = list(self.robot.camera_names)
+
     def monitored_inputs(self):
         if self.p["source"] != "topics":
             return {}
@@ -48,7 +53,7 @@ class CameraNode(Stage):
 
     def setup(self) -> None:
         self.pub = self.output_publisher(tr.OBSERVATION, self.p["observation_topic"], tr.qos_sensor())
-        self.sync = ViewSync(self, self._publish_views, joint_mapper(self.p),
+        self.sync = ViewSync(self, self._publish_views, joint_mapper(self.p, self.robot, policy_state=False),
                              subscribe_images=self.p["source"] == "topics")
         if self.p["source"] == "opencv":
             self._setup_opencv(self.p["camera_names"])

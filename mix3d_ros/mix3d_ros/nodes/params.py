@@ -81,8 +81,15 @@ def declare_params(node, specs: Sequence[Param]) -> dict[str, Any]:
                                                to_value=int(p.max if p.max is not None else 2**62), step=0)]
         if p.choices is not None:
             desc.additional_constraints = f"one of {list(p.choices)}"
+        default = p.default
+        if p.type in ("str[]", "float[]") and not default:
+            # rclpy types an empty list as a byte array: declare the type itself (no value), so an
+            # override of the right type is accepted and an unset one reads as empty
+            from rclpy.parameter import Parameter
+
+            default = Parameter.Type.STRING_ARRAY if p.type == "str[]" else Parameter.Type.DOUBLE_ARRAY
         try:
-            param = node.declare_parameter(p.name, p.default, desc)
+            param = node.declare_parameter(p.name, default, desc)
         except Exception as exc:  # rclpy rejects out-of-range or wrongly typed overrides
             raise ParamError(f"parameter '{p.name}': {exc}") from exc
         values[p.name] = p.validate(param.value)

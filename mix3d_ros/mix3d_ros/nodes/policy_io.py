@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from mix3d_core.processor.actions import postprocess_chunk
+from mix3d_core.processor.actions import embodiment_postprocess
 from mix3d_ros.input_guard import check_finite
 from mix3d_ros.transport import from_torch, to_torch
 
@@ -96,5 +96,6 @@ def chunk_msg(policy, actions, stamp_ns: int):
     cfg = policy.config
     arr = actions[0].detach().float().cpu().numpy()  # [T, d_a]
     check_finite(arr)  # the robot boundary: a NaN chunk is never published, whatever made it
-    arr = postprocess_chunk(arr, cfg.action_names)  # gripper clamp (mix3d_core.processor.actions)
-    return action_chunk_msg(arr, stamp_ns, dt=cfg.control_dt, names=cfg.action_names)
+    emb = cfg.embodiment  # its action names, control period and gripper range
+    arr = embodiment_postprocess(arr, emb)  # an absolute gripper clamped to its range (processor.actions)
+    return action_chunk_msg(arr, stamp_ns, dt=emb.control_dt, names=emb.action_names)

@@ -103,7 +103,7 @@ class PolicyNode(PolicyStage):
             # a missing one is reported as a missing input; counting it again here would be twice
             self.warn("no_joint_state", "not acting: no valid /joint_states yet (see drops and missing inputs)")
             return
-        q = self.joints(joint[0], joint[1])  # [d_s] in policy order (checked on arrival)
+        q = self.joints(joint[0], joint[1])  # [d_s] by the embodiment's layout (checked on arrival)
         size = self.policy.config.image_size
         images = np.stack([prepare_view(v, size) for v in views.values()])  # [V, s, s, 3]
         self.observe_stamp(stamp)

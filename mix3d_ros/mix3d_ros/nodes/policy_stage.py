@@ -8,12 +8,15 @@ from typing import Any
 import numpy as np
 
 from mix3d_core import contract
-from mix3d_core.contract import ACTION_TOPIC, CONDITIONING_TOPIC, GEOMETRY_TOPIC, INSTRUCTION_TOPIC  # noqa: F401
+from mix3d_core.contract import (ACTION_TOPIC, CONDITIONING_TOPIC, EMBODIMENT_TOPIC, GEOMETRY_TOPIC,  # noqa: F401
+                                 INSTRUCTION_TOPIC)
 from mix3d_ros.nodes import policy_io
 from mix3d_ros import transport as tr
 from mix3d_ros.nodes.gating import StampGate
-from mix3d_ros.input_guard import JointMapper, Rejected, cap_instruction, check_min_size, strip_control
-from mix3d_ros.nodes.joint_params import JOINT_PARAMS, joint_mapper  # noqa: F401 - JOINT_PARAMS re-exported
+from mix3d_ros.input_guard import Rejected, cap_instruction, check_min_size, strip_control
+from mix3d_ros.checkpoint_info import config_value
+from mix3d_ros.nodes.joint_params import JOINT_PARAMS, joint_mapper, param_embodiment  # noqa: F401 - re-exported
+from mix3d_ros.nodes.params import ParamError
 from mix3d_ros.nodes.params import Param
 from mix3d_ros.qos_bridge import to_rclpy, topic_qos
 from mix3d_ros.nodes.stage import Stage
@@ -87,11 +90,44 @@ class PolicyStage(Stage):
                       + ", ".join(f"{k} {v:.2f} s" for k, v in times.items())
                       + f"; parts {'+'.join(sorted(self.policy.parts))}, fusion {self.policy.config.fusion}, "
                       f"preset {self.policy.config.preset}, {policy_io.torch_threads()} torch threads)")
-        self.joints = self._joint_mapper()
+        self._check_robot()
+        self.joints = joint_mapper(self.p, self.policy.config.embodiment)
+        self.subscribe(tr.STRING, EMBODIMENT_TOPIC, self._on_robot, topic_qos(EMBODIMENT_TOPIC), monitored=False)
         self.setup_stage()
 
-    def _joint_mapper(self) -> JointMapper:
-        return joint_mapper(self.p, self.policy.config.expert.state_dim)
+    def resolve_params(self) -> None:
+        """camera_names empty: the checkpoint's cameras, read before anything subscribes to them."""
+        if "camera_names" in self.p and not self.p["camera_names"]:
+            self.p["camera_names"] = list(config_value(self.p["checkpoint"], "camera_names"))
+
+    # --- the robot: never run a policy on one it was not trained for ------------------------------
+    def _check_robot(self) -> None:
+        """At start: the `embodiment` parameter (the robot this node serves, when given) and the
+        cameras it was told to read against the checkpoint's embodiment, in one line naming both."""
+        from mix3d_core.contract import check_compatible
+
+        cfg, what = self.policy.config, f"{self.NAME}: checkpoint {self.p['checkpoint']}"
+        robot = param_embodiment(self.p, None)
+        if robot is not None:
+            check_compatible(cfg.embodiment, robot, f"{what} vs parameter 'embodiment'", cameras=cfg.camera_names)
+        cams = self.p.get("camera_names")
+        if cams is not None and tuple(cams) != cfg.camera_names:
+            raise ParamError(f"{what} reads cameras {list(cfg.camera_names)} in that order; parameter "
+                             f"'camera_names' is {list(cams)} (remap the robot's topics with image_topics)")
+
+    def _on_robot(self, msg) -> None:
+        """The robot's announcement (latched /mix3d/embodiment): another embodiment ends this node."""
+        from mix3d_core.contract import Embodiment, EmbodimentMismatch, check_compatible
+
+        try:
+            robot = Embodiment.from_json(msg.data)
+        except ValueError as exc:
+            raise Rejected("bad_message", f"{EMBODIMENT_TOPIC} is not an embodiment: {exc}") from exc
+        try:
+            check_compatible(self.policy.config.embodiment, robot, f"checkpoint {self.p['checkpoint']} vs the "
+                             f"robot on {EMBODIMENT_TOPIC}", cameras=self.policy.config.camera_names)
+        except EmbodimentMismatch as exc:
+            self.fatal(str(exc))
 
     def setup_stage(self) -> None:
         """Subclasses create their topics here (self.policy and self.gate exist)."""
@@ -116,7 +152,7 @@ class PolicyStage(Stage):
         if len(msg.joint_state.name) == 0 and len(msg.joint_state.position) == 0:
             raise Rejected("upstream_dropped", "observation carries no joint state (the node that "
                            "publishes observations has no valid /joint_states: see its diagnostics)")
-        return self.joints(msg.joint_state.name, msg.joint_state.position)
+        return self.joints(msg.joint_state.name, msg.joint_state.position, msg.joint_state.velocity)
 
     def observe_stamp(self, stamp: int) -> None:
         """Only checked observations move the gate; a clock that jumped back (confirmed by

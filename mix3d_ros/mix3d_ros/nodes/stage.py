@@ -74,6 +74,8 @@ class Stage(abc.ABC):
         self._exclusive: list[str] = []
         self.log = self.node.get_logger()
         self.p: dict[str, Any] = declare_params(self.node, COMMON_PARAMS + self.PARAMS)
+        self.fatal_error: str | None = None  # set by `fatal`: the node stops and exits 2
+        self.resolve_params()
         self.throttle = LogThrottle(self.p["log_throttle"])
         self.monitor = StageMonitor(self.NAME, self.monitored_inputs())
         self.diag_pub = tr.RawPublisher(self.node, tr.DIAGNOSTIC_ARRAY, DIAGNOSTICS_TOPIC, tr.qos_reliable(10))
@@ -100,6 +102,19 @@ class Stage(abc.ABC):
             self._links.append(pub)
             return pub
         return tr.RawPublisher(self.node, typename, topic, qos)
+
+    def resolve_params(self) -> None:
+        """Fill parameters whose default depends on something else (e.g. the checkpoint's cameras),
+        before anything reads them; runs before `monitored_inputs` and `setup`."""
+
+    def fatal(self, message: str) -> None:
+        """Stop the node on input it must never act on (a robot it was not trained for): the
+        message as its one error line, then the process exits 2 (a launcher stops the launch)."""
+        import rclpy
+
+        self.fatal_error = message
+        print(f"[{self.NAME}] error: {message}", file=sys.stderr, flush=True)
+        rclpy.try_shutdown(context=self.node.context)
 
     @abc.abstractmethod
     def setup(self) -> None:
@@ -288,7 +303,7 @@ def _spin_stage(cls: type[Stage], argv: list[str] | None) -> int:
         executor.add_node(stage.node)
         try:
             # (a MultiThreadedExecutor's spin returns, rather than raises, once Ctrl-C shut the context)
-            if spin_until_shutdown(executor.spin) and rclpy.ok():
+            if spin_until_shutdown(executor.spin) and rclpy.ok() and stage.fatal_error is None:
                 stage.log.info(f"{cls.NAME} stopping after {time.monotonic() - t0:.1f} s")
         finally:
             executor.shutdown(timeout_sec=1.0)  # (a MultiThreadedExecutor's worker threads)
@@ -298,4 +313,8 @@ def _spin_stage(cls: type[Stage], argv: list[str] | None) -> int:
         if stage is not None:
             stage.destroy()
         rclpy.try_shutdown()
+    if stage is not None and stage.fatal_error is not None:
+        from mix3d_core.cli.main import EXIT_BAD_INPUT
+
+        return EXIT_BAD_INPUT
     return 0

@@ -30,7 +30,8 @@ from mix3d_ros.nodes.gating import BackJump
 from mix3d_ros.nodes.params import Param, ParamError
 
 VIEW_PARAMS = (
-    Param("camera_names", "str[]", list(contract.DEFAULT_CAMERAS), "view names, in the policy's camera order"),
+    Param("camera_names", "str[]", [], "view names, in the policy's camera order; empty = the checkpoint's "
+          "cameras (policy_node) or the embodiment's (camera_node)"),
     Param("image_topics", "str[]", ["auto"], "image topic per view; 'auto' = /camera/<name>/image_raw "
           "(remap with --ros-args -r)"),
     Param("sync_tolerance", float, 0.01, "max stamp difference (s) between views of one observation", min=0.0),
@@ -69,7 +70,7 @@ class ViewSync:
         if not names or len(set(names)) != len(names):
             raise ParamError(f"parameter 'camera_names' must be non-empty and unique, got {names}")
         self.names = list(names)
-        self.joints = joints        # a JointMapper: a joint state is checked where it enters the graph
+        self.joints = joints        # the state reader: a joint state is checked where it enters the graph
         self.joint: tuple[list[str], np.ndarray, int] | None = None
         self.last_published_ns = -1
         self.frames: dict[str, deque] = {n: deque(maxlen=10) for n in names}
@@ -89,7 +90,7 @@ class ViewSync:
     def on_joint(self, msg) -> None:
         names, pos = list(msg.name), np.array(msg.position, dtype=np.float64)
         try:
-            self.joints(names, pos)
+            self.joints(names, pos, np.array(msg.velocity, dtype=np.float64))
         except Exception:
             # counted by the subscription's safe wrapper; until a good state comes, observations
             # carry none, so no stage acts on a state that is wrong or stale

@@ -43,3 +43,20 @@ class SimHealth(StageMonitor):
         env = self._node.env
         t_ns = seconds_to_ns(self._node.sim_time) if env is not None else 0
         self.pub.publish(self.to_msg(t_ns))
+
+
+class CauseLog:
+    """sim_node's warnings, throttled per cause: rclpy throttles per logger and call site, so each
+    cause gets its own child logger and a flood of one cause cannot hide another."""
+
+    def __init__(self, logger) -> None:
+        self.logger, self._children = logger, {}
+
+    def __call__(self, cause: str, message: str, error: bool = False) -> None:
+        child = self._children.get(cause)
+        if child is None:
+            child = self._children[cause] = self.logger.get_child(cause)
+        if error:
+            child.error(message, throttle_duration_sec=2.0)
+        else:
+            child.warning(message, throttle_duration_sec=2.0)

@@ -51,3 +51,15 @@ SIM_PARAMS = {
 if set(SIM_PARAMS) & set(SAFETY_PARAMS):  # one name, two meanings: a node could not declare both
     raise RuntimeError(f"sim_node parameters clash with SAFETY_PARAMS: {sorted(set(SIM_PARAMS) & set(SAFETY_PARAMS))}")
 NODE_PARAMS = {**SIM_PARAMS, **SAFETY_PARAMS}
+
+
+def check_params(p: dict) -> None:
+    """The rules across sim_node's parameters (ValueError naming them: the node exits 2)."""
+    if p["control_mode"] not in CONTROL_MODES:
+        raise ValueError(f"SimNode: control_mode must be one of {CONTROL_MODES}, got {p['control_mode']!r}")
+    if int(p["execute_steps"]) < 0 or float(p["resend_period"]) <= 0:
+        raise ValueError(f"SimNode: execute_steps must be >= 0 and resend_period > 0, got "
+                         f"{p['execute_steps']} and {p['resend_period']}")
+    if (p["auto_reset"] and p["lockstep"]) or float(p["auto_reset_delay"]) < 0:
+        raise ValueError(f"SimNode: auto_reset (starts episodes itself) excludes lockstep (waits for a task "
+                         f"runner's ~/reset), and auto_reset_delay must be >= 0, got {p['auto_reset_delay']}")

@@ -47,10 +47,10 @@ from mix3d_ros.spin import spin_until_shutdown
 from ..config import SimConfig
 from ..env import SimEnv
 from .chunk_mode import ChunkMode
-from .health import SimHealth
-from .params import CONTROL_MODES, NODE_PARAMS
+from .health import CauseLog, SimHealth
+from .params import NODE_PARAMS, check_params
 from .trajectory_mode import TrajectoryMode
-from .wire import SimWire
+from .wire import SimWire, sim_embodiment
 
 # the process's thread switch interval (s): the sim thread gives up the GIL ~60 times a period (physics,
 # render) and waits up to this each time while a thread parses chunks (the default 5 ms: too long)
@@ -78,8 +78,7 @@ class SimNode(Node):
         for name, (default, desc) in NODE_PARAMS.items():
             self.declare_parameter(name, overrides.get(name, default), ParameterDescriptor(description=desc))
             p[name] = self.get_parameter(name).value
-        if p["control_mode"] not in CONTROL_MODES:
-            raise ValueError(f"SimNode: control_mode must be one of {CONTROL_MODES}, got {p['control_mode']!r}")
+        check_params(p)
         self.control_mode = p["control_mode"]
         limits = SafetyLimits.from_params(p)  # validated here, also where joint_trajectory leaves it unused
         size = int(p["image_size"])
@@ -93,17 +92,11 @@ class SimNode(Node):
         self.rtf = float(p["real_time_factor"])
         self.lockstep, self.execute_steps = bool(p["lockstep"]), int(p["execute_steps"])
         self.resend_period = float(p["resend_period"])
-        if self.execute_steps < 0 or self.resend_period <= 0:
-            raise ValueError(f"SimNode: execute_steps must be >= 0 and resend_period > 0, got "
-                             f"{self.execute_steps} and {self.resend_period}")
         self.auto_reset, self.auto_reset_delay = bool(p["auto_reset"]), float(p["auto_reset_delay"])
-        if (self.auto_reset and self.lockstep) or self.auto_reset_delay < 0:
-            raise ValueError(f"SimNode: auto_reset (starts episodes itself) excludes lockstep (waits for a task "
-                             f"runner's ~/reset), and auto_reset_delay must be >= 0, got {self.auto_reset_delay}")
         self._ended_at: float | None = None  # sim time the episode ended (auto_reset), None while one runs
         self._last_obs, self._last_publish, self._last_stats, self._stats_at = None, 0.0, None, 0.0
         self.safety_group = MutuallyExclusiveCallbackGroup()  # e-stop and diagnostics
-        self._cause_loggers: dict = {}
+        self._warn = CauseLog(self.get_logger())  # _warn(cause, message, error=False), throttled per cause
         self._lock = threading.RLock()
         self._time_offset = 0.0  # sim clock = offset + env time, so the clock never runs backwards
         self.newest_obs_stamp = 0.0
@@ -117,6 +110,7 @@ class SimNode(Node):
             self.mode = ChunkMode(self, p, limits)
             self.safety, self.chunk_executor = self.mode.safety, self.mode.executor
         self.action_names = self.mode.names
+        self.wire.embodiment(sim_embodiment(self.cfg, self.control_mode))  # latched: what this robot is, for the policy nodes
         self.health = SimHealth(self, self.mode.counters, float(p["diagnostics_period"]), self.safety_group)
         self.create_service(ResetEpisode, "~/reset", self._on_reset)
         self.create_service(GetEpisodeStatus, "~/status", self._on_status)
@@ -134,17 +128,6 @@ class SimNode(Node):
             # a bad parameter (unknown task, robot model) is bad input: ValueError, exit status 2
             kind = ValueError if isinstance(self._init_error, (ValueError, KeyError, OSError)) else RuntimeError
             raise kind(f"sim_node could not start the simulation: {self._init_error}") from self._init_error
-
-    def _warn(self, cause: str, message: str, error: bool = False) -> None:
-        """ROS log, throttled per cause: rclpy throttles per logger and call site, so each cause
-        gets its own child logger and a flood of one cause cannot hide another."""
-        logger = self._cause_loggers.get(cause)
-        if logger is None:
-            logger = self._cause_loggers[cause] = self.get_logger().get_child(cause)
-        if error:
-            logger.error(message, throttle_duration_sec=2.0)
-        else:
-            logger.warning(message, throttle_duration_sec=2.0)
 
     # episode control --------------------------------------------------------------------------
     @property

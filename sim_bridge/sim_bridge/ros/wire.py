@@ -57,6 +57,14 @@ def trajectory_fields(msg: Any) -> tuple[list[str], float, list[float], list[np.
             [np.asarray(p.positions, dtype=np.float64) for p in msg.points])
 
 
+def sim_embodiment(cfg, control_mode: str) -> Any:
+    """The sim's robot as the contract describes it: the WidowX, with joint-position actions in
+    joint_pos mode, else end-effector deltas (joint_trajectory mode serves an end-effector policy
+    through the joint-space adapter); its cameras at the rendered size."""
+    base = c.WIDOWX_JOINT if control_mode == "joint_pos" else c.WIDOWX
+    return base.with_cameras(cfg.cameras, {n: (cfg.image_width, cfg.image_height) for n in cfg.cameras})
+
+
 class SimWire:
     """sim_node's publishers (keyed by topic; ``pubs[t].pub`` is the rclpy publisher) and its
     JointTrajectory subscriptions (action chunks, or the controller topics of joint_trajectory mode)."""
@@ -64,7 +72,7 @@ class SimWire:
     def __init__(self, node, cameras: Iterable[str]) -> None:
         self.node = node
         topics = {c.CLOCK_TOPIC: c.CLOCK, c.JOINT_STATES_TOPIC: c.JOINT_STATE, c.EPISODE_TOPIC: c.EPISODE_EVENT,
-                  c.INSTRUCTION_TOPIC: c.STRING, c.EXECUTED_ACTION_TOPIC: c.TRAJECTORY}
+                  c.INSTRUCTION_TOPIC: c.STRING, c.EXECUTED_ACTION_TOPIC: c.TRAJECTORY, c.EMBODIMENT_TOPIC: c.STRING}
         for cam in cameras:
             topics[c.image_topic(cam)] = c.IMAGE
             topics[c.camera_info_topic(cam)] = c.CAMERA_INFO
@@ -88,6 +96,11 @@ class SimWire:
         msgs = sorted(c.observation_messages(obs, t_ns), key=lambda m: m[0] != c.JOINT_STATES_TOPIC)  # stable
         for topic, _typename, msg in msgs:
             self.pubs[topic].publish(msg)
+
+    def embodiment(self, spec) -> None:
+        """The robot this sim is, on the latched /mix3d/embodiment: a policy node for another one
+        refuses to run instead of commanding it."""
+        self.pubs[c.EMBODIMENT_TOPIC].publish(c.string_msg(spec.to_json()))
 
     def instruction(self, text: str) -> None:
         self.pubs[c.INSTRUCTION_TOPIC].publish(c.string_msg(text))

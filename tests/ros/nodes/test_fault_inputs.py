@@ -1,7 +1,6 @@
 """Hostile inputs into camera_node and policy_node (in-process, real rclpy on loopback): nothing
 non-finite is ever published, joint states are mapped by name, stamps cannot latch the camera,
-oversized / malformed inputs are rejected, and every case is counted on the node's diagnostics
-(issue 22, defects 2-5 and 7)."""
+oversized / malformed inputs are rejected, and every case is counted on the node's diagnostics."""
 from __future__ import annotations
 
 import threading
@@ -152,9 +151,10 @@ def test_policy_node_never_publishes_nonfinite_and_maps_joints_by_name(checkpoin
 def _cam(extra=None):
     from mix3d_ros.nodes.camera_node import CameraNode
 
+    # max_rate 0: these tests publish pairs faster than a camera does; thinning is tested on its own
     h = Harness({"sync_tolerance": 0.005, "image_size": 16, "observation_topic": "/fc/obs",
                  "image_topics": "['/fc/a', '/fc/b']", "joint_states_topic": "/fc/js", "log_throttle": 0.0,
-                 **(extra or {})})
+                 "max_rate": 0.0, **(extra or {})})
     h.listen(tr.OBSERVATION, "/fc/obs", tr.qos_sensor())
     pubs = [tr.RawPublisher(h.src, tr.IMAGE, t, tr.qos_sensor()) for t in ("/fc/a", "/fc/b")]
     h.add(CameraNode())
