@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from fault_cases import INSTRUCTION, cases, kill_evidence, respawn_timeline, summarize
-from fault_hostile import HostileInjections, hostile_cases
+from fault_hostile import HostileInjections, hostile_cases, stop_child
 from mix3d_ros import transport
 from mix3d_ros.graph.cpu_budget import thread_env
 from mix3d_ros.nodes.diagnostics import status_values
@@ -254,11 +254,7 @@ class Bench(HostileInjections):
             text = lambda: (self.logs / f"extra_{name}.log").read_text()  # noqa: E731
             self.probe.wait_for(lambda: " started" in text() or proc.poll() is not None, 60.0)
             time.sleep(seconds)
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+            stop_child(proc)
             return time.monotonic()
         return inject
 

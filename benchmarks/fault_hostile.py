@@ -33,6 +33,16 @@ ADAPTER_STATUS = "ee_to_joint_node"  # the name its /diagnostics status carries 
 ROBOT_XML = Path(__file__).resolve().parents[1] / "sim_bridge" / "sim_bridge" / "assets" / "wx250s_like.xml"
 
 
+def stop_child(proc: subprocess.Popen) -> None:
+    """Ctrl-C a node the bench started itself (not in a session of its own), SIGKILL after 10 s."""
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
 class HostileInjections:
     extra: dict
 
@@ -215,11 +225,7 @@ class HostileInjections:
                               "estop_success": bool(latency is not None and res.success),
                               "adapter_alive": proc.poll() is None}
             finally:
-                proc.send_signal(signal.SIGINT)
-                try:
-                    proc.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
+                stop_child(proc)
             return time.monotonic()
         return inject
 
