@@ -159,6 +159,9 @@ def collect_live(tasks: list[str], episodes: int, out_dir: str | Path, *, seed: 
             with sim._lock:
                 publish_obs(held.pop("obs"))
             accepted = sim.chunk_executor.stats.accepted
+            # lockstep: the running sim waits, clock stopped, for the chunk of this observation; it
+            # takes chunks in from its mailbox only while it runs, so it must run before one arrives
+            sim.start()
             try:
                 _wait(lambda: sim.chunk_executor.stats.accepted > accepted, 2.0, "the first action chunk")
             except TimeoutError:
@@ -168,7 +171,6 @@ def collect_live(tasks: list[str], episodes: int, out_dir: str | Path, *, seed: 
                                plan.episode_id)
                 expert.answer(int(round(sim.newest_obs_stamp * 1e9)))  # the stamp as the sim wrote it
                 _wait(lambda: sim.chunk_executor.stats.accepted > accepted, 10.0, "the first action chunk")
-            sim.start()
             _wait(lambda: sim.episode_done, episode_timeout, f"episode {plan.episode_id} to end")
             sim.stop()
             bag = out / episode_id  # the recorder names a bag after the sim's episode id
