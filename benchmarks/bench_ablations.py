@@ -116,6 +116,22 @@ def report(args, rows: dict, argv: list[str]) -> dict:
             "command": "python benchmarks/bench_ablations.py " + " ".join(argv)}
 
 
+def earlier_arms(args) -> dict:
+    """The arms of an earlier results file of the same checkpoint and seeds (--out), so a later
+    session without the work folder does not rerun them; {} when there is none."""
+    import json
+
+    if not args.out or not Path(args.out).is_file():
+        return {}
+    old = json.loads(Path(args.out).read_text())
+    same = (old.get("checkpoint"), old.get("episodes_per_task"), old.get("seed_base")) == \
+        (str(args.ckpt), args.episodes, args.seed_base)
+    if not same:
+        raise SystemExit(f"bench_ablations: {args.out} holds another checkpoint or other seeds; choose another --out")
+    return {arm: {k: v for k, v in row.items() if not k.startswith("minus_clean")}
+            for arm, row in old["arms"].items()}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--ckpt", type=Path, default=ROOT / "checkpoints" / "mix3d_tiny_gated")
@@ -149,8 +165,12 @@ def main(argv: list[str] | None = None) -> int:
     if set(tasks) - set(known):
         raise SystemExit(f"bench_ablations: unknown task(s) {sorted(set(tasks) - set(known))}; choose from {known}")
     rows: dict[str, dict] = {}
+    previous = earlier_arms(args)
     for arm in args.arms:
         out = args.work / arm.replace(":", "_")
+        if arm in previous and not (out / "eval.json").is_file():
+            rows[arm] = previous[arm]  # measured by an earlier run whose work folder is gone
+            continue
         if not (out / "eval.json").is_file():
             t0 = time.monotonic()
             run_arm(args.ckpt, arm, tasks, args.episodes, args.seed_base, out)

@@ -4,6 +4,7 @@ changes the actions), and the closed-loop run writes one row per arm and resumes
 from __future__ import annotations
 
 import json
+import shutil
 
 import pytest
 import torch
@@ -83,6 +84,14 @@ def test_closed_loop_rows_and_resume(bench, ckpt, tmp_path):
     assert len(stamps) == 2
     assert bench.main(args) == 0  # nothing is rerun
     assert {p: p.stat().st_mtime_ns for p in (tmp_path / "work").rglob("eval.json")} == stamps
+    # a later session without the work folder takes the arms from the results file
+    shutil.rmtree(tmp_path / "work")
+    assert bench.main(args) == 0
+    assert not (tmp_path / "work").exists()
+    assert json.loads((tmp_path / "abl.json").read_text())["arms"] == r["arms"]
+    with pytest.raises(SystemExit, match="another checkpoint or other seeds"):
+        bench.main([*args, "--episodes", "2"])
+    w2 = ["--ckpt", str(ckpt), "--arms", "clean", "--tasks", TASK, "--work", str(tmp_path / "w2")]
+    assert bench.main([*w2, "--episodes", "1"]) == 0
     with pytest.raises(SystemExit, match="other seeds"):
-        bench.main(["--ckpt", str(ckpt), "--arms", "clean", "--tasks", TASK, "--episodes", "2",
-                    "--work", str(tmp_path / "work")])
+        bench.main([*w2, "--episodes", "2"])
