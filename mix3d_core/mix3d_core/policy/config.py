@@ -45,7 +45,7 @@ class PolicyConfig(DictConfig):
     mllm: the MLLM (`mix3d_core.models.mllm`); its `model_dir` is a local transformers model dir,
         None = build the (tiny) model in code.
     vggt_trainable: fine-tune VGGT (paper ablation (a)); default frozen and in eval mode.
-    geo_corruption: inference-time VGGT corruption (`none`, `zero`, `noise`; ablation (b)).
+    geo_corruption: inference-time VGGT corruption (`none`, `zero`, `noise`, `shuffle`; ablation (b)).
     norm_mode: state/action normalisation (`mean_std` or `min_max`, see processor.normalization).
     geo_position: position code added to the VGGT tokens before fusion (`none`, or `sincos`:
         fixed 2D sin-cos of patch row / column + a learned view embedding; see
