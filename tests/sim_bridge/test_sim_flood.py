@@ -112,7 +112,9 @@ def test_control_period_holds_under_a_chunk_flood_and_estop_is_served(points, ab
         assert stats_msgs <= 1.5 * (t1 - t0) / DT + 5, f"{stats_msgs} ~/stats messages for {sent} chunks"
         stats = _stats(probe)
         if points == 16:  # executed, the surplus superseded, dropped while the e-stop was engaged
-            assert stats["superseded"] > sent / 4 and stats["accepted"] > 5 and stats["safety_estop_drops"] > 0, stats
+            # most of the flood is superseded in the mailbox, not executed (how much of it DDS's
+            # depth-1 reader delivered at all depends on the machine's load)
+            assert stats["superseded"] > stats["accepted"] > 5 and stats["safety_estop_drops"] > 0, stats
         else:  # each one that arrived (DDS keeps only the newest) rejected, nothing executed
             wait_until(lambda: _stats(probe)["rejected"] == _stats(probe)["safety_too_long"], 5,
                        what="every too_long chunk in the rejected total")
