@@ -16,8 +16,7 @@ from mix3d_ros.nodes.gating import StampGate
 from mix3d_ros.input_guard import Rejected, cap_instruction, check_min_size, strip_control
 from mix3d_ros.checkpoint_info import config_value
 from mix3d_ros.nodes.joint_params import JOINT_PARAMS, joint_mapper, param_embodiment  # noqa: F401 - re-exported
-from mix3d_ros.nodes.params import ParamError
-from mix3d_ros.nodes.params import Param
+from mix3d_ros.nodes.params import Param, ParamError
 from mix3d_ros.qos_bridge import to_rclpy, topic_qos
 from mix3d_ros.nodes.stage import Stage
 
